@@ -1,0 +1,21 @@
+"""EquiGrasp: SE(3)-equivariant 6-DoF grasp pose generation with flow matching.
+
+The core (``equigrasp.core``: Lie groups, Vector-Neuron layers, flows, the model) imports
+nothing from the harness (data, simulator, evaluation, training, CLI).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = ["EquiGraspFlow", "EquiGraspFlowConfig"]
+__version__ = "0.1.0"
+
+
+def __getattr__(name: str) -> Any:
+    # Lazy so that importing a harness module does not pay for the model's import.
+    if name in __all__:
+        from equigrasp.core import model
+
+        return getattr(model, name)
+    raise AttributeError(f"module 'equigrasp' has no attribute {name!r}")

@@ -1,0 +1,56 @@
+"""Command-line entry point: ``equigrasp <command> ...``.
+
+Each sub-command lives in the module that implements it and registers itself through an
+``add_parser(subparsers)`` function; this file only wires them together, importing each
+lazily so that ``equigrasp --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+# (command name, module path). Each module defines ``add_parser(subparsers) -> None`` and
+# sets ``func`` on its parser via ``set_defaults(func=...)``; ``func(args) -> int``.
+_COMMANDS: list[tuple[str, str]] = [
+    ("data", "equigrasp.sim.generate"),
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Build the top-level parser with every available sub-command."""
+    parser = argparse.ArgumentParser(
+        prog="equigrasp",
+        description="SE(3)-equivariant 6-DoF grasp generation (EquiGraspFlow).",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="<command>")
+    for _name, module in _COMMANDS:
+        try:
+            mod = importlib.import_module(module)
+        except ModuleNotFoundError as exc:  # a harness module not built yet
+            if exc.name is not None and exc.name.startswith("equigrasp"):
+                continue
+            raise
+        mod.add_parser(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the CLI; returns the process exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    func = getattr(args, "func", None)
+    if func is None:
+        parser.print_help()
+        return 2
+    try:
+        return int(func(args) or 0)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"equigrasp: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

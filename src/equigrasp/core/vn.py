@@ -1,0 +1,381 @@
+"""Vector-Neuron (VN) layers, the VN-DGCNN point encoder and the VN-MLP velocity field.
+
+Layout. A VN feature of C channels is a list of C three-dimensional vectors. Internally
+features are stored *channels last*, ``(..., 3, C)``: the spatial axis comes before the
+channel axis, so a VN-Linear map is one matrix product over the last axis and a rotation
+``R`` acts as ``R @ V``. (The paper writes features as ``(C, 3)``; ``z`` is returned to
+users in that layout by :meth:`equigrasp.core.model.EquiGraspFlow.encode`.)
+
+Fast paths (DESIGN.md section 1, "Computing the same function faster"):
+
+* An EdgeConv's VN maps act on the edge feature ``[x_j - x_i, x_i]`` linearly, so
+  ``W [x_j - x_i; x_i] = W_a x_j + (W_b - W_a) x_i``. Both matrices are applied to the
+  ``N`` points once and the result is gathered for the ``N k`` edges; only the elementwise
+  nonlinearity and the mean over neighbours are per edge. The first block (one input
+  channel) keeps the per-edge form: it is cheap there and keeps float32 gradients exact.
+* The per-edge part runs in chunks of points (bounded memory, cache friendly); in training
+  each chunk is checkpointed so the per-edge tensors are never all held for backward.
+* kNN uses ``|a|^2 + |b|^2 - 2 a.b`` (one batched matmul) and ``topk``.
+* The velocity field splits its first layer and the lifting layer into a part that depends
+  on the cloud code ``z`` (computed once per cloud by :meth:`VelocityField.condition`) and
+  a part that depends on the pose and time.
+
+The plain per-edge reference used to check all this lives in ``tests/core/reference.py``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+from torch.utils.checkpoint import checkpoint
+
+__all__ = [
+    "EdgeConv",
+    "FieldCondition",
+    "VNDGCNNEncoder",
+    "VNLinear",
+    "VNLinearLeakyReLU",
+    "VelocityField",
+    "knn",
+    "vn_leaky_relu",
+]
+
+
+def vn_leaky_relu(q: Tensor, d: Tensor, slope: float = 0.2, eps: float = 1e-6) -> Tensor:
+    """VN-LeakyReLU of features ``q (..., 3, C)`` with directions ``d (..., 3, C or 1)``.
+
+    ``out = slope q + (1 - slope) (q if <q, d> >= 0 else q - <q, d> / (|d|^2 + eps) d)``,
+    written as ``q - (1 - slope) min(<q, d>, 0) / (|d|^2 + eps) d``.
+    """
+    dot = (q * d).sum(-2, keepdim=True)
+    dd = (d * d).sum(-2, keepdim=True)
+    coef = dot.clamp(max=0.0) / (dd + eps)
+    return q - (1.0 - slope) * coef * d
+
+
+def _init_weight(weight: Tensor, fan_in: int) -> None:
+    bound = 1.0 / math.sqrt(fan_in)
+    nn.init.uniform_(weight, -bound, bound)
+
+
+class VNLinear(nn.Module):
+    """VN-Linear ``V -> W V`` (no bias): ``(..., 3, C_in) -> (..., 3, C_out)``."""
+
+    def __init__(self, c_in: int, c_out: int) -> None:
+        super().__init__()
+        self.weight = nn.Parameter(torch.empty(c_out, c_in))
+        _init_weight(self.weight, c_in)
+
+    def forward(self, x: Tensor) -> Tensor:
+        """``x (..., 3, C_in) -> (..., 3, C_out)``."""
+        return x @ self.weight.t()
+
+
+class VNLinearLeakyReLU(nn.Module):
+    """VN-Linear followed by VN-LeakyReLU: ``q = W V``, ``d = U V``, ``out = leaky(q, d)``.
+
+    ``shared=True`` uses one direction for all output channels (``U`` is ``(1, C_in)``),
+    otherwise one per channel (``U`` is ``(C_out, C_in)``).
+    """
+
+    def __init__(
+        self, c_in: int, c_out: int, shared: bool = False, slope: float = 0.2, eps: float = 1e-6
+    ) -> None:
+        super().__init__()
+        self.c_out = c_out
+        self.slope = slope
+        self.eps = eps
+        self.weight = nn.Parameter(torch.empty(c_out, c_in))
+        self.direction = nn.Parameter(torch.empty(1 if shared else c_out, c_in))
+        _init_weight(self.weight, c_in)
+        _init_weight(self.direction, c_in)
+
+    def stacked(self) -> Tensor:
+        """``[W; U]`` as one ``(C_out + C_dir, C_in)`` matrix (one matmul for both)."""
+        return torch.cat((self.weight, self.direction), 0)
+
+    def activate(self, qd: Tensor) -> Tensor:
+        """Nonlinearity of a stacked pre-activation ``(..., 3, C_out + C_dir)``."""
+        q, d = qd.split((self.c_out, qd.shape[-1] - self.c_out), dim=-1)
+        return vn_leaky_relu(q, d, self.slope, self.eps)
+
+    def forward(self, x: Tensor) -> Tensor:
+        """``x (..., 3, C_in) -> (..., 3, C_out)``."""
+        return self.activate(x @ self.stacked().t())
+
+
+def knn(feat: Tensor, k: int) -> Tensor:
+    """Indices of the ``k`` nearest points (self included) in feature space.
+
+    ``feat (B, N, D)`` -> ``(B, N, k)`` int64, using ``|a|^2 + |b|^2 - 2 a.b`` and ``topk``.
+    """
+    sq = (feat * feat).sum(-1)
+    dist = sq.unsqueeze(-1) + sq.unsqueeze(-2) - 2.0 * (feat @ feat.transpose(-1, -2))
+    return dist.topk(k, dim=-1, largest=False, sorted=False).indices
+
+
+def _vdot(a: Tensor, b: Tensor) -> Tensor:
+    """Dot product over the spatial axis 2 of ``(m, k, 3, C)`` tensors -> ``(m, k, C)``.
+
+    Three fused multiply-adds on ``(m, k, C)`` slices: no ``(m, k, 3, C)`` temporary.
+    """
+    out = a[:, :, 0] * b[:, :, 0]
+    out = out.addcmul(a[:, :, 1], b[:, :, 1])
+    return out.addcmul_(a[:, :, 2], b[:, :, 2])
+
+
+def _leaky_mean(qd: Tensor, c_out: int, slope: float, eps: float) -> Tensor:
+    """VN-LeakyReLU of per-edge ``qd (m, k, 3, 2C)`` (``[q | d]``) and mean over k."""
+    k = qd.shape[1]
+    q, d = qd[..., :c_out], qd[..., c_out:]
+    coef = _vdot(q, d).clamp(max=0.0) / (_vdot(d, d) + eps)
+    acc = q.sum(1) - (1.0 - slope) * (coef.unsqueeze(2) * d).sum(1)
+    return acc / k
+
+
+def _edge_chunk(
+    src: Tensor, center: Tensor, rows: Tensor, c_out: int, slope: float, eps: float
+) -> Tensor:
+    """Decomposed EdgeConv for one chunk of ``m`` points.
+
+    ``src (B*N, 3, 2C)``: ``[W_a; U_a] x_j`` for every point; ``center (m, 3, 2C)``:
+    ``[W_b - W_a; U_b - U_a] x_i`` for the chunk; ``rows (m, k)``: flat neighbour indices.
+    Returns ``(m, 3, C)``.
+    """
+    m, k = rows.shape
+    g = src.index_select(0, rows.reshape(-1)).view(m, k, 3, src.shape[-1])
+    return _leaky_mean(g + center.unsqueeze(1), c_out, slope, eps)
+
+
+def _edge_chunk_per_edge(
+    flat: Tensor,
+    xi: Tensor,
+    center: Tensor,
+    w_diff: Tensor,
+    rows: Tensor,
+    c_out: int,
+    slope: float,
+    eps: float,
+) -> Tensor:
+    """Per-edge EdgeConv for one input channel (``C_in = 1``), exact in float32.
+
+    ``flat (B*N, 3, 1)`` all points, ``xi (m, 3, 1)`` the chunk's points, ``center (m, 3,
+    2C)`` = ``[W_b; U_b] x_i``, ``w_diff (2C,)`` the column applied to ``x_j - x_i``.
+    Returns ``(m, 3, C)``.
+    """
+    m, k = rows.shape
+    diff = flat.index_select(0, rows.reshape(-1)).view(m, k, 3, 1) - xi.unsqueeze(1)
+    return _leaky_mean(torch.addcmul(center.unsqueeze(1), diff, w_diff), c_out, slope, eps)
+
+
+class EdgeConv(nn.Module):
+    """VN EdgeConv: edge feature ``[x_j - x_i, x_i]`` -> VN-Linear+LeakyReLU -> mean over k.
+
+    ``forward(feat (B, N, 3, C_in), idx (B, N, k)) -> (B, N, 3, C_out)``.
+    """
+
+    def __init__(
+        self,
+        c_in: int,
+        c_out: int,
+        slope: float = 0.2,
+        eps: float = 1e-6,
+        chunk_points: int = 32,
+    ) -> None:
+        super().__init__()
+        self.c_in = c_in
+        self.layer = VNLinearLeakyReLU(2 * c_in, c_out, shared=False, slope=slope, eps=eps)
+        self.chunk_points = chunk_points
+
+    def forward(self, feat: Tensor, idx: Tensor) -> Tensor:
+        """``feat (B, N, 3, C_in)``, ``idx (B, N, k)`` -> ``(B, N, 3, C_out)``."""
+        B, N, _, C = feat.shape
+        k = idx.shape[-1]
+        rows = (idx + N * torch.arange(B, device=idx.device).view(B, 1, 1)).reshape(B * N, k)
+        flat = feat.reshape(B * N, 3, C)
+        Wab = self.layer.stacked()  # (2C', 2C): columns [a | b]
+        Wa, Wb = Wab[:, :C], Wab[:, C:]
+        c_out, slope, eps = self.layer.c_out, self.layer.slope, self.layer.eps
+        per_edge = C == 1
+        if per_edge:
+            center = flat @ Wb.t()
+        else:
+            src = flat @ Wa.t()  # (BN, 3, 2C')
+            center = flat @ (Wb - Wa).t()  # (BN, 3, 2C')
+        use_ckpt = torch.is_grad_enabled() and center.requires_grad
+        outs = []
+        for s in range(0, B * N, self.chunk_points):
+            e = min(s + self.chunk_points, B * N)
+            if per_edge:
+                fn = _edge_chunk_per_edge
+                args: tuple = (flat, flat[s:e], center[s:e], Wa[:, 0], rows[s:e])
+            else:
+                fn = _edge_chunk
+                args = (src, center[s:e], rows[s:e])
+            args = (*args, c_out, slope, eps)
+            if use_ckpt:
+                outs.append(checkpoint(fn, *args, use_reentrant=False))
+            else:
+                outs.append(fn(*args))
+        return torch.cat(outs, 0).view(B, N, 3, c_out)
+
+
+class VNDGCNNEncoder(nn.Module):
+    """VN-DGCNN point encoder (classification backbone up to the invariant layer, no BN).
+
+    Five EdgeConv blocks (widths ``widths``, dynamic kNN with ``k`` neighbours recomputed in
+    feature space at each block), the concatenation of their outputs, a VN-Linear+LeakyReLU
+    with a shared direction to ``out_channels``, and mean pooling over points.
+
+    ``forward(points (B, N, 3)) -> z (B, 3, out_channels)``.
+    """
+
+    def __init__(
+        self,
+        widths: Sequence[int] = (21, 21, 42, 85, 170),
+        out_channels: int = 341,
+        k: int = 40,
+        slope: float = 0.2,
+        eps: float = 1e-6,
+        chunk_points: int = 32,
+    ) -> None:
+        super().__init__()
+        self.k = k
+        self.out_channels = out_channels
+        c_in = 1
+        blocks = []
+        for w in widths:
+            blocks.append(EdgeConv(c_in, w, slope, eps, chunk_points=chunk_points))
+            c_in = w
+        self.blocks = nn.ModuleList(blocks)
+        self.final = VNLinearLeakyReLU(sum(widths), out_channels, True, slope, eps)
+
+    def forward(
+        self, points: Tensor, graphs: Sequence[Tensor] | None = None
+    ) -> tuple[Tensor, list[Tensor]]:
+        """Encode ``points (B, N, 3)`` (already centred and scaled).
+
+        ``graphs``: optional kNN indices ``(B, N, k)`` for each block, to reuse the graph of
+        another (e.g. rotated) copy of the cloud. Returns ``z (B, 3, C)`` and the graphs used.
+        """
+        B, N, _ = points.shape
+        feat = points.unsqueeze(-1)  # (B, N, 3, 1)
+        outs: list[Tensor] = []
+        used: list[Tensor] = []
+        for i, block in enumerate(self.blocks):
+            if graphs is not None:
+                idx = graphs[i]
+            else:
+                with torch.no_grad():
+                    idx = knn(feat.detach().reshape(B, N, -1), self.k)
+            used.append(idx)
+            feat = block(feat, idx)
+            outs.append(feat)
+        feat = self.final(torch.cat(outs, -1))
+        return feat.mean(1), used
+
+
+@dataclass
+class FieldCondition:
+    """The ``z``-dependent parts of the velocity field, computed once per cloud.
+
+    ``first (B, 3, 2 H1)``: the z part of the first layer's stacked pre-activation;
+    ``lift (B, 3, 1)``: the z part of the lifting layer's equivariant vector.
+    """
+
+    first: Tensor
+    lift: Tensor
+
+    def index(self, rows: Tensor) -> FieldCondition:
+        """Per-row condition for a flat batch of grasps: ``rows (M,)`` cloud indices."""
+        return FieldCondition(self.first.index_select(0, rows), self.lift.index_select(0, rows))
+
+
+class VelocityField(nn.Module):
+    """VN-MLP velocity field ``u(t, z, T) = (w, v)`` with the equivariant lifting layer.
+
+    Input channels ``[z (C_z); R_1, R_2, R_3, x (4); t f_lift (1)]``; hidden
+    VN-Linear+LeakyReLU layers ``hidden``; output VN-Linear to two vectors: the spatial
+    angular velocity ``w`` and the linear velocity ``v``.
+    """
+
+    def __init__(
+        self,
+        z_channels: int = 341,
+        hidden: Sequence[int] = (256, 256, 128, 128, 128),
+        slope: float = 0.2,
+        eps: float = 1e-6,
+    ) -> None:
+        super().__init__()
+        self.z_channels = z_channels
+        self.lift = VNLinear(z_channels + 4, 1)
+        c_in = z_channels + 5
+        layers = []
+        for h in hidden:
+            layers.append(VNLinearLeakyReLU(c_in, h, False, slope, eps))
+            c_in = h
+        self.layers = nn.ModuleList(layers)
+        self.out = VNLinear(c_in, 2)
+
+    def condition(self, z: Tensor | None, batch: int = 1) -> FieldCondition:
+        """Precompute the z parts for ``z (B, 3, C_z)``; ``None`` is the null condition."""
+        Cz = self.z_channels
+        first = self.layers[0].stacked()
+        if z is None:
+            ref = first
+            return FieldCondition(
+                ref.new_zeros(batch, 3, first.shape[0]), ref.new_zeros(batch, 3, 1)
+            )
+        return FieldCondition(z @ first[:, :Cz].t(), z @ self.lift.weight[:, :Cz].t())
+
+    def matrices(self) -> list[Tensor]:
+        """Transposed stacked weights ``[W; U]^T`` of every layer, the output map last.
+
+        Computing them once per :meth:`sample` call (instead of once per field evaluation)
+        removes the concatenations from the ODE loop.
+        """
+        mats = [layer.stacked().t() for layer in self.layers]
+        return [*mats, self.out.weight.t()]
+
+    def pose_part(self, pose: Tensor, mats: list[Tensor] | None = None) -> tuple[Tensor, Tensor]:
+        """Pose-dependent pre-activations: ``pose (..., 3, 4)`` (columns R_1, R_2, R_3, x).
+
+        Returns the first layer's ``(..., 3, 2 H1)`` and the lifting layer's ``(..., 3, 1)``.
+        """
+        Cz = self.z_channels
+        first = self.layers[0].stacked().t() if mats is None else mats[0]
+        return pose @ first[Cz : Cz + 4], pose @ self.lift.weight[:, Cz:].t()
+
+    def finish(
+        self, h0: Tensor, lift: Tensor, t: Tensor, mats: list[Tensor] | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """From first-layer pre-activations to velocities.
+
+        ``h0 (..., 3, 2 H1)`` without the time channel, ``lift (..., 3, 1)`` the lifting
+        layer's vector before multiplying by time, ``t`` broadcastable to ``(...)``.
+        ``mats``: optional result of :meth:`matrices`. Returns ``w (..., 3)``, ``v (..., 3)``.
+        """
+        if mats is None:
+            mats = self.matrices()
+        lifted = t.unsqueeze(-1).unsqueeze(-1) * lift  # (..., 3, 1)
+        h = self.layers[0].activate(torch.addcmul(h0, lifted, mats[0][self.z_channels + 4]))
+        for layer, mat in zip(self.layers[1:], mats[1:-1], strict=True):
+            h = layer.activate(h @ mat)
+        out = h @ mats[-1]
+        return out[..., 0], out[..., 1]
+
+    def forward(self, t: Tensor, pose: Tensor, cond: FieldCondition) -> tuple[Tensor, Tensor]:
+        """``u(t, z, T)``: ``t (...)``, ``pose (..., 3, 4)``, ``cond`` broadcastable to the
+        pose's leading dims (``(B, 1, 3, .)`` for ``(B, n, 3, 4)`` poses, or per-row).
+
+        Returns ``w (..., 3)`` and ``v (..., 3)``.
+        """
+        hp, lp = self.pose_part(pose)
+        first, lift = cond.first, cond.lift
+        while first.dim() < hp.dim():
+            first, lift = first.unsqueeze(-3), lift.unsqueeze(-3)
+        return self.finish(hp + first, lp + lift, t)
