@@ -1,0 +1,450 @@
+"""Point clouds: full (area-uniform) and partial (visible from a viewpoint) surface samples,
+voxel down-sampling of real captures, and point-cloud file I/O.
+
+All point arrays are ``float64`` metres, shape ``(N, 3)``. Everything runs headless: partial
+clouds use ray casting (trimesh, with Embree when available), no window or display.
+"""
+
+from __future__ import annotations
+
+import re
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import trimesh
+
+from equigrasp.data.rotations import as_generator
+
+__all__ = [
+    "POINT_CLOUD_EXTENSIONS",
+    "load_point_cloud",
+    "sample_partial",
+    "sample_surface",
+    "save_point_cloud",
+    "visible_mask",
+    "voxel_downsample",
+]
+
+#: File extensions understood by :func:`load_point_cloud` / :func:`save_point_cloud`.
+POINT_CLOUD_EXTENSIONS: tuple[str, ...] = (".ply", ".pcd", ".xyz", ".txt", ".npy", ".npz")
+
+_RAY_OFFSET = 1e-4  # metres: rays to the camera start this far off the surface
+
+
+def _check_mesh(mesh: trimesh.Trimesh, what: str) -> None:
+    if not isinstance(mesh, trimesh.Trimesh):
+        raise ValueError(f"{what}: expected a trimesh.Trimesh, got {type(mesh).__name__}")
+    if len(mesh.faces) == 0 or not np.isfinite(mesh.area) or mesh.area <= 0.0:
+        raise ValueError(f"{what}: the mesh has no surface (faces={len(mesh.faces)})")
+
+
+def _check_count(n: int, what: str) -> int:
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n <= 0:
+        raise ValueError(f"{what}: the number of points must be a positive integer, got {n!r}")
+    return int(n)
+
+
+def sample_surface(
+    mesh: trimesh.Trimesh, n: int = 1024, rng: np.random.Generator | int | None = None
+) -> np.ndarray:
+    """``n`` points drawn uniformly by area on the surface of ``mesh``: ``(n, 3)`` float64.
+
+    ``rng``: a generator, an int seed or ``None`` (seed 0): the same ``rng`` gives the same
+    points.
+    """
+    _check_mesh(mesh, "sample_surface")
+    n = _check_count(n, "sample_surface")
+    pts, _ = trimesh.sample.sample_surface(mesh, n, seed=as_generator(rng))
+    return np.asarray(pts, dtype=np.float64)
+
+
+def _unit(v: np.ndarray, what: str) -> np.ndarray:
+    v = np.asarray(v, dtype=np.float64).reshape(-1)
+    if v.shape != (3,) or not np.all(np.isfinite(v)) or np.linalg.norm(v) < 1e-12:
+        raise ValueError(f"{what}: expected a non-zero finite 3-vector, got {v!r}")
+    return v / np.linalg.norm(v)
+
+
+def visible_mask(mesh: trimesh.Trimesh, points: np.ndarray, camera: np.ndarray) -> np.ndarray:
+    """Which ``points`` ``(N, 3)`` on the surface of ``mesh`` see the camera position ``(3,)``
+    unobstructed: a boolean ``(N,)`` (ray cast from each point, offset by 0.1 mm, towards the
+    camera; the camera must be outside the mesh).
+    """
+    points = np.asarray(points, dtype=np.float64)
+    d = np.asarray(camera, dtype=np.float64)[None, :] - points
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    if len(points) == 0:
+        return np.zeros(0, dtype=bool)
+    hit = mesh.ray.intersects_any(points + _RAY_OFFSET * d, d)
+    return ~np.asarray(hit, dtype=bool)
+
+
+def sample_partial(
+    mesh: trimesh.Trimesh,
+    view_dir: np.ndarray,
+    n: int = 512,
+    rng: np.random.Generator | int | None = None,
+    *,
+    distance: float = 0.8,
+    center: np.ndarray | None = None,
+    min_visible: int | None = None,
+    batch: int | None = None,
+    max_candidates: int | None = None,
+) -> np.ndarray:
+    """``n`` points of the surface visible from a viewpoint: ``(n, 3)`` float64.
+
+    The camera sits at ``center + distance * view_dir`` (``view_dir``: unit vector from the
+    object centre; ``center`` defaults to the centre of the mesh's bounding box; ``distance``
+    is increased to twice the bounding-sphere radius when that is larger). Candidates are
+    drawn area-uniformly on the faces that face the camera (all faces for a mesh that is not
+    watertight); those whose ray to the camera is blocked are dropped; ``n`` of the visible
+    ones are drawn without replacement. The result is area-uniform on the visible surface.
+
+    Raises ``ValueError`` when fewer than ``min_visible`` (default ``n``) distinct visible
+    points are found among ``max_candidates`` (default ``64 n``) candidates.
+    """
+    _check_mesh(mesh, "sample_partial")
+    n = _check_count(n, "sample_partial")
+    view = _unit(view_dir, "sample_partial: view_dir")
+    gen = as_generator(rng)
+    lo, hi = mesh.bounds
+    c = (lo + hi) / 2.0 if center is None else np.asarray(center, dtype=np.float64)
+    radius = float(np.linalg.norm(hi - lo)) / 2.0
+    if not np.isfinite(distance) or distance <= 0:
+        raise ValueError(f"sample_partial: distance must be positive, got {distance}")
+    cam = c + max(float(distance), 2.0 * radius) * view
+    min_visible = n if min_visible is None else int(min_visible)
+    batch = 8 * n if batch is None else int(batch)
+    max_candidates = 64 * n if max_candidates is None else int(max_candidates)
+
+    # faces turned towards the camera (for a closed, outward-oriented mesh only these can be
+    # seen); their areas weight the candidate draw
+    area = np.asarray(mesh.area_faces, dtype=np.float64)
+    if mesh.is_watertight and mesh.is_winding_consistent:
+        facing = np.einsum("ij,ij->i", mesh.face_normals, cam[None, :] - mesh.triangles_center)
+        area = np.where(facing > 0.0, area, 0.0)
+    if area.sum() <= 0.0:
+        raise ValueError("sample_partial: no face of the mesh faces the camera")
+    prob = area / area.sum()
+    tri = mesh.triangles
+
+    visible: list[np.ndarray] = []
+    n_vis, drawn = 0, 0
+    while n_vis < n and drawn < max_candidates:
+        m = min(batch, max_candidates - drawn)
+        face = gen.choice(len(prob), size=m, p=prob)
+        uv = gen.random((m, 2))
+        flip = uv.sum(axis=1) > 1.0
+        uv[flip] = 1.0 - uv[flip]
+        t = tri[face]
+        pts = t[:, 0] + uv[:, :1] * (t[:, 1] - t[:, 0]) + uv[:, 1:] * (t[:, 2] - t[:, 0])
+        keep = pts[visible_mask(mesh, pts, cam)]
+        visible.append(keep)
+        n_vis += len(keep)
+        drawn += m
+    pts = np.concatenate(visible) if visible else np.zeros((0, 3))
+    if len(pts) < max(min_visible, 1):
+        raise ValueError(
+            f"sample_partial: the view {view.round(3).tolist()} sees too little of the surface "
+            f"({len(pts)} visible of {drawn} candidates, need {max(min_visible, 1)})"
+        )
+    idx = gen.choice(len(pts), size=n, replace=len(pts) < n)
+    return np.ascontiguousarray(pts[idx])
+
+
+# ------------------------------------------------------------------------ down-sampling
+
+
+def _voxel_centroids(points: np.ndarray, size: float) -> np.ndarray:
+    keys = np.floor((points - points.min(axis=0)) / size).astype(np.int64)
+    dims = keys.max(axis=0) + 1
+    flat = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
+    _, inverse, counts = np.unique(flat, return_inverse=True, return_counts=True)
+    sums = np.stack(
+        [np.bincount(inverse, weights=points[:, k], minlength=len(counts)) for k in range(3)],
+        axis=-1,
+    )
+    return sums / counts[:, None]
+
+
+def voxel_downsample(
+    points: np.ndarray,
+    n_target: int = 1024,
+    rng: np.random.Generator | int | None = None,
+    iters: int = 40,
+) -> np.ndarray:
+    """Down-sample a (real, dense, uneven) cloud ``(N, 3)`` to exactly ``n_target`` points.
+
+    The voxel size is bisected for the largest voxels that still give at least ``n_target``
+    occupied voxels; each voxel is replaced by the centroid of its points; ``n_target`` of the
+    centroids are then picked at random (deterministic for a given ``rng``, default seed 0).
+    A cloud with fewer distinct points than ``n_target`` is padded by repeating random points.
+    Returns ``(n_target, 3)`` float64.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
+        raise ValueError(f"voxel_downsample: expected a non-empty (N, 3) array, got {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        raise ValueError("voxel_downsample: the points contain NaN or infinite values")
+    n_target = _check_count(n_target, "voxel_downsample")
+    gen = as_generator(rng)
+    unique = np.unique(pts, axis=0)
+    if len(unique) <= n_target:
+        pad = gen.choice(len(unique), size=n_target - len(unique), replace=True)
+        return np.concatenate([unique, unique[pad]])
+    extent = float((pts.max(axis=0) - pts.min(axis=0)).max())
+    # hi: one voxel; lo: at most 2^20 voxels per axis (keeps the flat voxel keys in int64)
+    lo, hi = extent * 2.0**-20, extent * 1.0001 + 1e-12
+    best = unique
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        cents = _voxel_centroids(pts, mid)
+        if len(cents) >= n_target:
+            lo, best = mid, cents
+        else:
+            hi = mid
+    idx = np.sort(gen.choice(len(best), size=n_target, replace=False))
+    return np.ascontiguousarray(best[idx])
+
+
+# ------------------------------------------------------------------------------- file I/O
+
+_PCD_TYPES = {
+    ("F", 4): "<f4",
+    ("F", 8): "<f8",
+    ("I", 1): "<i1",
+    ("I", 2): "<i2",
+    ("I", 4): "<i4",
+    ("I", 8): "<i8",
+    ("U", 1): "<u1",
+    ("U", 2): "<u2",
+    ("U", 4): "<u4",
+    ("U", 8): "<u8",
+}
+
+
+def _read_pcd(path: Path) -> np.ndarray:
+    raw = path.read_bytes()
+    header: dict[str, list[str]] = {}
+    offset = 0
+    while True:
+        end = raw.find(b"\n", offset)
+        if end < 0:
+            raise ValueError(f"{path}: truncated PCD header (no DATA line)")
+        line = raw[offset:end].decode("ascii", errors="replace").strip()
+        offset = end + 1
+        if not line or line.startswith("#"):
+            continue
+        key, *vals = line.split()
+        header[key.upper()] = vals
+        if key.upper() == "DATA":
+            break
+    try:
+        fields = header["FIELDS"]
+        sizes = [int(v) for v in header["SIZE"]]
+        types = [v.upper() for v in header["TYPE"]]
+        counts = [int(v) for v in header.get("COUNT", ["1"] * len(fields))]
+        npts = (
+            int(header["POINTS"][0])
+            if "POINTS" in header
+            else (int(header["WIDTH"][0]) * int(header.get("HEIGHT", ["1"])[0]))
+        )
+        data_kind = header["DATA"][0].lower()
+    except (KeyError, IndexError, ValueError) as exc:
+        raise ValueError(f"{path}: malformed PCD header ({exc})") from exc
+    if not {"x", "y", "z"} <= set(fields):
+        raise ValueError(f"{path}: PCD has no x y z fields (fields: {fields})")
+    if data_kind == "ascii":
+        text = raw[offset:].decode("ascii", errors="replace")
+        rows = [r.split() for r in text.splitlines() if r.strip()]
+        width = sum(counts)
+        if any(len(r) != width for r in rows):
+            raise ValueError(f"{path}: PCD ascii rows do not have {width} values")
+        table = np.array(rows, dtype=np.float64).reshape(-1, width)
+        cols = np.cumsum([0, *counts])
+        out = np.stack([table[:, cols[fields.index(a)]] for a in "xyz"], axis=-1)
+    elif data_kind == "binary":
+        try:
+            dtype = np.dtype(
+                [
+                    (f"{f}_{i}", _PCD_TYPES[(t, s)], (c,))
+                    for i, (f, s, t, c) in enumerate(zip(fields, sizes, types, counts, strict=True))
+                ]
+            )
+        except KeyError as exc:
+            raise ValueError(f"{path}: unsupported PCD field type {exc}") from exc
+        if len(raw) - offset < dtype.itemsize * npts:
+            raise ValueError(f"{path}: PCD binary data is truncated ({npts} points expected)")
+        rec = np.frombuffer(raw, dtype=dtype, count=npts, offset=offset)
+        names = {f: dtype.names[i] for i, f in enumerate(fields)}  # type: ignore[index]
+        out = np.stack([rec[names[a]][:, 0].astype(np.float64) for a in "xyz"], axis=-1)
+    else:
+        raise ValueError(f"{path}: PCD DATA {data_kind!r} is not supported (use ascii or binary)")
+    return out
+
+
+def _array_from_npz(path: Path, key: str | None) -> np.ndarray:
+    try:
+        z = np.load(path, allow_pickle=False)
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as exc:
+        raise ValueError(f"{path}: not a readable .npz file ({exc})") from exc
+    if isinstance(z, np.ndarray):  # a .npy file under an .npz name
+        return z
+    with z:
+        keys = list(z.keys())
+        if key is not None:
+            if key not in keys:
+                raise ValueError(f"{path}: no array {key!r} (arrays: {keys})")
+            return np.asarray(z[key])
+        for k in ("points", "xyz", "pc", "point_cloud", "pcd"):
+            if k in keys:
+                return np.asarray(z[k])
+        if len(keys) == 1:
+            return np.asarray(z[keys[0]])
+    raise ValueError(
+        f"{path}: cannot tell which array holds the points (arrays: {keys}); pass key="
+    )
+
+
+def _array_from_npy(path: Path, key: str | None, allow_pickle: bool) -> np.ndarray:
+    try:
+        arr = np.load(path, allow_pickle=allow_pickle, encoding="latin1")
+    except ValueError as exc:
+        if "allow_pickle" in str(exc):
+            raise ValueError(
+                f"{path}: holds a pickled object; load it with allow_pickle=True only if you "
+                "trust the file"
+            ) from exc
+        raise ValueError(f"{path}: not a readable .npy file ({exc})") from exc
+    except (OSError, EOFError) as exc:
+        raise ValueError(f"{path}: not a readable .npy file ({exc})") from exc
+    if arr.dtype == object and arr.shape == ():
+        obj: Any = arr.item()
+        if isinstance(obj, dict):
+            if key is not None:
+                if key not in obj:
+                    raise ValueError(f"{path}: no entry {key!r} (keys: {sorted(obj)})")
+                return np.asarray(obj[key])
+            for k in ("points", "xyz", "pc", "point_cloud", "smoothed_object_pc"):
+                if k in obj:
+                    return np.asarray(obj[k])
+            raise ValueError(f"{path}: cannot tell which entry holds the points; pass key=")
+        return np.asarray(obj)
+    return np.asarray(arr)
+
+
+def load_point_cloud(
+    path: str | Path, *, key: str | None = None, allow_pickle: bool = False
+) -> np.ndarray:
+    """Read a point cloud file into ``(N, 3)`` float64 (extra columns are dropped).
+
+    Formats: ``.ply`` (ascii/binary, via trimesh; vertices of a mesh are used too),
+    ``.pcd`` (ascii/binary, fields ``x y z``), ``.xyz`` / ``.txt`` (whitespace- or
+    comma-separated rows, at least 3 columns, ``#`` comments), ``.npy`` (an ``(N, >=3)``
+    array; a pickled dict only with ``allow_pickle=True``, for trusted files) and ``.npz``
+    (array ``key``, else ``points``/``xyz``/``pc``, else the single array).
+
+    Raises ``FileNotFoundError`` for a missing file and ``ValueError`` (naming the file) for
+    an unknown extension, an empty cloud, fewer than 3 columns, or NaN/infinite values.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"point cloud file not found: {p}")
+    ext = p.suffix.lower()
+    if ext not in POINT_CLOUD_EXTENSIONS:
+        raise ValueError(
+            f"{p}: unknown point cloud extension {ext!r}; expected one of {POINT_CLOUD_EXTENSIONS}"
+        )
+    if p.stat().st_size == 0:
+        raise ValueError(f"{p}: the file is empty")
+    if ext == ".ply":
+        try:
+            loaded = trimesh.load(p, process=False)
+        except Exception as exc:  # trimesh raises many types for broken files
+            raise ValueError(f"{p}: not a readable PLY file ({exc})") from exc
+        if isinstance(loaded, trimesh.Scene):
+            geoms = list(loaded.geometry.values())
+            verts = [np.asarray(g.vertices) for g in geoms if hasattr(g, "vertices")]
+            arr = np.concatenate(verts) if verts else np.zeros((0, 3))
+        else:
+            arr = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))))
+    elif ext == ".pcd":
+        arr = _read_pcd(p)
+    elif ext in (".xyz", ".txt"):
+        text = p.read_text(errors="replace")
+        rows = [
+            re.split(r"[,\s]+", ln.strip())
+            for ln in text.splitlines()
+            if ln.strip() and not ln.lstrip().startswith(("#", "//"))
+        ]
+        if not rows:
+            raise ValueError(f"{p}: the file holds no points")
+        widths = {len(r) for r in rows}
+        if len(widths) != 1:
+            raise ValueError(f"{p}: rows have different numbers of columns {sorted(widths)}")
+        try:
+            arr = np.array(rows, dtype=np.float64)
+        except ValueError as exc:
+            raise ValueError(f"{p}: non-numeric values ({exc})") from exc
+    elif ext == ".npy":
+        arr = _array_from_npy(p, key, allow_pickle)
+    else:
+        arr = _array_from_npz(p, key)
+
+    arr = np.asarray(arr)
+    if arr.size == 0:
+        raise ValueError(f"{p}: the file holds no points")
+    if arr.ndim != 2 or arr.shape[1] < 3:
+        raise ValueError(
+            f"{p}: expected an (N, 3) point array (or more columns), got shape {arr.shape}"
+        )
+    if not np.issubdtype(arr.dtype, np.number):
+        raise ValueError(f"{p}: the point array is not numeric ({arr.dtype})")
+    pts = np.ascontiguousarray(arr[:, :3], dtype=np.float64)
+    if not np.all(np.isfinite(pts)):
+        raise ValueError(f"{p}: the points contain NaN or infinite values")
+    return pts
+
+
+def save_point_cloud(path: str | Path, points: np.ndarray, *, binary: bool = True) -> Path:
+    """Write ``points`` ``(N, 3)`` to ``.ply``/``.pcd`` (binary or ascii, float64),
+    ``.xyz``/``.txt``, ``.npy`` or ``.npz`` (key ``points``). Returns the path."""
+    p = Path(path)
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"save_point_cloud: expected (N, 3) points, got {pts.shape}")
+    ext = p.suffix.lower()
+    if ext == ".ply":
+        head = (
+            f"ply\nformat {'binary_little_endian' if binary else 'ascii'} 1.0\n"
+            f"element vertex {len(pts)}\nproperty double x\nproperty double y\n"
+            "property double z\nend_header\n"
+        )
+        if binary:
+            p.write_bytes(head.encode("ascii") + pts.astype("<f8").tobytes())
+        else:
+            rows = "\n".join(" ".join(repr(float(v)) for v in row) for row in pts)
+            p.write_text(head + rows + "\n")
+    elif ext == ".pcd":
+        head = (
+            "# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\nFIELDS x y z\n"
+            "SIZE 8 8 8\nTYPE F F F\nCOUNT 1 1 1\n"
+            f"WIDTH {len(pts)}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {len(pts)}\n"
+            f"DATA {'binary' if binary else 'ascii'}\n"
+        )
+        if binary:
+            p.write_bytes(head.encode("ascii") + pts.astype("<f8").tobytes())
+        else:
+            rows = "\n".join(" ".join(repr(float(v)) for v in row) for row in pts)
+            p.write_text(head + rows + "\n")
+    elif ext in (".xyz", ".txt"):
+        np.savetxt(p, pts, fmt="%.17g")
+    elif ext == ".npy":
+        np.save(p, pts)
+    elif ext == ".npz":
+        np.savez(p, points=pts)
+    else:
+        raise ValueError(f"{p}: unknown point cloud extension {ext!r}")
+    return p
