@@ -57,7 +57,8 @@ class EquiGraspFlowConfig:
         eps: VN-LeakyReLU denominator epsilon.
         position_scale: positions are multiplied by this inside the model.
         p_uncond: probability of the null condition during training (guidance).
-        chunk_points: points per chunk of the per-edge computation (speed/memory only).
+        chunk_elements: per-edge tensor elements per chunk of points (speed/memory only;
+            the default, ~4 MB in float32, keeps a chunk in a core's L2 cache).
     """
 
     encoder_widths: tuple[int, ...] = (21, 21, 42, 85, 170)
@@ -68,7 +69,7 @@ class EquiGraspFlowConfig:
     eps: float = 1e-6
     position_scale: float = 8.0
     p_uncond: float = 0.2
-    chunk_points: int = 32
+    chunk_elements: int = 1 << 20
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -78,7 +79,7 @@ class EquiGraspFlowConfig:
             raise ValueError(f"encoder_widths must be positive, got {self.encoder_widths}")
         if not self.field_hidden or min(self.field_hidden) < 1:
             raise ValueError(f"field_hidden must be positive, got {self.field_hidden}")
-        for name in ("z_channels", "k", "chunk_points"):
+        for name in ("z_channels", "k", "chunk_elements"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not (0.0 <= self.p_uncond < 1.0):
@@ -139,7 +140,7 @@ class EquiGraspFlow(nn.Module):
             config.k,
             config.slope,
             config.eps,
-            config.chunk_points,
+            config.chunk_elements,
         )
         self.field = VelocityField(config.z_channels, config.field_hidden, config.slope, config.eps)
 

@@ -184,12 +184,12 @@ class EdgeConv(nn.Module):
         c_out: int,
         slope: float = 0.2,
         eps: float = 1e-6,
-        chunk_points: int = 32,
+        chunk_elements: int = 1 << 20,
     ) -> None:
         super().__init__()
         self.c_in = c_in
         self.layer = VNLinearLeakyReLU(2 * c_in, c_out, shared=False, slope=slope, eps=eps)
-        self.chunk_points = chunk_points
+        self.chunk_elements = chunk_elements
 
     def forward(self, feat: Tensor, idx: Tensor) -> Tensor:
         """``feat (B, N, 3, C_in)``, ``idx (B, N, k)`` -> ``(B, N, 3, C_out)``."""
@@ -208,8 +208,9 @@ class EdgeConv(nn.Module):
             center = flat @ (Wb - Wa).t()  # (BN, 3, 2C')
         use_ckpt = torch.is_grad_enabled() and center.requires_grad
         outs = []
-        for s in range(0, B * N, self.chunk_points):
-            e = min(s + self.chunk_points, B * N)
+        step = max(1, self.chunk_elements // (k * 3 * Wab.shape[0]))
+        for s in range(0, B * N, step):
+            e = min(s + step, B * N)
             if per_edge:
                 fn = _edge_chunk_per_edge
                 args: tuple = (flat, flat[s:e], center[s:e], Wa[:, 0], rows[s:e])
@@ -241,7 +242,7 @@ class VNDGCNNEncoder(nn.Module):
         k: int = 40,
         slope: float = 0.2,
         eps: float = 1e-6,
-        chunk_points: int = 32,
+        chunk_elements: int = 1 << 20,
     ) -> None:
         super().__init__()
         self.k = k
@@ -249,7 +250,7 @@ class VNDGCNNEncoder(nn.Module):
         c_in = 1
         blocks = []
         for w in widths:
-            blocks.append(EdgeConv(c_in, w, slope, eps, chunk_points=chunk_points))
+            blocks.append(EdgeConv(c_in, w, slope, eps, chunk_elements))
             c_in = w
         self.blocks = nn.ModuleList(blocks)
         self.final = VNLinearLeakyReLU(sum(widths), out_channels, True, slope, eps)

@@ -1,0 +1,419 @@
+"""``equigrasp data generate``: label procedural objects into an ACRONYM-format dataset.
+
+For every (split, category, index) an object is built with ``make_object(category, seed)``,
+antipodal candidates are sampled and pre-filtered (:mod:`equigrasp.sim.antipodal`),
+simulated (:mod:`equigrasp.sim.mujoco_sim`), and written as::
+
+    OUT/grasps/<name>.h5            ACRONYM keys, all simulated candidates with labels
+    OUT/meshes/<Category>/<name>.obj
+    OUT/stats/<name>.json           per-object statistics (written last: "done" marker)
+    OUT/splits/<category>.json      train/val/test names with >= min_successes successes
+    OUT/splits/all.json
+    OUT/manifest.json               settings + per-category statistics
+    OUT/benchmark/                  (with --pack) the compact benchmark, see
+                                    :mod:`equigrasp.sim.benchmark`
+
+Resumable: an object whose stats file exists is skipped; every file is written to a temp
+file and renamed. ``equigrasp data pack OUT DEST`` builds the compact benchmark later.
+Object seeds: ``seed * 100000 + i`` with ``i`` running over one category's objects, train
+first, then val, then test (so names never collide across splits).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from equigrasp.sim.antipodal import AntipodalConfig, sample_antipodal
+from equigrasp.sim.benchmark import write_benchmark
+from equigrasp.sim.mujoco_sim import REASONS, GraspSimulator, SimConfig
+
+__all__ = [
+    "DEFAULT_COUNTS",
+    "Job",
+    "add_parser",
+    "generate",
+    "label_object",
+    "make_jobs",
+    "pack",
+]
+
+CATEGORIES = ("laptop", "mug", "bowl", "pencil")
+SPLITS = ("train", "val", "test")
+#: The paper's object counts per split, in the order of CATEGORIES.
+DEFAULT_COUNTS: dict[str, tuple[int, int, int, int]] = {
+    "train": (105, 54, 21, 50),
+    "val": (35, 18, 7, 16),
+    "test": (35, 22, 10, 16),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Job:
+    """One object to label."""
+
+    split: str
+    category: str
+    index: int
+    seed: int
+    candidates: int
+    out: str
+    sim: SimConfig
+    antipodal: AntipodalConfig
+
+    @property
+    def name(self) -> str:
+        """The object's name (``<category>_<seed:06d>``, as ``ProceduralObject.name``)."""
+        return f"{self.category}_{self.seed:06d}"
+
+
+def make_jobs(
+    out: str | Path,
+    counts: dict[str, Sequence[int]],
+    categories: Sequence[str] = CATEGORIES,
+    candidates: int = 2000,
+    seed: int = 0,
+    sim: SimConfig | None = None,
+    antipodal: AntipodalConfig | None = None,
+) -> list[Job]:
+    """All jobs: ``counts[split][k]`` objects of ``categories[k]`` per split."""
+    jobs = []
+    for k, cat in enumerate(categories):
+        i = 0
+        for split in SPLITS:
+            n = int(counts[split][k])
+            if n < 0:
+                raise ValueError("object counts must be >= 0")
+            for _ in range(n):
+                jobs.append(
+                    Job(split, cat, i, seed * 100000 + i, candidates, str(out),
+                        sim or SimConfig(), antipodal or AntipodalConfig())
+                )
+                i += 1
+    return jobs
+
+
+def _atomic(path: Path, write: Any) -> None:
+    """Write via a temp file in the same folder and ``os.replace``; ``write(tmp_path)``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _stats_path(out: Path, name: str) -> Path:
+    return out / "stats" / f"{name}.json"
+
+
+def label_object(job: Job) -> dict[str, Any]:
+    """Sample, simulate and write one object; returns its statistics (also written)."""
+    from equigrasp.data.acronym import write_acronym
+    from equigrasp.data.objects import make_object
+
+    out = Path(job.out)
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    obj = make_object(job.category, seed=job.seed)
+    rng = np.random.default_rng([job.seed, 7])
+    cs = sample_antipodal(obj.mesh, job.candidates, seed=rng, config=job.antipodal)
+    cpu1 = time.process_time()
+    res = GraspSimulator(obj, job.sim).evaluate(cs.grasps)
+    cpu2 = time.process_time()
+    mesh_rel = f"meshes/{job.category.capitalize()}/{obj.name}.obj"
+    _atomic(out / mesh_rel, lambda p: obj.mesh.export(p, file_type="obj"))
+    q = "grasps/qualities/flex/"
+    extra = {
+        "name": obj.name,
+        "category": job.category,
+        "params": obj.params,
+        "seed": job.seed,
+        "split": job.split,
+        q + "object_motion_during_closing_linear": res.motion_closing_linear,
+        q + "object_motion_during_closing_angular": res.motion_closing_angular,
+        q + "object_motion_during_shaking_linear": res.motion_shaking_linear,
+        q + "object_motion_during_shaking_angular": res.motion_shaking_angular,
+        "grasps/qualities/equigrasp/reason": np.array(
+            [REASONS.index(r) for r in res.reason], dtype=np.int64
+        ),
+    }
+    _atomic(
+        out / "grasps" / f"{obj.name}.h5",
+        lambda p: write_acronym(
+            p, cs.grasps, res.success, mesh_rel, 1.0, mesh=obj.mesh,
+            density=job.sim.density, friction=job.sim.friction[0], **extra,
+        ),
+    )
+    stats = {
+        "name": obj.name,
+        "category": job.category,
+        "split": job.split,
+        "seed": job.seed,
+        "params": obj.params,
+        "candidates": len(cs.grasps),
+        "successes": int(res.success.sum()),
+        "reasons": res.counts(),
+        "sampling": {
+            "points_drawn": cs.n_drawn,
+            "antipodal_pairs": cs.n_pairs,
+            "raw_candidates": cs.n_raw,
+            "prefilter_rejected": cs.n_filtered_out,
+            "prefilter_pass_rate": cs.prefilter_pass_rate,
+        },
+        "cpu_s": {"sample": cpu1 - cpu0, "simulate": cpu2 - cpu1,
+                  "total": time.process_time() - cpu0},
+        "wall_s": time.perf_counter() - wall0,
+    }
+    _atomic(_stats_path(out, obj.name), lambda p: p.write_text(json.dumps(stats, indent=1)))
+    return stats
+
+
+def _summarise(all_stats: list[dict[str, Any]], min_successes: int) -> dict[str, Any]:
+    per_cat: dict[str, Any] = {}
+    for cat in sorted({s["category"] for s in all_stats}):
+        ss = [s for s in all_stats if s["category"] == cat]
+        succ = np.array([s["successes"] for s in ss])
+        cand = np.array([s["candidates"] for s in ss])
+        cpu = np.array([s["cpu_s"]["total"] for s in ss])
+        sim_cpu = np.array([s["cpu_s"]["simulate"] for s in ss])
+        raw = sum(s["sampling"]["raw_candidates"] for s in ss)
+        rej = sum(s["sampling"]["prefilter_rejected"] for s in ss)
+        reasons = {r: int(sum(s["reasons"][r] for s in ss)) for r in REASONS}
+        per_cat[cat] = {
+            "objects": len(ss),
+            "objects_per_split": {sp: sum(1 for s in ss if s["split"] == sp) for sp in SPLITS},
+            "objects_kept": int((succ >= min_successes).sum()),
+            "candidates": int(cand.sum()),
+            "successes": int(succ.sum()),
+            "candidate_success_rate": float(succ.sum() / max(cand.sum(), 1)),
+            "successes_per_object": {
+                "mean": float(succ.mean()), "min": int(succ.min()),
+                "median": float(np.median(succ)), "max": int(succ.max()),
+            },
+            "reasons": reasons,
+            "prefilter_pass_rate": float(1 - rej / raw) if raw else float("nan"),
+            "cpu_s": float(cpu.sum()),
+            "cpu_s_per_object": float(cpu.mean()),
+            "simulated_grasps_per_cpu_s": float(cand.sum() / max(sim_cpu.sum(), 1e-9)),
+        }
+    return per_cat
+
+
+def _load_stats(out: Path, jobs: Sequence[Job]) -> list[dict[str, Any]]:
+    stats = []
+    for j in jobs:
+        p = _stats_path(out, j.name)
+        if p.is_file():
+            stats.append(json.loads(p.read_text()))
+    return stats
+
+
+def _done(out: Path, job: Job) -> bool:
+    return _stats_path(out, job.name).is_file() and (out / "grasps" / f"{job.name}.h5").is_file()
+
+
+def generate(
+    out: str | Path,
+    counts: dict[str, Sequence[int]] | None = None,
+    categories: Sequence[str] = CATEGORIES,
+    candidates: int = 2000,
+    min_successes: int = 100,
+    workers: int = 1,
+    seed: int = 0,
+    sim: SimConfig | None = None,
+    antipodal: AntipodalConfig | None = None,
+    progress: bool = True,
+    pack_to: str | Path | None = None,
+) -> dict[str, Any]:
+    """Label objects (see the module docstring); returns the manifest dict."""
+    from equigrasp.data.acronym import write_split
+
+    out = Path(out)
+    counts = counts or DEFAULT_COUNTS
+    for split in SPLITS:
+        if len(counts[split]) != len(categories):
+            raise ValueError(f"{split}: {len(counts[split])} counts for {len(categories)} "
+                             "categories")
+    if candidates < 1 or workers < 1:
+        raise ValueError("candidates and workers must be >= 1")
+    jobs = make_jobs(out, counts, categories, candidates, seed, sim, antipodal)
+    todo = [j for j in jobs if not _done(out, j)]
+    skipped = len(jobs) - len(todo)
+    t0 = time.perf_counter()
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(todo), desc="labelling", unit="obj", disable=not progress)
+    try:
+        if workers == 1:
+            for j in todo:
+                s = label_object(j)
+                bar.set_postfix_str(f"{s['name']} {s['successes']}/{s['candidates']}")
+                bar.update()
+        else:
+            import multiprocessing as mp
+
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(workers) as pool:
+                for s in pool.imap_unordered(label_object, todo):
+                    bar.set_postfix_str(f"{s['name']} {s['successes']}/{s['candidates']}")
+                    bar.update()
+    finally:
+        bar.close()
+    wall = time.perf_counter() - t0
+    stats = _load_stats(out, jobs)
+    kept = {s["name"] for s in stats if s["successes"] >= min_successes}
+    all_split: dict[str, list[str]] = {sp: [] for sp in SPLITS}
+    for cat in categories:
+        split = {sp: [j.name for j in jobs if j.category == cat and j.split == sp
+                      and j.name in kept] for sp in SPLITS}
+        for sp in SPLITS:
+            all_split[sp] += split[sp]
+        _atomic(out / "splits" / f"{cat}.json", lambda p, s=split: write_split(p, s))
+    _atomic(out / "splits" / "all.json", lambda p: write_split(p, all_split))
+    manifest = {
+        "format": "equigrasp-generated",
+        "version": 1,
+        "settings": {
+            "counts": {k: list(v) for k, v in counts.items()},
+            "categories": list(categories),
+            "candidates": candidates,
+            "min_successes": min_successes,
+            "seed": seed,
+            "sim": dataclasses.asdict(sim or SimConfig()),
+            "antipodal": dataclasses.asdict(antipodal or AntipodalConfig()),
+        },
+        "objects": len(jobs),
+        "objects_labelled_now": len(todo),
+        "objects_skipped_as_done": skipped,
+        "objects_kept": len(kept),
+        "wall_s_this_run": wall,
+        "per_category": _summarise(stats, min_successes),
+    }
+    _atomic(out / "manifest.json", lambda p: p.write_text(json.dumps(manifest, indent=2)))
+    if pack_to is not None:
+        manifest["pack"] = pack(out, pack_to, min_successes)
+    return manifest
+
+
+def pack(src: str | Path, dest: str | Path, min_successes: int | None = None) -> dict[str, int]:
+    """Build the compact benchmark (:mod:`equigrasp.sim.benchmark`) from a generated folder.
+
+    Objects in the folder's split files are packed; ``min_successes`` can filter further.
+    Returns ``{file: bytes}``.
+    """
+    from equigrasp.data.acronym import read_acronym_grasps, read_split
+
+    src = Path(src)
+    table = read_split(src / "splits" / "all.json")
+    manifest = json.loads((src / "manifest.json").read_text())
+    ms = int(min_successes if min_successes is not None else
+             manifest["settings"]["min_successes"])
+    objects: dict[str, list[dict[str, Any]]] = {}
+    for split in SPLITS:
+        objects[split] = []
+        for name in table[split]:
+            st = json.loads(_stats_path(src, name).read_text())
+            tf, ok = read_acronym_grasps(src / "grasps" / f"{name}.h5")
+            if ok.sum() < ms:
+                continue
+            objects[split].append({
+                "category": st["category"], "seed": st["seed"], "params": st["params"],
+                "grasps": tf[ok], "num_candidates": len(tf),
+            })
+    info = {"settings": manifest["settings"], "per_category": manifest["per_category"]}
+    return write_benchmark(dest, objects, info)
+
+
+def _counts(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(x) for x in text.split(","))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") \
+            from exc
+
+
+def _cmd_generate(args: argparse.Namespace) -> int:
+    cats = tuple(c.strip() for c in args.categories.split(","))
+    counts: dict[str, Sequence[int]] = {}
+    for split in SPLITS:
+        given = getattr(args, split)
+        if given is not None:
+            counts[split] = given
+        elif args.per_split is not None:
+            counts[split] = (args.per_split,) * len(cats)
+        else:
+            full = dict(zip(CATEGORIES, DEFAULT_COUNTS[split], strict=True))
+            counts[split] = tuple(full.get(c, 0) for c in cats)
+    sim = SimConfig(gravity=args.gravity)
+    man = generate(
+        args.out, counts, cats, args.candidates, args.min_successes, args.workers, args.seed,
+        sim=sim, progress=not args.no_progress, pack_to=args.pack,
+    )
+    print(f"{man['objects']} objects ({man['objects_labelled_now']} labelled now, "
+          f"{man['objects_skipped_as_done']} already done), {man['objects_kept']} kept "
+          f"(>= {args.min_successes} successes), {man['wall_s_this_run']:.1f} s")
+    print(f"{'category':10s} {'objects':>7s} {'kept':>5s} {'cand. success':>13s} "
+          f"{'succ/object':>11s} {'prefilter pass':>14s} {'CPU s':>8s}")
+    for cat, s in man["per_category"].items():
+        print(f"{cat:10s} {s['objects']:7d} {s['objects_kept']:5d} "
+              f"{100 * s['candidate_success_rate']:12.1f}% "
+              f"{s['successes_per_object']['mean']:11.1f} "
+              f"{100 * s['prefilter_pass_rate']:13.1f}% {s['cpu_s']:8.1f}")
+    print(f"manifest: {Path(args.out) / 'manifest.json'}")
+    if args.pack:
+        total = sum(man["pack"].values())
+        print(f"compact benchmark: {args.pack} ({total / 1e6:.2f} MB)")
+    return 0
+
+
+def _cmd_pack(args: argparse.Namespace) -> int:
+    sizes = pack(args.src, args.dest, args.min_successes)
+    print(f"wrote {args.dest}: " + ", ".join(f"{k} {v / 1e6:.2f} MB" for k, v in sizes.items()))
+    return 0
+
+
+def add_parser(subparsers: Any) -> None:
+    """Register ``data`` with the sub-commands ``generate`` and ``pack``."""
+    data = subparsers.add_parser("data", help="build datasets (procedural benchmark labelling)")
+    sub = data.add_subparsers(dest="data_command", metavar="<data command>")
+    data.set_defaults(func=lambda a: (data.print_help(), 2)[1])
+
+    g = sub.add_parser(
+        "generate", help="label procedural objects by simulation (ACRONYM-format output)",
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    g.add_argument("--out", required=True, help="output folder (resumable)")
+    g.add_argument("--categories", default=",".join(CATEGORIES))
+    for split in SPLITS:
+        g.add_argument(f"--{split}", type=_counts, default=None,
+                       help=f"objects per category for {split} (comma-separated; default "
+                            f"{','.join(map(str, DEFAULT_COUNTS[split]))})")
+    g.add_argument("--per-split", type=int, default=None,
+                   help="same number of objects for every category and split")
+    g.add_argument("--candidates", type=int, default=2000, help="simulated per object")
+    g.add_argument("--min-successes", type=int, default=100,
+                   help="objects with fewer successes are left out of the splits")
+    g.add_argument("--workers", type=int, default=1, help="processes (one per core)")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--gravity", action="store_true", help="simulate with gravity")
+    g.add_argument("--pack", default=None, help="also write the compact benchmark here")
+    g.add_argument("--no-progress", action="store_true")
+    g.set_defaults(func=_cmd_generate)
+
+    p = sub.add_parser("pack", help="compact benchmark from a generated folder")
+    p.add_argument("src")
+    p.add_argument("dest")
+    p.add_argument("--min-successes", type=int, default=None)
+    p.set_defaults(func=_cmd_pack)

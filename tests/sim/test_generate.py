@@ -1,0 +1,78 @@
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from equigrasp.cli import main
+from equigrasp.sim.benchmark import grasps_to_quat_pos, load_benchmark, quat_pos_to_grasps
+from equigrasp.sim.generate import DEFAULT_COUNTS, add_parser, generate
+
+
+def test_quat_pos_roundtrip():
+    from scipy.spatial.transform import Rotation
+
+    T = np.tile(np.eye(4), (20, 1, 1))
+    T[:, :3, :3] = Rotation.random(20, random_state=0).as_matrix()
+    T[:, :3, 3] = np.random.default_rng(0).normal(size=(20, 3)) * 0.1
+    q, p = grasps_to_quat_pos(T)
+    assert q.dtype == np.float32 and p.dtype == np.float32
+    np.testing.assert_allclose(quat_pos_to_grasps(q, p), T, atol=1e-6)
+
+
+def test_parser_defaults():
+    ap = argparse.ArgumentParser()
+    add_parser(ap.add_subparsers())
+    args = ap.parse_args(["data", "generate", "--out", "x"])
+    assert args.candidates == 2000 and args.workers == 1 and callable(args.func)
+    assert DEFAULT_COUNTS["test"] == (35, 22, 10, 16)
+
+
+def test_generate_end_to_end_with_resume(tmp_path, capsys):
+    out = tmp_path / "gen"
+    counts = {"train": (1, 1), "val": (0, 0), "test": (1, 0)}
+    man = generate(out, counts, ("pencil", "mug"), candidates=24, min_successes=5,
+                   progress=False, pack_to=tmp_path / "bench")
+    assert man["objects"] == 3 and man["objects_labelled_now"] == 3
+    assert len(list((out / "grasps").glob("*.h5"))) == 3
+    assert (out / "meshes" / "Mug").is_dir()
+    pc = man["per_category"]
+    assert pc["pencil"]["objects"] == 2 and pc["mug"]["objects"] == 1
+    assert 0.0 <= pc["mug"]["candidate_success_rate"] <= 1.0
+
+    from equigrasp.data.acronym import read_acronym, read_split
+
+    rec = read_acronym(out / "grasps" / "pencil_000000.h5", out, min_success=1)
+    assert rec.category == "pencil" and rec.num_grasps >= 5
+    split = read_split(out / "splits" / "pencil.json")
+    assert split["train"] == ["pencil_000000"] and split["test"] == ["pencil_000001"]
+
+    # compact benchmark round trip: regenerated meshes + the same successful grasps
+    bench = load_benchmark(tmp_path / "bench")
+    assert [r.name for r in bench["train"]] == ["pencil_000000", "mug_000000"]
+    b = bench["train"][0]
+    np.testing.assert_allclose(b.grasps, rec.grasps, atol=1e-6)
+    np.testing.assert_allclose(b.mesh.vertices, rec.mesh.vertices, atol=1e-6)
+    assert sum(f.stat().st_size for f in (tmp_path / "bench").iterdir()) < 50_000
+
+    # resume: nothing is recomputed, files untouched; a removed object is redone
+    h5 = out / "grasps" / "mug_000000.h5"
+    mtime = h5.stat().st_mtime_ns
+    man2 = generate(out, counts, ("pencil", "mug"), candidates=24, min_successes=5,
+                    progress=False)
+    assert man2["objects_labelled_now"] == 0 and man2["objects_skipped_as_done"] == 3
+    assert h5.stat().st_mtime_ns == mtime
+    (out / "stats" / "pencil_000001.json").unlink()
+    man3 = generate(out, counts, ("pencil", "mug"), candidates=24, min_successes=5,
+                    progress=False)
+    assert man3["objects_labelled_now"] == 1
+    assert not list(out.rglob(".*.tmp")) and not list(out.rglob(".*h5"))
+    assert json.loads((out / "manifest.json").read_text())["objects"] == 3
+
+    # the CLI reaches the same code
+    rc = main(["data", "generate", "--out", str(out), "--categories", "pencil,mug",
+               "--train", "1,1", "--val", "0,0", "--test", "1,0", "--candidates", "24",
+               "--min-successes", "5", "--no-progress"])
+    assert rc == 0
+    assert "already done" in capsys.readouterr().out

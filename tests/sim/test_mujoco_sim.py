@@ -1,0 +1,169 @@
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import trimesh
+
+from equigrasp.sim.antipodal import sample_antipodal
+from equigrasp.sim.convex import convex_decomposition
+from equigrasp.sim.mujoco_sim import GraspSimulator, SimConfig, SimObject, evaluate_grasps
+
+from ._shapes import box_parts, lying_cylinder, perturb, random_se3, top_down_grasp
+
+BOX_TOP = 0.05  # box_parts() is 0.04 x 0.04 x 0.1, centred
+
+
+def test_good_grasp_succeeds():
+    r = evaluate_grasps(box_parts(), top_down_grasp(BOX_TOP - 0.03))[0]
+    assert r.success and r.reason == "success"
+    assert 0.038 < r.width < 0.041  # closed on the 4 cm box
+    assert r.motion_shaking_linear < 0.005
+
+
+def test_grasp_beside_object_is_empty():
+    r = evaluate_grasps(box_parts(), top_down_grasp(BOX_TOP - 0.03, x=0.05 + 0.045))[0]
+    assert not r.success and r.reason == "empty"
+
+
+def test_grasp_in_collision_rejected():
+    r = evaluate_grasps(box_parts(), top_down_grasp(BOX_TOP - 0.08))[0]  # palm in the box
+    assert not r.success and r.reason == "initial_collision"
+
+
+@pytest.mark.parametrize("gravity", [False, True])
+def test_holding_by_one_millimetre_fails(gravity):
+    # Fingertips 1 mm below the top of a round object: squeezed out.
+    r = evaluate_grasps(lying_cylinder(), top_down_grasp(0.02 - 0.001),
+                        SimConfig(gravity=gravity))[0]
+    assert not r.success and r.reason in ("slipped", "dropped")
+    # ... while a deep grasp of the same object holds.
+    assert evaluate_grasps(lying_cylinder(), top_down_grasp(0.02 - 0.03))[0].success
+
+
+def test_deterministic_and_batch_independent():
+    obj = SimObject(lying_cylinder())
+    rng = np.random.default_rng(0)
+    G = np.stack([top_down_grasp(0.02 - d, x=rng.uniform(-0.01, 0.01))
+                  for d in rng.uniform(0.001, 0.04, 12)])
+    a = evaluate_grasps(obj, G)
+    b = GraspSimulator(obj, SimConfig(batch_size=5)).evaluate(G[::-1])
+    assert a.reason.tolist() == b.reason[::-1].tolist()
+    np.testing.assert_array_equal(a.motion_shaking_linear, b.motion_shaking_linear[::-1])
+
+
+def _mixed_mug_grasps(n: int, seed: int = 0):
+    from equigrasp.data.objects import make_object
+
+    obj = make_object("mug", seed=2)
+    cs = sample_antipodal(obj.mesh, n // 2, seed=seed)
+    rng = np.random.default_rng(seed)
+    bad = perturb(cs.grasps, 0.02, 10.0, rng)
+    return obj, np.concatenate([cs.grasps, bad])[:n]
+
+
+def _invariance(n: int, n_scenes: int) -> None:
+    obj, G = _mixed_mug_grasps(n)
+    ref = evaluate_grasps(obj, G)
+    assert 0 < ref.success.sum() < n  # a mix of outcomes
+    rng = np.random.default_rng(1)
+    for _ in range(n_scenes):
+        T = random_se3(rng)
+        moved = SimObject([p @ T[:3, :3].T + T[:3, 3] for p in obj.parts])
+        res = evaluate_grasps(moved, T[None] @ G)
+        assert (res.success == ref.success).mean() >= 0.99
+
+
+def test_se3_invariance_fast():
+    _invariance(50, 1)
+
+
+@pytest.mark.slow
+def test_se3_invariance_many_scenes():
+    _invariance(100, 4)
+
+
+@pytest.mark.slow
+def test_perturbation_lowers_success_monotonically():
+    from equigrasp.data.objects import make_object
+
+    rates = []
+    rng = np.random.default_rng(0)
+    for cat in ("mug", "pencil"):
+        obj = make_object(cat, seed=4)
+        G = sample_antipodal(obj.mesh, 60, seed=3).grasps
+        sim = GraspSimulator(obj)
+        good = sim.evaluate(G).success
+        G = G[good]
+        row = [1.0]
+        for d, a in ((0.01, 5.0), (0.02, 10.0), (0.04, 20.0)):
+            row.append(float(sim.evaluate(perturb(G, d, a, rng)).success.mean()))
+        rates.append(row)
+    mean = np.mean(rates, axis=0)
+    assert np.all(np.diff(mean) < 0), mean
+
+
+def test_bad_input_errors():
+    parts = box_parts()
+    good = top_down_grasp(0.02)
+    with pytest.raises(ValueError, match="shape"):
+        evaluate_grasps(parts, np.eye(3))
+    bad = good.copy()
+    bad[0, 3] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        evaluate_grasps(parts, bad)
+    bad = good.copy()
+    bad[:3, :3] *= 1.1
+    with pytest.raises(ValueError, match="rigid"):
+        evaluate_grasps(parts, bad)
+    bad = good.copy()
+    bad[:3, 0] *= -1  # reflection, det -1
+    with pytest.raises(ValueError, match="rigid"):
+        evaluate_grasps(parts, bad)
+    with pytest.raises(ValueError, match="no convex parts"):
+        evaluate_grasps([], good)
+    with pytest.raises(ValueError, match=r"degenerate|zero volume"):
+        evaluate_grasps([np.zeros((4, 3))], good)
+    with pytest.raises(ValueError, match="empty"):
+        evaluate_grasps(trimesh.Trimesh(), good)
+    open_box = trimesh.creation.box(extents=(0.04, 0.04, 0.04))
+    open_box.update_faces(np.arange(len(open_box.faces)) > 1)
+    with pytest.raises(ValueError, match="watertight"):
+        evaluate_grasps(open_box, good)
+    with pytest.raises(ValueError):
+        SimConfig(hold_fraction=0.0).validate()
+
+
+def test_concave_mesh_decomposition_and_sim(tmp_path, monkeypatch):
+    monkeypatch.setenv("EQUIGRASP_CACHE", str(tmp_path))
+    # A U-shaped solid: convex hull would fill the gap between the prongs.
+    a = trimesh.creation.box((0.06, 0.02, 0.01), trimesh.transformations.translation_matrix(
+        [0, 0, -0.025]))
+    b = trimesh.creation.box((0.01, 0.02, 0.06), trimesh.transformations.translation_matrix(
+        [-0.025, 0, 0]))
+    c = trimesh.creation.box((0.01, 0.02, 0.06), trimesh.transformations.translation_matrix(
+        [0.025, 0, 0]))
+    u = trimesh.boolean.union([a, b, c], engine="manifold")
+    parts = convex_decomposition(u, method="split")
+    assert len(parts) >= 3
+    hull_vol = sum(trimesh.convex.convex_hull(p).volume for p in parts)
+    assert hull_vol < 1.1 * u.volume
+    assert list(tmp_path.glob("convex/*.npz"))  # cached on disk
+    again = convex_decomposition(u, method="split")
+    assert len(again) == len(parts)
+    # A finger inside the U's gap is not an initial collision.
+    T = top_down_grasp(0.0, x=0.0)
+    T[:3, 3] += [0.0, 0.0, 0.0]
+    r = evaluate_grasps(u, T[None], dataclasses.replace(SimConfig(), shake_time=0.1))[0]
+    assert r.reason != "initial_collision"
+
+
+def test_acronym_mesh_decomposes(fixtures, tmp_path, monkeypatch):
+    monkeypatch.setenv("EQUIGRASP_CACHE", str(tmp_path))
+    mesh = trimesh.load(
+        next((fixtures / "acronym" / "meshes" / "Mug").glob("*.obj")), force="mesh")
+    mesh.apply_scale(0.0002682457830986903)
+    parts = convex_decomposition(mesh, method="split")
+    hull_vol = sum(trimesh.convex.convex_hull(p).volume for p in parts)
+    assert hull_vol < 1.4 * mesh.volume
