@@ -25,10 +25,15 @@ test-all: lint
 	$(PY) -m pytest -q
 
 bench: $(STAMP)
-	$(PY) benchmarks/bench_core.py
+	$(PY) benchmarks/bench_core.py --reference
+	@if [ -f benchmarks/bench_sim.py ]; then $(PY) benchmarks/bench_sim.py; fi
 
+# The end-to-end demo (a shipped pretrained model on the built-in benchmark) is issue 5 and
+# is not built yet; until then this target says so and fails rather than pretend.
 demo: $(STAMP)
-	$(PY) -m equigrasp.demo
+	@echo "make demo: not available yet - it needs the built-in benchmark and the shipped"
+	@echo "pretrained model (issue 5). See README.md for what works today (make test, make bench)."
+	@exit 1
 
 clean:
 	rm -rf $(VENV) build *.egg-info demo_out

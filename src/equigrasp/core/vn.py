@@ -45,16 +45,27 @@ __all__ = [
 ]
 
 
+def _vdot(a: Tensor, b: Tensor) -> Tensor:
+    """Dot product over the spatial axis ``-2`` of ``(..., 3, C)`` tensors -> ``(..., C)``.
+
+    Three fused multiply-adds on ``(..., C)`` slices: no ``(..., 3, C)`` temporary.
+    """
+    out = a[..., 0, :] * b[..., 0, :]
+    out = out.addcmul_(a[..., 1, :], b[..., 1, :])
+    return out.addcmul_(a[..., 2, :], b[..., 2, :])
+
+
 def vn_leaky_relu(q: Tensor, d: Tensor, slope: float = 0.2, eps: float = 1e-6) -> Tensor:
     """VN-LeakyReLU of features ``q (..., 3, C)`` with directions ``d (..., 3, C or 1)``.
 
     ``out = slope q + (1 - slope) (q if <q, d> >= 0 else q - <q, d> / (|d|^2 + eps) d)``,
     written as ``q - (1 - slope) min(<q, d>, 0) / (|d|^2 + eps) d``.
     """
-    dot = (q * d).sum(-2, keepdim=True)
-    dd = (d * d).sum(-2, keepdim=True)
-    coef = dot.clamp(max=0.0) / (dd + eps)
-    return q - (1.0 - slope) * coef * d
+    if torch.is_grad_enabled() and (q.requires_grad or d.requires_grad):
+        coef = _vdot(q, d).clamp(max=0.0) / (_vdot(d, d) + eps)
+    else:
+        coef = _vdot(q, d).clamp_(max=0.0).div_(_vdot(d, d).add_(eps))
+    return torch.addcmul(q, coef.unsqueeze(-2), d, value=-(1.0 - slope))
 
 
 def _init_weight(weight: Tensor, fan_in: int) -> None:
@@ -112,29 +123,31 @@ def knn(feat: Tensor, k: int) -> Tensor:
     """Indices of the ``k`` nearest points (self included) in feature space.
 
     ``feat (B, N, D)`` -> ``(B, N, k)`` int64, using ``|a|^2 + |b|^2 - 2 a.b`` and ``topk``.
+    Distances are computed in float64 whatever the input's precision: in float32 the
+    expanded formula loses the small distances to cancellation, which makes near-ties
+    (and so graph flips between rotated copies of a cloud) far more frequent.
     """
+    if feat.dtype != torch.float64 and feat.device.type == "cpu":
+        feat = feat.double()
     sq = (feat * feat).sum(-1)
     dist = sq.unsqueeze(-1) + sq.unsqueeze(-2) - 2.0 * (feat @ feat.transpose(-1, -2))
     return dist.topk(k, dim=-1, largest=False, sorted=False).indices
 
 
-def _vdot(a: Tensor, b: Tensor) -> Tensor:
-    """Dot product over the spatial axis 2 of ``(m, k, 3, C)`` tensors -> ``(m, k, C)``.
-
-    Three fused multiply-adds on ``(m, k, C)`` slices: no ``(m, k, 3, C)`` temporary.
-    """
-    out = a[:, :, 0] * b[:, :, 0]
-    out = out.addcmul(a[:, :, 1], b[:, :, 1])
-    return out.addcmul_(a[:, :, 2], b[:, :, 2])
-
-
 def _leaky_mean(qd: Tensor, c_out: int, slope: float, eps: float) -> Tensor:
-    """VN-LeakyReLU of per-edge ``qd (m, k, 3, 2C)`` (``[q | d]``) and mean over k."""
+    """VN-LeakyReLU of per-edge ``qd (m, k, 3, 2C)`` (``[q | d]``) and mean over k.
+
+    Without autograd the work is done in place on ``qd`` (which is a fresh gather).
+    """
     k = qd.shape[1]
     q, d = qd[..., :c_out], qd[..., c_out:]
-    coef = _vdot(q, d).clamp(max=0.0) / (_vdot(d, d) + eps)
-    acc = q.sum(1) - (1.0 - slope) * (coef.unsqueeze(2) * d).sum(1)
-    return acc / k
+    if torch.is_grad_enabled() and qd.requires_grad:
+        coef = _vdot(q, d).clamp(max=0.0) / (_vdot(d, d) + eps)
+        acc = q.sum(1) - (1.0 - slope) * (coef.unsqueeze(2) * d).sum(1)
+        return acc / k
+    coef = _vdot(q, d).clamp_(max=0.0).div_(_vdot(d, d).add_(eps)).mul_((1.0 - slope) / k)
+    out = q.sum(1).mul_(1.0 / k)
+    return out.sub_(d.mul_(coef.unsqueeze(2)).sum(1))
 
 
 def _edge_chunk(
@@ -148,7 +161,11 @@ def _edge_chunk(
     """
     m, k = rows.shape
     g = src.index_select(0, rows.reshape(-1)).view(m, k, 3, src.shape[-1])
-    return _leaky_mean(g + center.unsqueeze(1), c_out, slope, eps)
+    if torch.is_grad_enabled() and (src.requires_grad or center.requires_grad):
+        g = g + center.unsqueeze(1)
+    else:
+        g += center.unsqueeze(1)
+    return _leaky_mean(g, c_out, slope, eps)
 
 
 def _edge_chunk_per_edge(
