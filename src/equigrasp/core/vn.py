@@ -153,7 +153,7 @@ def _leaky_mean(qd: Tensor, c_out: int, slope: float, eps: float) -> Tensor:
 def _edge_chunk(
     src: Tensor, center: Tensor, rows: Tensor, c_out: int, slope: float, eps: float
 ) -> Tensor:
-    """Decomposed EdgeConv for one chunk of ``m`` points.
+    """Decomposed EdgeConv for one chunk of ``m`` points (no autograd; in place).
 
     ``src (B*N, 3, 2C)``: ``[W_a; U_a] x_j`` for every point; ``center (m, 3, 2C)``:
     ``[W_b - W_a; U_b - U_a] x_i`` for the chunk; ``rows (m, k)``: flat neighbour indices.
@@ -161,11 +161,75 @@ def _edge_chunk(
     """
     m, k = rows.shape
     g = src.index_select(0, rows.reshape(-1)).view(m, k, 3, src.shape[-1])
-    if torch.is_grad_enabled() and (src.requires_grad or center.requires_grad):
-        g = g + center.unsqueeze(1)
-    else:
-        g += center.unsqueeze(1)
-    return _leaky_mean(g, c_out, slope, eps)
+    g += center.unsqueeze(1)
+    with torch.no_grad():
+        return _leaky_mean(g, c_out, slope, eps)
+
+
+class _DecomposedEdge(torch.autograd.Function):
+    """Chunked decomposed EdgeConv with a hand-written, recomputing backward.
+
+    Forward: ``out_i = mean_j [q_ij - c s_ij d_ij]`` with ``[q | d]_ij = src_j + center_i``,
+    ``s = min(<q, d>, 0) / (|d|^2 + eps)``, ``c = 1 - slope``. Only ``src``, ``center`` and
+    the graph are saved; per-edge values are recomputed chunk by chunk in backward, where
+
+    ``dq = G/k - c r d``, ``dd = -c (s G/k + r q - 2 r s d)``, ``r = [<q,d> < 0] <G/k, d> /
+    (|d|^2 + eps)``.
+
+    (Checked against autograd of the plain per-edge reference in float64.)
+    """
+
+    @staticmethod
+    def forward(  # type: ignore[override]
+        ctx: torch.autograd.function.FunctionCtx,
+        src: Tensor,
+        center: Tensor,
+        rows: Tensor,
+        c_out: int,
+        slope: float,
+        eps: float,
+        step: int,
+    ) -> Tensor:
+        out = src.new_empty(src.shape[0], 3, c_out)
+        for s in range(0, src.shape[0], step):
+            e = min(s + step, src.shape[0])
+            out[s:e] = _edge_chunk(src, center[s:e], rows[s:e], c_out, slope, eps)
+        ctx.save_for_backward(src, center, rows)
+        ctx.consts = (c_out, slope, eps, step)
+        return out
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(  # type: ignore[override]
+        ctx: torch.autograd.function.FunctionCtx, grad: Tensor
+    ) -> tuple[Tensor | None, ...]:
+        src, center, rows = ctx.saved_tensors
+        c_out, slope, eps, step = ctx.consts
+        c = 1.0 - slope
+        k = rows.shape[1]
+        d_src = torch.zeros_like(src)
+        d_center = torch.empty_like(center)
+        for s in range(0, src.shape[0], step):
+            e = min(s + step, src.shape[0])
+            m = e - s
+            r_c = rows[s:e].reshape(-1)
+            g = src.index_select(0, r_c).view(m, k, 3, src.shape[-1])
+            g += center[s:e].unsqueeze(1)
+            q, d = g[..., :c_out], g[..., c_out:]
+            gk = (grad[s:e] / k).unsqueeze(1)  # (m, 1, 3, C)
+            dot = _vdot(q, d)
+            den = _vdot(d, d).add_(eps)
+            sc = dot.clamp(max=0.0).div_(den)  # s
+            r = _vdot(gk, d).div_(den).mul_(dot < 0)  # r
+            dq = torch.addcmul(gk, r.unsqueeze(2), d, value=-c)
+            d.mul_((2.0 * r * sc).unsqueeze(2))
+            d.addcmul_(q, r.unsqueeze(2), value=-1.0)
+            d.addcmul_(gk, sc.unsqueeze(2), value=-1.0)
+            d.mul_(c)
+            q.copy_(dq)
+            d_center[s:e] = g.sum(1)
+            d_src.index_add_(0, r_c, g.view(m * k, 3, -1))
+        return d_src, d_center, None, None, None, None, None
 
 
 def _edge_chunk_per_edge(
@@ -223,22 +287,25 @@ class EdgeConv(nn.Module):
         else:
             src = flat @ Wa.t()  # (BN, 3, 2C')
             center = flat @ (Wb - Wa).t()  # (BN, 3, 2C')
-        use_ckpt = torch.is_grad_enabled() and center.requires_grad
-        outs = []
         step = max(1, self.chunk_elements // (k * 3 * Wab.shape[0]))
+        grad = torch.is_grad_enabled() and center.requires_grad
+        if not per_edge:
+            if grad:
+                out = _DecomposedEdge.apply(src, center, rows, c_out, slope, eps, step)
+            else:
+                out = src.new_empty(B * N, 3, c_out)
+                for s in range(0, B * N, step):
+                    e = min(s + step, B * N)
+                    out[s:e] = _edge_chunk(src, center[s:e], rows[s:e], c_out, slope, eps)
+            return out.view(B, N, 3, c_out)
+        outs = []
         for s in range(0, B * N, step):
             e = min(s + step, B * N)
-            if per_edge:
-                fn = _edge_chunk_per_edge
-                args: tuple = (flat, flat[s:e], center[s:e], Wa[:, 0], rows[s:e])
+            args = (flat, flat[s:e], center[s:e], Wa[:, 0], rows[s:e], c_out, slope, eps)
+            if grad:  # cheap block (one input channel): checkpointed autograd
+                outs.append(checkpoint(_edge_chunk_per_edge, *args, use_reentrant=False))
             else:
-                fn = _edge_chunk
-                args = (src, center[s:e], rows[s:e])
-            args = (*args, c_out, slope, eps)
-            if use_ckpt:
-                outs.append(checkpoint(fn, *args, use_reentrant=False))
-            else:
-                outs.append(fn(*args))
+                outs.append(_edge_chunk_per_edge(*args))
         return torch.cat(outs, 0).view(B, N, 3, c_out)
 
 
