@@ -42,7 +42,7 @@ def _grasps(g: torch.Generator) -> torch.Tensor:
     return to_homogeneous(R, x)
 
 
-def _move(points: torch.Tensor, grasps: torch.Tensor, g: torch.Generator):  # noqa: ANN202
+def _move(points: torch.Tensor, grasps: torch.Tensor, g: torch.Generator):
     R = random_rotations(dtype=D, generator=g)
     x = 0.3 * torch.randn(3, generator=g)
     return points @ R.T + x, to_homogeneous(R, x) @ grasps
