@@ -29,6 +29,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 from torch.utils.checkpoint import checkpoint
@@ -122,15 +123,22 @@ class VNLinearLeakyReLU(nn.Module):
 def knn(feat: Tensor, k: int) -> Tensor:
     """Indices of the ``k`` nearest points (self included) in feature space.
 
-    ``feat (B, N, D)`` -> ``(B, N, k)`` int64, using ``|a|^2 + |b|^2 - 2 a.b`` and ``topk``.
-    Distances are computed in float64 whatever the input's precision: in float32 the
-    expanded formula loses the small distances to cancellation, which makes near-ties
-    (and so graph flips between rotated copies of a cloud) far more frequent.
+    ``feat (B, N, D)`` -> ``(B, N, k)`` int64 (in no particular order), from
+    ``|a|^2 + |b|^2 - 2 a.b`` (one batched matmul). On the CPU the distances are computed
+    in float64 whatever the input's precision (in float32 the expanded formula loses small
+    distances to cancellation, which makes near-ties, and so graph flips between rotated
+    copies of a cloud, far more frequent) and the selection is numpy's ``argpartition``
+    (about 2x faster than ``topk`` here); elsewhere ``topk``.
     """
-    if feat.dtype != torch.float64 and feat.device.type == "cpu":
-        feat = feat.double()
+    if feat.device.type == "cpu":
+        feat = feat.detach().double()
     sq = (feat * feat).sum(-1)
-    dist = sq.unsqueeze(-1) + sq.unsqueeze(-2) - 2.0 * (feat @ feat.transpose(-1, -2))
+    dist = torch.baddbmm(
+        sq.unsqueeze(-1) + sq.unsqueeze(-2), feat, feat.transpose(-1, -2), alpha=-2.0
+    )
+    if dist.device.type == "cpu":
+        idx = np.argpartition(dist.numpy(), k - 1, axis=-1)[..., :k]
+        return torch.from_numpy(np.ascontiguousarray(idx)).long()
     return dist.topk(k, dim=-1, largest=False, sorted=False).indices
 
 
