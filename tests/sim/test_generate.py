@@ -76,3 +76,24 @@ def test_generate_end_to_end_with_resume(tmp_path, capsys):
                "--min-successes", "5", "--no-progress"])
     assert rc == 0
     assert "already done" in capsys.readouterr().out
+
+
+def test_split_by_split_generation_and_packing(tmp_path):
+    """A benchmark built in two runs (test split, then train) equals names/seeds of one run
+    and packing the second run keeps the split packed by the first."""
+    counts = {"train": (1, 1), "val": (0, 0), "test": (1, 1)}
+    cats = ("pencil", "laptop")
+    bench = tmp_path / "bench"
+    generate(tmp_path / "a", counts, cats, candidates=16, min_successes=1, progress=False,
+             pack_to=bench, splits=("test",))
+    first = load_benchmark(bench, splits=("test",))["test"]
+    assert [r.name for r in first] == ["pencil_000001", "laptop_000001"]  # indices after train
+    generate(tmp_path / "b", counts, cats, candidates=16, min_successes=1, progress=False,
+             pack_to=bench, splits=("train",))
+    both = load_benchmark(bench)
+    assert [r.name for r in both["train"]] == ["pencil_000000", "laptop_000000"]
+    assert [r.name for r in both["test"]] == [r.name for r in first]
+    for a, b in zip(both["test"], first, strict=True):
+        np.testing.assert_array_equal(a.grasps, b.grasps)
+    index = json.loads((bench / "index.json").read_text())
+    assert {"train", "test"} <= set(index["labelling"])

@@ -64,14 +64,17 @@ def _mixed_mug_grasps(n: int, seed: int = 0):
 
 
 def _invariance(n: int, n_scenes: int) -> None:
+    # SE(3) invariance holds without gravity only (with gravity, the default, the label
+    # depends on the object's orientation relative to -z, as ACRONYM's do).
+    cfg = SimConfig(gravity=False)
     obj, G = _mixed_mug_grasps(n)
-    ref = evaluate_grasps(obj, G)
+    ref = evaluate_grasps(obj, G, cfg)
     assert 0 < ref.success.sum() < n  # a mix of outcomes
     rng = np.random.default_rng(1)
     for _ in range(n_scenes):
         T = random_se3(rng)
         moved = SimObject([p @ T[:3, :3].T + T[:3, 3] for p in obj.parts])
-        res = evaluate_grasps(moved, T[None] @ G)
+        res = evaluate_grasps(moved, T[None] @ G, cfg)
         assert (res.success == ref.success).mean() >= 0.99
 
 
@@ -167,3 +170,49 @@ def test_acronym_mesh_decomposes(fixtures, tmp_path, monkeypatch):
     parts = convex_decomposition(mesh, method="split")
     hull_vol = sum(trimesh.convex.convex_hull(p).volume for p in parts)
     assert hull_vol < 1.4 * mesh.volume
+
+
+def test_defaults_are_the_labelling_defaults():
+    c = SimConfig()
+    assert c.gravity and c.pad_geometry and c.friction[0] == 0.25
+    assert 0 < c.pad_half_width < 0.0105 and c.finger_recess > 0
+
+
+def test_invariant_to_rotation_about_gravity_axis():
+    # With gravity on, rotating the scene about world z (and translating) keeps labels.
+    obj, G = _mixed_mug_grasps(24)
+    ref = evaluate_grasps(obj, G)
+    T = np.eye(4)
+    a = 0.7
+    T[:3, :3] = [[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]]
+    T[:3, 3] = [0.3, -0.2, 0.1]
+    moved = SimObject([p @ T[:3, :3].T + T[:3, 3] for p in obj.parts])
+    res = evaluate_grasps(moved, T[None] @ G)
+    assert (res.success == ref.success).mean() >= 0.95
+
+
+def test_off_pad_contact_on_round_object_is_squeezed_out():
+    # A wide upright cylinder (axis z) grasped top-down: with its axis between the pads it
+    # holds; with the axis 1.5 cm off the pad centre (only the pad edge touches, contact
+    # normal tilted ~20 deg, outside the friction cone) it is squeezed out, as in ACRONYM.
+    c = trimesh.creation.cylinder(radius=0.035, height=0.06, sections=64)
+    cyl = [np.asarray(c.vertices)]
+    assert evaluate_grasps(cyl, top_down_grasp(-0.012))[0].success
+    r = evaluate_grasps(cyl, top_down_grasp(-0.012, y=0.015))[0]
+    assert not r.success and r.reason in ("slipped", "dropped")
+    # ... while the old whole-finger box model with friction 1 holds it.
+    old = SimConfig(pad_geometry=False, friction=(1.0, 0.005, 1e-4))
+    assert evaluate_grasps(cyl, top_down_grasp(-0.012, y=0.015), old)[0].success
+
+
+def test_multi_axis_shake():
+    from equigrasp.sim.mujoco_sim import shake_offsets
+
+    c = SimConfig(shake_axes="zyx")
+    S = shake_offsets(c)
+    assert S.shape == (c.n_shake, 4, 4)
+    np.testing.assert_allclose(S[-1], np.eye(4), atol=1e-9)
+    r = evaluate_grasps(box_parts(), top_down_grasp(BOX_TOP - 0.03), c)[0]
+    assert r.success
+    with pytest.raises(ValueError):
+        SimConfig(shake_axes="zq").validate()

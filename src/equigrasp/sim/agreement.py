@@ -6,8 +6,12 @@ simulates every grasp (or a random subset) and prints the confusion matrix and a
 
 Usage::
 
-    python -m equigrasp.sim.agreement [H5] [--mesh-root DIR] [--subset 300] [--gravity]
-        [--json OUT]
+    python -m equigrasp.sim.agreement [H5] [--mesh-root DIR] [--subset 300] [--no-gravity]
+        [--force N] [--friction MU] [--shake S] [--shake-axes zyx] [--box-fingers]
+        [--pad-half-width M] [--json OUT]
+
+The defaults are :class:`SimConfig`'s labelling defaults (gravity on, ACRONYM's object
+mass from the h5 file, Panda pad geometry); the flags override single levers.
 
 Without ``H5`` it uses the real mug in ``../shared/fixtures/acronym`` (or
 ``$EQUIGRASP_FIXTURES/acronym``).
@@ -116,7 +120,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mesh-root", default=None)
     ap.add_argument("--subset", type=int, default=None, help="simulate a random subset")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--gravity", action="store_true", help="gravity during the shake")
+    ap.add_argument("--no-gravity", action="store_true", help="zero gravity (SE(3)-invariant)")
+    ap.add_argument("--box-fingers", action="store_true",
+                    help="whole-finger box contacts instead of the Panda pads")
+    ap.add_argument("--pad-half-width", type=float, default=None, help="pad half width (m)")
+    ap.add_argument("--shake-axes", default=None, help="e.g. 'zyx'; '' for the single axis")
     ap.add_argument("--force", type=float, default=None, help="finger force (N)")
     ap.add_argument("--friction", type=float, default=None, help="sliding friction")
     ap.add_argument("--shake", type=float, default=None, help="scale both shake amplitudes")
@@ -126,7 +134,15 @@ def main(argv: list[str] | None = None) -> int:
     if h5 is None:
         print("no ACRONYM file given and no fixtures found", file=sys.stderr)
         return 2
-    cfg = SimConfig(gravity=args.gravity)
+    cfg = SimConfig()
+    if args.no_gravity:
+        cfg = dataclasses.replace(cfg, gravity=False)
+    if args.box_fingers:
+        cfg = dataclasses.replace(cfg, pad_geometry=False)
+    if args.pad_half_width is not None:
+        cfg = dataclasses.replace(cfg, pad_half_width=args.pad_half_width)
+    if args.shake_axes is not None:
+        cfg = dataclasses.replace(cfg, shake_axes=args.shake_axes)
     if args.force is not None:
         cfg = dataclasses.replace(cfg, finger_force=args.force)
     if args.friction is not None:

@@ -79,7 +79,7 @@ def _atomic_write(path: Path, write: Callable[[Any], None], mode: str = "wb") ->
 
 def write_benchmark(
     root: str | Path,
-    objects: dict[str, list[dict[str, Any]]],
+    objects: dict[str, list[dict[str, Any]] | None],
     info: dict[str, Any] | None = None,
 ) -> dict[str, int]:
     """Write a compact benchmark.
@@ -87,18 +87,30 @@ def write_benchmark(
     Args:
         root: output folder.
         objects: ``{split: [{"category", "seed", "params", "grasps" (G, 4, 4),
-            "num_candidates"}, ...]}`` with only successful grasps.
-        info: extra JSON put under ``labelling`` in ``index.json``.
+            "num_candidates"}, ...]}`` with only successful grasps. A split given as
+            ``None`` keeps the file (and its index entries) already in ``root``, so a
+            benchmark can be built split by split.
+        info: extra JSON merged into ``labelling`` in ``index.json``.
 
     Returns:
         ``{file name: size in bytes}``.
     """
     root = Path(root)
+    old: dict[str, Any] = {}
+    if (root / "index.json").is_file():
+        old = json.loads((root / "index.json").read_text())
     sizes: dict[str, int] = {}
     counts: dict[str, dict[str, Any]] = {}
     cats: set[str] = set()
     for split in SPLITS:
         objs = objects.get(split, [])
+        if objs is None:
+            if split not in old.get("counts", {}) or not (root / f"{split}.npz").is_file():
+                raise ValueError(f"{root}: no existing split {split!r} to keep")
+            counts[split] = old["counts"][split]
+            cats.update(counts[split]["per_category"])
+            sizes[f"{split}.npz"] = (root / f"{split}.npz").stat().st_size
+            continue
         quats, poss, offsets = [], [], [0]
         for o in objs:
             q, p = grasps_to_quat_pos(o["grasps"])
@@ -136,7 +148,7 @@ def write_benchmark(
         "categories": sorted(cats),
         "counts": counts,
         "grasp_encoding": "float32 quaternion (w, x, y, z) + float32 position (m)",
-        "labelling": info or {},
+        "labelling": {**old.get("labelling", {}), **(info or {})},
     }
     _atomic_write(root / "index.json", lambda fh: fh.write(json.dumps(index, indent=2)), "w")
     sizes["index.json"] = (root / "index.json").stat().st_size

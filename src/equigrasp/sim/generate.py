@@ -57,6 +57,12 @@ DEFAULT_COUNTS: dict[str, tuple[int, int, int, int]] = {
 }
 
 
+# Candidates for labelling use a wider antipodal cone than AntipodalConfig's default (15
+# deg): at 15 deg 83-100% of pre-filtered candidates succeed, so labels barely separate
+# good from bad grasps; at 40 deg 64-97% do (measured on 2 objects per category).
+LABEL_CONE_DEG = 40.0
+
+
 @dataclasses.dataclass(frozen=True)
 class Job:
     """One object to label."""
@@ -236,8 +242,13 @@ def generate(
     antipodal: AntipodalConfig | None = None,
     progress: bool = True,
     pack_to: str | Path | None = None,
+    splits: Sequence[str] | None = None,
 ) -> dict[str, Any]:
-    """Label objects (see the module docstring); returns the manifest dict."""
+    """Label objects (see the module docstring); returns the manifest dict.
+
+    ``splits`` restricts the work to some splits; object names and seeds are those of the
+    full ``counts`` (so a benchmark can be built split by split, in several runs).
+    """
     from equigrasp.data.acronym import write_split
 
     out = Path(out)
@@ -249,6 +260,11 @@ def generate(
     if candidates < 1 or workers < 1:
         raise ValueError("candidates and workers must be >= 1")
     jobs = make_jobs(out, counts, categories, candidates, seed, sim, antipodal)
+    if splits is not None:
+        unknown = set(splits) - set(SPLITS)
+        if unknown:
+            raise ValueError(f"unknown splits {sorted(unknown)}; expected some of {SPLITS}")
+        jobs = [j for j in jobs if j.split in splits]
     todo = [j for j in jobs if not _done(out, j)]
     skipped = len(jobs) - len(todo)
     t0 = time.perf_counter()
@@ -291,6 +307,7 @@ def generate(
             "candidates": candidates,
             "min_successes": min_successes,
             "seed": seed,
+            "splits": list(splits) if splits is not None else list(SPLITS),
             "sim": dataclasses.asdict(sim or SimConfig()),
             "antipodal": dataclasses.asdict(antipodal or AntipodalConfig()),
         },
@@ -320,8 +337,11 @@ def pack(src: str | Path, dest: str | Path, min_successes: int | None = None) ->
     manifest = json.loads((src / "manifest.json").read_text())
     ms = int(min_successes if min_successes is not None else
              manifest["settings"]["min_successes"])
-    objects: dict[str, list[dict[str, Any]]] = {}
+    objects: dict[str, list[dict[str, Any]] | None] = {}
     for split in SPLITS:
+        if not table[split] and (Path(dest) / f"{split}.npz").is_file():
+            objects[split] = None  # not generated here: keep the packed split already there
+            continue
         objects[split] = []
         for name in table[split]:
             st = json.loads(_stats_path(src, name).read_text())
@@ -333,7 +353,7 @@ def pack(src: str | Path, dest: str | Path, min_successes: int | None = None) ->
                 "grasps": tf[ok], "num_candidates": len(tf),
             })
     info = {"settings": manifest["settings"], "per_category": manifest["per_category"]}
-    return write_benchmark(dest, objects, info)
+    return write_benchmark(dest, objects, {s: info for s in SPLITS if objects[s] is not None})
 
 
 def _counts(text: str) -> tuple[int, ...]:
@@ -356,10 +376,13 @@ def _cmd_generate(args: argparse.Namespace) -> int:
         else:
             full = dict(zip(CATEGORIES, DEFAULT_COUNTS[split], strict=True))
             counts[split] = tuple(full.get(c, 0) for c in cats)
-    sim = SimConfig(gravity=args.gravity)
+    sim = SimConfig() if args.gravity is None else SimConfig(gravity=args.gravity)
+    antipodal = AntipodalConfig(cone_deg=args.cone_deg)
+    splits = None if args.splits is None else tuple(x.strip() for x in args.splits.split(","))
     man = generate(
         args.out, counts, cats, args.candidates, args.min_successes, args.workers, args.seed,
-        sim=sim, progress=not args.no_progress, pack_to=args.pack,
+        sim=sim, antipodal=antipodal, progress=not args.no_progress, pack_to=args.pack,
+        splits=splits,
     )
     print(f"{man['objects']} objects ({man['objects_labelled_now']} labelled now, "
           f"{man['objects_skipped_as_done']} already done), {man['objects_kept']} kept "
@@ -407,7 +430,14 @@ def add_parser(subparsers: Any) -> None:
                    help="objects with fewer successes are left out of the splits")
     g.add_argument("--workers", type=int, default=1, help="processes (one per core)")
     g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--gravity", action="store_true", help="simulate with gravity")
+    g.add_argument("--gravity", action=argparse.BooleanOptionalAction, default=None,
+                   help="simulate with gravity (default: SimConfig's, on)")
+    g.add_argument("--cone-deg", type=float, default=LABEL_CONE_DEG,
+                   help="antipodal cone half-angle of the candidates (deg; default "
+                        f"{LABEL_CONE_DEG:g}: wide enough that labels discriminate)")
+    g.add_argument("--splits", default=None,
+                   help="only these splits (comma-separated); names/seeds stay those of "
+                        "the full counts, and packing keeps the other splits already there")
     g.add_argument("--pack", default=None, help="also write the compact benchmark here")
     g.add_argument("--no-progress", action="store_true")
     g.set_defaults(func=_cmd_generate)

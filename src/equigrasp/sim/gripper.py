@@ -212,3 +212,21 @@ def gripper_marker(
     marker = trimesh.util.concatenate(parts)
     marker.visual.face_colors = np.tile(np.array(color, dtype=np.uint8), (len(marker.faces), 1))
     return marker
+
+
+#: Rubber pad of the real Panda finger (the +x one), from sections of the real collision
+#: mesh: the inner face is at x = 0.0399 only over the last ~1.8 cm (z >= 0.094) and is
+#: ~1.8 cm wide there; towards the palm the face recedes (x = 0.0424 at z = 0.06).
+PAD_BOX = Box((0.0399, -0.009, 0.0942), (0.0664, 0.009, 0.1122))
+#: How far the finger's inner face recedes above the pad (m), real mesh ~0.0025.
+FINGER_RECESS = 0.0015
+
+
+def finger_parts(pad: Box = PAD_BOX, recess: float = FINGER_RECESS) -> tuple[Box, Box]:
+    """The +x finger as (pad, body): the pad box at the fingertip and the rest of the finger
+    (z from the finger base to the pad) with its inner face receded by ``recess``."""
+    body = Box(
+        (FINGER_BOX.lo[0] + recess, FINGER_BOX.lo[1], FINGER_BOX.lo[2]),
+        (FINGER_BOX.hi[0], FINGER_BOX.hi[1], pad.lo[2]),
+    )
+    return pad, body

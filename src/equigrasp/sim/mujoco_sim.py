@@ -4,9 +4,13 @@ Scene (DESIGN.md section 4): a floating hand (free body with gravity compensatio
 to a mocap target that follows the scripted motion; driving the mocap body directly
 fails because MuJoCo gives mocap bodies zero velocity, so friction would not carry the
 object), two prismatic fingers (0-0.04 m, force actuators, damping, armature), and a
-floating object made of convex mesh geoms. No table, no obstacles. Gravity is off by
-default; then the test is SE(3)-invariant: the motion is scripted in the hand frame, so
-moving the whole scene (object and grasps) by any rigid transform gives the same labels.
+floating object made of convex mesh geoms. No table, no obstacles. Each finger is a pad at
+the fingertip plus a receded finger body (``pad_geometry``; the Panda's finger face only
+touches at its rubber pad). Gravity (world -z of the object frame) acts during the shake
+by default, as in ACRONYM, so a label depends on the object's orientation relative to -z.
+With ``gravity=False`` the test is SE(3)-invariant: the motion is scripted in the hand
+frame, so moving the whole scene (object and grasps) by any rigid transform gives the same
+labels.
 
 Protocol per grasp, starting from the open hand at the grasp pose:
 
@@ -64,7 +68,10 @@ REASONS = ("success", "initial_collision", "empty", "slipped", "dropped")
 
 @dataclass(frozen=True)
 class SimConfig:
-    """Simulator settings. The defaults are the settings that worked (DESIGN.md section 4).
+    """Simulator settings. The defaults are the labelling defaults, calibrated against
+    ACRONYM's own labels on the real mug (``python -m equigrasp.sim.agreement``): DESIGN.md
+    section 4's settings plus gravity during the shake, sliding friction 0.25 and the Panda
+    pad geometry. ``SimConfig(gravity=False)`` gives the SE(3)-invariant test.
 
     Attributes:
         timestep: integration step (s).
@@ -90,13 +97,33 @@ class SimConfig:
         impratio: ratio of frictional to normal constraint impedance (elliptic cone).
         density: object density (kg/m^3); ACRONYM uses 150.
         object_mass: if set, the object mass (kg) overrides ``density``.
-        gravity: simulate gravity (world -z of the object frame) during the shake; off by
-            default. While closing, the object's weight is compensated (as in ACRONYM, the
-            object does not fall before the fingers reach it).
+        gravity: simulate gravity (world -z of the object frame) during the shake; on by
+            default (the labelling default: ACRONYM shook its objects under gravity). While
+            closing, the object's weight is compensated (the object does not fall before
+            the fingers reach it). With gravity the label depends on the object's
+            orientation relative to -z, as ACRONYM's labels do, and the test is only
+            invariant to rotations about z and to translations; set ``gravity=False`` for
+            the fully SE(3)-invariant test (the invariance tests do).
         gravity_value: magnitude of gravity (m/s^2).
         batch_size: grasps per :func:`mujoco.rollout.rollout` call (memory bound).
         decomposition: convex decomposition method for plain meshes (``auto``/``split``/
             ``coacd``).
+        pad_geometry: model each finger as a pad at the fingertip (x = 0.0399, the last
+            ``pad_height`` of the finger, ``+-pad_half_width`` wide) and the rest of the
+            finger with its inner face receded by ``finger_recess``, as the real Panda
+            finger (whose inner face recedes ~2.5 mm towards the palm). Off: each finger
+            is one box (the old model, which holds almost any antipodal grasp).
+        pad_half_width: half width (y) of the pad's contact face (m). The real rubber pad
+            is ~0.009; the default 0.003 is an *effective* width, calibrated on ACRONYM's
+            mug labels (a wide object contacted off the pad centre is squeezed out, as in
+            ACRONYM's FleX runs).
+        pad_height: pad length along the approach axis (m), real ~0.018.
+        finger_recess: recess of the finger's inner face above the pad (m).
+        pad_friction: friction of the pad geoms (MuJoCo combines by the maximum, so this
+            can only raise the pad's friction above ``friction``); None: ``friction``.
+        shake_axes: ``""`` (default) the single-axis shake above; else letters of
+            ``xyz``: one shake segment per letter, translating along and rotating about
+            that hand axis (ACRONYM-style shake along and about several axes).
     """
 
     timestep: float = 0.002
@@ -115,17 +142,23 @@ class SimConfig:
     finger_mass: float = 0.015
     hand_mass: float = 0.73
     weld_solref: tuple[float, float] = (0.01, 1.0)
-    friction: tuple[float, float, float] = (1.0, 0.005, 1e-4)
+    friction: tuple[float, float, float] = (0.25, 0.005, 1e-4)
     condim: int = 4
     solref: tuple[float, float] = (0.004, 1.0)
     solimp: tuple[float, float, float] = (0.95, 0.99, 0.001)
     impratio: float = 10.0
     density: float = 150.0
     object_mass: float | None = None
-    gravity: bool = False
+    gravity: bool = True
     gravity_value: float = 9.81
     batch_size: int = 64
     decomposition: str = "auto"
+    pad_geometry: bool = True
+    pad_half_width: float = 0.003
+    pad_height: float = 0.018
+    finger_recess: float = 0.0025
+    pad_friction: tuple[float, float, float] | None = None
+    shake_axes: str = ""
 
     @property
     def n_close(self) -> int:
@@ -150,6 +183,8 @@ class SimConfig:
             raise ValueError("hold_fraction must be in (0, 1]")
         if self.n_window > self.n_close + self.n_shake:
             raise ValueError("hold_window is longer than the simulation")
+        if any(a not in "xyz" for a in self.shake_axes):
+            raise ValueError("shake_axes must be letters from 'xyz'")
         if self.batch_size < 1:
             raise ValueError("batch_size must be >= 1")
         if np.linalg.norm(self.shake_rotation_axis) == 0:
@@ -336,6 +371,23 @@ def build_scene_xml(obj: SimObject, config: SimConfig) -> str:
     gravity = f"0 0 {-c.gravity_value!r}" if c.gravity else "0 0 0"
     palm = gr.PALM_BOX
     right, left = gr.finger_boxes()
+    pf = "" if c.pad_friction is None else f' friction="{_fmt(c.pad_friction)}"'
+    if c.pad_geometry:
+        hi = gr.FINGER_BOX.hi
+        pad = gr.Box((gr.FINGER_BOX.lo[0], -c.pad_half_width, hi[2] - c.pad_height),
+                     (hi[0], c.pad_half_width, hi[2]))
+        rp, rb = gr.finger_parts(pad, c.finger_recess)
+        geoms_r = [("pad_r", rp), ("body_r", rb)]
+        geoms_l = [("pad_l", rp.mirrored_x()), ("body_l", rb.mirrored_x())]
+    else:
+        geoms_r, geoms_l = [("pad_r", right)], [("pad_l", left)]
+
+    def fgeoms(items: list[tuple[str, gr.Box]]) -> str:
+        return "\n".join(
+            f'        <geom name="{n}" class="gripper" type="box" pos="{_fmt(b.center)}" '
+            f'size="{_fmt(b.half_size)}" mass="0"{pf if n.startswith("pad") else ""}/>'
+            for n, b in items
+        )
     if c.object_mass is not None:
         total = sum(ConvexHull(p).volume for p in obj.parts)
         density = float(c.object_mass) / total
@@ -381,14 +433,12 @@ def build_scene_xml(obj: SimObject, config: SimConfig) -> str:
       <body name="finger_r" gravcomp="1">
         <joint name="finger_r" axis="-1 0 0" {joint_common}/>
         <inertial pos="{_fmt(right.center)}" mass="{fm!r}" diaginertia="{finger_inertia}"/>
-        <geom name="pad_r" class="gripper" type="box" pos="{_fmt(right.center)}"
-              size="{_fmt(right.half_size)}" mass="0"/>
+{fgeoms(geoms_r)}
       </body>
       <body name="finger_l" gravcomp="1">
         <joint name="finger_l" axis="1 0 0" {joint_common}/>
         <inertial pos="{_fmt(left.center)}" mass="{fm!r}" diaginertia="{finger_inertia}"/>
-        <geom name="pad_l" class="gripper" type="box" pos="{_fmt(left.center)}"
-              size="{_fmt(left.half_size)}" mass="0"/>
+{fgeoms(geoms_l)}
       </body>
     </body>
     <body name="object" gravcomp="0">
@@ -404,8 +454,8 @@ def build_scene_xml(obj: SimObject, config: SimConfig) -> str:
     <motor name="close_l" joint="finger_l" ctrllimited="true" ctrlrange="0 {c.finger_force!r}"/>
   </actuator>
   <sensor>
-    <contact name="c_pad_r" geom1="pad_r" body2="object" data="found"/>
-    <contact name="c_pad_l" geom1="pad_l" body2="object" data="found"/>
+    <contact name="c_pad_r" body1="finger_r" body2="object" data="found"/>
+    <contact name="c_pad_l" body1="finger_l" body2="object" data="found"/>
     <contact name="c_palm" geom1="palm" body2="object" data="found"/>
     <framepos name="obj_pos" objtype="xbody" objname="object" reftype="xbody" refname="hand"/>
     <framequat name="obj_quat" objtype="xbody" objname="object" reftype="xbody" refname="hand"/>
@@ -445,29 +495,46 @@ def _axis_angle_mats(axis: np.ndarray, angles: np.ndarray) -> np.ndarray:
     return np.eye(3) + s * K + (1.0 - c) * (K @ K)
 
 
-def shake_offsets(config: SimConfig) -> np.ndarray:
-    """Hand-frame motion during the shake: (n_shake, 4, 4) transforms S(t).
-
-    The mocap target at shake step k is ``T_grasp @ S[k]``: a translation along the
-    approach axis followed by a rotation about ``shake_rotation_axis`` through the grasp
-    centre (0, 0, GRASP_CENTER_Z), each a sine times a Hann window (zero velocity at both
-    ends).
-    """
-    c = config
-    n = c.n_shake
+def _shake_segment(
+    c: SimConfig, n: int, duration: float, rot_axis: np.ndarray, trans_axis: np.ndarray
+) -> np.ndarray:
     tau = (np.arange(n) + 1) * c.timestep
-    window = np.sin(np.pi * tau / c.shake_time) ** 2 if c.shake_time > 0 else np.zeros(n)
+    window = np.sin(np.pi * tau / duration) ** 2 if duration > 0 else np.zeros(n)
     d = c.shake_translation * window * np.sin(2 * np.pi * c.shake_translation_freq * tau)
     th = c.shake_rotation * window * np.sin(2 * np.pi * c.shake_rotation_freq * tau)
-    axis = np.asarray(c.shake_rotation_axis, dtype=np.float64)
-    axis = axis / np.linalg.norm(axis)
-    Rk = _axis_angle_mats(axis, th)
+    Rk = _axis_angle_mats(rot_axis / np.linalg.norm(rot_axis), th)
     center = np.array([0.0, 0.0, gr.GRASP_CENTER_Z])
     S = np.tile(np.eye(4), (n, 1, 1))
     S[:, :3, :3] = Rk
-    # x -> center + Rk (x - center) + d e_z
-    S[:, :3, 3] = center - Rk @ center + d[:, None] * np.array([0.0, 0.0, 1.0])
+    # x -> center + Rk (x - center) + d * trans_axis
+    S[:, :3, 3] = center - Rk @ center + d[:, None] * trans_axis
     return S
+
+
+def shake_offsets(config: SimConfig) -> np.ndarray:
+    """Hand-frame motion during the shake: (n_shake, 4, 4) transforms S(t).
+
+    The mocap target at shake step k is ``T_grasp @ S[k]``. With ``shake_axes`` empty: a
+    translation along the approach axis and a rotation about ``shake_rotation_axis``
+    through the grasp centre (0, 0, GRASP_CENTER_Z), each a sine times a Hann window (zero
+    velocity at both ends). With ``shake_axes`` (e.g. ``"zyx"``) the shake is split into
+    equal segments, one per letter, each translating along and rotating about that
+    hand-frame axis (through the grasp centre) under its own Hann window, as ACRONYM's
+    shake along and about several axes.
+    """
+    c = config
+    n = c.n_shake
+    if not c.shake_axes:
+        axis = np.asarray(c.shake_rotation_axis, dtype=np.float64)
+        return _shake_segment(c, n, c.shake_time, axis, np.array([0.0, 0.0, 1.0]))
+    k = len(c.shake_axes)
+    bounds = np.linspace(0, n, k + 1).round().astype(int)
+    segs = []
+    for i, a in enumerate(c.shake_axes):
+        e = np.eye(3)["xyz".index(a)]
+        m = int(bounds[i + 1] - bounds[i])
+        segs.append(_shake_segment(c, m, m * c.timestep, e, e))
+    return np.concatenate(segs)
 
 
 class GraspSimulator:
