@@ -23,7 +23,7 @@ from collections.abc import Callable
 import torch
 from torch import Tensor
 
-from equigrasp.core.lie import random_rotations, so3_exp, so3_log
+from equigrasp.core.lie import randn, random_rotations, so3_exp, so3_log
 
 __all__ = [
     "Field",
@@ -51,7 +51,7 @@ def sample_prior(
     coordinates). Returns ``R (*shape, 3, 3)`` and ``x (*shape, 3)``.
     """
     R = random_rotations(*shape, dtype=dtype, device=device, generator=generator)
-    x = torch.randn(*shape, 3, dtype=dtype, device=device, generator=generator)
+    x = randn(*shape, 3, dtype=dtype, device=device, generator=generator)
     if mean is not None:
         x = x + mean
     return R, x

@@ -22,6 +22,7 @@ __all__ = [
     "from_homogeneous",
     "hat",
     "inverse",
+    "randn",
     "random_rotations",
     "se3_distance",
     "so3_exp",
@@ -104,13 +105,32 @@ def se3_distance(T1: Tensor, T2: Tensor) -> Tensor:
     return torch.sqrt((rot * rot).sum(-1) + ((x1 - x2) ** 2).sum(-1))
 
 
+def randn(
+    *shape: int,
+    dtype: torch.dtype = torch.float32,
+    device: torch.device | str | None = None,
+    generator: torch.Generator | None = None,
+    uniform: bool = False,
+) -> Tensor:
+    """``torch.randn`` (or ``torch.rand`` with ``uniform``) drawn on ``generator``'s device."""
+    fn = torch.rand if uniform else torch.randn
+    if generator is None:
+        return fn(*shape, dtype=dtype, device=device)
+    out = fn(*shape, dtype=dtype, device=generator.device, generator=generator)
+    return out.to(device) if device is not None else out
+
+
 def random_rotations(
     *shape: int,
     dtype: torch.dtype = torch.float32,
     device: torch.device | str | None = None,
     generator: torch.Generator | None = None,
 ) -> Tensor:
-    """Uniform (Haar) random rotations ``(*shape, 3, 3)`` from normalised Gaussian quaternions."""
-    q = torch.randn(*shape, 4, dtype=dtype, device=device, generator=generator)
+    """Uniform (Haar) random rotations ``(*shape, 3, 3)`` from normalised Gaussian quaternions.
+
+    With a ``generator`` the numbers are drawn on the generator's device (so a CPU generator
+    gives the same rotations for a CUDA model) and moved to ``device``.
+    """
+    q = randn(*shape, 4, dtype=dtype, device=device, generator=generator)
     q = q / q.norm(dim=-1, keepdim=True).clamp_min(torch.finfo(dtype).tiny)
     return roma.unitquat_to_rotmat(q)

@@ -34,7 +34,7 @@ from equigrasp.core.flow import (
     integrate,
     sample_prior,
 )
-from equigrasp.core.lie import from_homogeneous, to_homogeneous
+from equigrasp.core.lie import from_homogeneous, randn, to_homogeneous
 from equigrasp.core.vn import VelocityField, VNDGCNNEncoder
 
 __all__ = ["EquiGraspFlow", "EquiGraspFlowConfig"]
@@ -250,7 +250,8 @@ class EquiGraspFlow(nn.Module):
 
         # Null condition (classifier-free guidance): dropped clouds get z = 0 and skip the encoder.
         keep = (
-            torch.rand(B, generator=generator, device=device, dtype=dtype) >= self.config.p_uncond
+            randn(B, dtype=dtype, device=device, generator=generator, uniform=True)
+            >= self.config.p_uncond
         )
         z = p.new_zeros(B, 3, self.config.z_channels)
         if bool(keep.any()):
@@ -260,7 +261,7 @@ class EquiGraspFlow(nn.Module):
 
         M = flat.shape[0]
         R0, x0 = sample_prior((M,), dtype, device, generator)
-        t = torch.rand(M, generator=generator, device=device, dtype=dtype)
+        t = randn(M, dtype=dtype, device=device, generator=generator, uniform=True)
         Rt, xt = geodesic_path(R0, x0, R1, x1, t)
         w_star, v_star = flow_matching_targets(R0, x0, R1, x1)
         pose = torch.cat((Rt, xt.unsqueeze(-1)), -1)
