@@ -63,7 +63,9 @@ def scenario(name: str, repeats: int, compiled: bool) -> dict[str, Any]:
     t0 = time.perf_counter()
     model = EquiGraspFlow()
     if compiled:
-        model.compile_for_speed()
+        from equigrasp.core.vn import compile_kernels
+
+        compile_kernels(True)
     out: dict[str, Any] = {"threads": torch.get_num_threads()}
     if name == "matmul":
         a = torch.randn(4096, 4096)

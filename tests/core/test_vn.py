@@ -91,3 +91,25 @@ def test_field_fast_path_matches_reference_and_is_equivariant() -> None:
     assert (wr - w @ Rp.T).abs().max() < 1e-12 and (vr - v @ Rp.T).abs().max() < 1e-12
     # a generic (non-equivariant) perturbation would show: the output really depends on z
     assert (w - w0).abs().max() > 1e-3
+
+
+@pytest.mark.slow
+def test_compiled_kernels_match_eager() -> None:
+    """The opt-in torch.compile'd per-edge kernels compute the same function and gradients."""
+    from equigrasp.core import vn
+
+    m = model(SMALL)
+    P = cloud(200, 4, batch=2) * m.config.position_scale
+    z0, _ = m.encoder(P)
+    (z0 * z0).sum().backward()
+    g0 = {k: p.grad.clone() for k, p in m.encoder.named_parameters()}
+    m.zero_grad()
+    try:
+        vn.compile_kernels(True)
+        z1, _ = m.encoder(P)
+        (z1 * z1).sum().backward()
+    finally:
+        vn.compile_kernels(False)
+    assert _rel(z1, z0) < 1e-12
+    for k, p in m.encoder.named_parameters():
+        assert _rel(p.grad, g0[k]) < 1e-10, k

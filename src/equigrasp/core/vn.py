@@ -26,7 +26,7 @@ The plain per-edge reference used to check all this lives in ``tests/core/refere
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -174,6 +174,63 @@ def _edge_chunk(
         return _leaky_mean(g, c_out, slope, eps)
 
 
+def _edge_chunk_backward(
+    src: Tensor, center: Tensor, rows: Tensor, grad: Tensor, c_out: int, c: float, eps: float
+) -> Tensor:
+    """Gradient of one chunk's output w.r.t. its per-edge ``[q | d]``: ``(m, k, 3, 2C)``.
+
+    ``grad (m, 3, C)`` is the gradient of the chunk's output; see :class:`_DecomposedEdge`.
+    """
+    m, k = rows.shape
+    g = src.index_select(0, rows.reshape(-1)).view(m, k, 3, src.shape[-1])
+    g += center.unsqueeze(1)
+    q, d = g[..., :c_out], g[..., c_out:]
+    gk = (grad / k).unsqueeze(1)  # (m, 1, 3, C)
+    dot = _vdot(q, d)
+    den = _vdot(d, d).add_(eps)
+    sc = dot.clamp(max=0.0).div_(den)  # s
+    r = _vdot(gk, d).div_(den).mul_(dot < 0)  # r
+    dq = torch.addcmul(gk, r.unsqueeze(2), d, value=-c)
+    d.mul_((2.0 * r * sc).unsqueeze(2))
+    d.addcmul_(q, r.unsqueeze(2), value=-1.0)
+    d.addcmul_(gk, sc.unsqueeze(2), value=-1.0)
+    d.mul_(c)
+    q.copy_(dq)
+    return g
+
+
+# The per-chunk kernels; ``compile_kernels`` swaps in torch.compile'd versions (opt-in).
+_KERNELS: dict[str, Callable[..., Tensor]] = {
+    "edge": lambda *a: _edge_chunk(*a),
+    "edge_backward": lambda *a: _edge_chunk_backward(*a),
+}
+
+
+def compile_kernels(enable: bool = True) -> None:
+    """Use ``torch.compile`` for the per-edge chunk kernels (forward and backward).
+
+    Opt-in: the first call then pays a one-off compilation (tens of seconds on a 2-core
+    CPU; cached on disk by PyTorch for later processes). Worth it for long training runs.
+    """
+    if enable:
+        _KERNELS["edge"] = torch.compile(_edge_chunk_nograd, dynamic=True)
+        _KERNELS["edge_backward"] = torch.compile(_edge_chunk_backward, dynamic=True)
+    else:
+        _KERNELS["edge"] = lambda *a: _edge_chunk(*a)
+        _KERNELS["edge_backward"] = lambda *a: _edge_chunk_backward(*a)
+
+
+def _edge_chunk_nograd(
+    src: Tensor, center: Tensor, rows: Tensor, c_out: int, slope: float, eps: float
+) -> Tensor:
+    """Out-of-place form of :func:`_edge_chunk` (what ``torch.compile`` is given)."""
+    m, k = rows.shape
+    g = src.index_select(0, rows.reshape(-1)).view(m, k, 3, src.shape[-1]) + center.unsqueeze(1)
+    q, d = g[..., :c_out], g[..., c_out:]
+    coef = _vdot(q, d).clamp(max=0.0) / (_vdot(d, d) + eps)
+    return (q.sum(1) - (1.0 - slope) * (coef.unsqueeze(2) * d).sum(1)) / k
+
+
 class _DecomposedEdge(torch.autograd.Function):
     """Chunked decomposed EdgeConv with a hand-written, recomputing backward.
 
@@ -201,7 +258,7 @@ class _DecomposedEdge(torch.autograd.Function):
         out = src.new_empty(src.shape[0], 3, c_out)
         for s in range(0, src.shape[0], step):
             e = min(s + step, src.shape[0])
-            out[s:e] = _edge_chunk(src, center[s:e], rows[s:e], c_out, slope, eps)
+            out[s:e] = _KERNELS["edge"](src, center[s:e], rows[s:e], c_out, slope, eps)
         ctx.save_for_backward(src, center, rows)
         ctx.consts = (c_out, slope, eps, step)
         return out
@@ -214,29 +271,14 @@ class _DecomposedEdge(torch.autograd.Function):
         src, center, rows = ctx.saved_tensors
         c_out, slope, eps, step = ctx.consts
         c = 1.0 - slope
-        k = rows.shape[1]
         d_src = torch.zeros_like(src)
         d_center = torch.empty_like(center)
         for s in range(0, src.shape[0], step):
             e = min(s + step, src.shape[0])
-            m = e - s
             r_c = rows[s:e].reshape(-1)
-            g = src.index_select(0, r_c).view(m, k, 3, src.shape[-1])
-            g += center[s:e].unsqueeze(1)
-            q, d = g[..., :c_out], g[..., c_out:]
-            gk = (grad[s:e] / k).unsqueeze(1)  # (m, 1, 3, C)
-            dot = _vdot(q, d)
-            den = _vdot(d, d).add_(eps)
-            sc = dot.clamp(max=0.0).div_(den)  # s
-            r = _vdot(gk, d).div_(den).mul_(dot < 0)  # r
-            dq = torch.addcmul(gk, r.unsqueeze(2), d, value=-c)
-            d.mul_((2.0 * r * sc).unsqueeze(2))
-            d.addcmul_(q, r.unsqueeze(2), value=-1.0)
-            d.addcmul_(gk, sc.unsqueeze(2), value=-1.0)
-            d.mul_(c)
-            q.copy_(dq)
+            g = _KERNELS["edge_backward"](src, center[s:e], rows[s:e], grad[s:e], c_out, c, eps)
             d_center[s:e] = g.sum(1)
-            d_src.index_add_(0, r_c, g.view(m * k, 3, -1))
+            d_src.index_add_(0, r_c, g.view(len(r_c), 3, -1))
         return d_src, d_center, None, None, None, None, None
 
 
@@ -304,7 +346,7 @@ class EdgeConv(nn.Module):
                 out = src.new_empty(B * N, 3, c_out)
                 for s in range(0, B * N, step):
                     e = min(s + step, B * N)
-                    out[s:e] = _edge_chunk(src, center[s:e], rows[s:e], c_out, slope, eps)
+                    out[s:e] = _KERNELS["edge"](src, center[s:e], rows[s:e], c_out, slope, eps)
             return out.view(B, N, 3, c_out)
         outs = []
         for s in range(0, B * N, step):
