@@ -137,16 +137,24 @@ def points_in_gripper(
     boxes = collision_boxes(opening, margin)
     centres = np.stack([b.center for b in boxes])  # (B, 3)
     halves = np.stack([b.half_size for b in boxes])  # (B, 3)
+    y_lo = float((centres[:, 1] - halves[:, 1]).min())
+    y_hi = float((centres[:, 1] + halves[:, 1]).max())
+    y_mid, y_half = 0.5 * (y_lo + y_hi), 0.5 * (y_hi - y_lo)
     out = np.zeros(len(T), dtype=np.int64)
     for s in range(0, len(T), chunk):
         R = T[s : s + chunk, :3, :3]
         t = T[s : s + chunk, :3, 3]
-        # local = R^T (p - t): (C, N, 3)
-        local = np.einsum("cji,cnj->cni", R, pts[None, :, :] - t[:, None, :])
-        inside = np.zeros(local.shape[:2], dtype=bool)
+        C = len(R)
+        # local = R^T (p - t) = p R - t R for all C grasps with one GEMM: (N, C, 3)
+        local = (pts @ R.transpose(1, 0, 2).reshape(3, 3 * C)).reshape(-1, C, 3)
+        local -= np.einsum("cj,cji->ci", t, R)
+        # Every box lies in the slab |y - y0| <= y_half: test the rest only for points there.
+        n_i, c_i = np.nonzero(np.abs(local[..., 1] - y_mid) <= y_half)
+        sub = local[n_i, c_i]  # (K, 3)
+        inside = np.zeros(len(sub), dtype=bool)
         for c, h in zip(centres, halves, strict=True):
-            inside |= np.all(np.abs(local - c) <= h, axis=-1)
-        out[s : s + chunk] = np.count_nonzero(inside, axis=1)
+            inside |= (np.abs(sub - c) <= h).all(axis=-1)
+        out[s : s + chunk] = np.bincount(c_i[inside], minlength=C)
     return out
 
 
