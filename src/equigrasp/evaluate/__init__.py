@@ -1,0 +1,4 @@
+"""Evaluation: EMD metric, the paper's experiments, reports, pictures and the CLI.
+
+``equigrasp evaluate --model DIR --experiment average|consistency|partial|timing``.
+"""

@@ -1,0 +1,267 @@
+"""``equigrasp evaluate``: the paper's experiments on a trained model.
+
+Examples::
+
+    equigrasp evaluate --model runs/full_so3/best                       # average (Table 1)
+    equigrasp evaluate --model runs/full_so3/best --experiment consistency   # Fig. 5 / 9
+    equigrasp evaluate --model runs/partial_none/best --experiment partial   # Table 5
+    equigrasp evaluate --model runs/full_so3/best --experiment timing        # Table 4
+
+The test objects come from the data section of the model's training config (saved in its
+``config.json``), or from ``--config FILE`` / ``--set data.KEY=VALUE``. Each experiment
+writes ``<experiment>.json``, ``.md`` (the paper's table layout, with the paper's numbers
+next to ours) and ``.png`` into ``--out`` (default ``eval/<model folder>``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+from pathlib import Path
+from typing import Any
+
+__all__ = ["add_parser"]
+
+EXPERIMENTS = ("average", "consistency", "partial", "timing")
+
+
+def _model_train_config(model_dir: Path) -> dict[str, Any] | None:
+    path = model_dir / "config.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"model file not found: {path}")
+    try:
+        meta = json.loads(path.read_text()).get("metadata") or {}
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"corrupt model config {path}: {exc}") from exc
+    return meta.get("train_config")
+
+
+def _pick(records: list[Any], per_category: int | None) -> list[Any]:
+    if not per_category:
+        return records
+    seen: dict[str, int] = {}
+    out = []
+    for r in records:
+        if seen.get(r.category, 0) < per_category:
+            out.append(r)
+            seen[r.category] = seen.get(r.category, 0) + 1
+    return out
+
+
+def _references(
+    model: Any, records: list[Any], settings: Any, used: dict[str, Any], progress: bool
+) -> dict[str, Any]:
+    """Reference rows: the same model without guidance, and an untrained model."""
+    import dataclasses
+
+    import torch
+
+    from equigrasp.core.model import EquiGraspFlow
+    from equigrasp.evaluate.experiments import run_average
+
+    kw = {"cloud": used["cloud"], "rotations": used["rotations"], "views": used["views"]}
+    if used["cloud"] == "partial":
+        kw["num_points"] = None
+    plain = dataclasses.replace(settings, guidance=1.0)
+    out = {"no guidance (beta = 1)": run_average(model, records, plain, progress=progress, **kw)}
+    ref = next(model.parameters())
+    torch.manual_seed(settings.seed)
+    fresh = EquiGraspFlow(model.config).to(device=ref.device, dtype=ref.dtype).eval()
+    out["untrained (same architecture)"] = run_average(
+        fresh, records, settings, progress=progress, **kw
+    )
+    return {k: v["summary"] for k, v in out.items()}
+
+
+def _run(args: argparse.Namespace) -> int:
+    import torch
+
+    from equigrasp.core.model import EquiGraspFlow
+    from equigrasp.evaluate.experiments import (
+        EvalSettings,
+        run_average,
+        run_consistency,
+        run_timing,
+    )
+    from equigrasp.evaluate.report import write_report
+    from equigrasp.train.config import DEFAULTS, apply_overrides, load_config, merge
+    from equigrasp.train.sources import load_records
+
+    model_dir = Path(args.model)
+    if args.objects is not None and args.objects < 1:
+        raise ValueError(f"--objects must be positive, got {args.objects}")
+    if args.grasps is not None and args.grasps < 1:
+        raise ValueError(f"--grasps must be positive, got {args.grasps}")
+    saved = _model_train_config(model_dir)
+    if args.experiment == "all":
+        partial = bool(saved) and saved.get("data", {}).get("cloud") == "partial"
+        for exp in ("partial" if partial else "average", "consistency", "timing"):
+            _run(argparse.Namespace(**{**vars(args), "experiment": exp}))
+        return 0
+    if args.config:
+        cfg = load_config(args.config, args.set or [])
+    else:
+        cfg = apply_overrides(merge(copy.deepcopy(DEFAULTS), saved or {}), args.set or [])
+    dtype = torch.float64 if args.dtype == "float64" else torch.float32
+    model = EquiGraspFlow.from_pretrained(model_dir, device=args.device, dtype=dtype)
+    model.eval()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    exp = args.experiment
+    d = cfg["data"]
+    aug = d["augmentation"] if saved else "so3"
+    paper_key = f"{'partial' if exp == 'partial' else 'full'}_{aug}"
+    label = args.label or f"ours ({model_dir.parent.name}/{model_dir.name})"
+    defaults = {
+        "average": (100, 100, 2.0),
+        "partial": (100, 100, 2.0),
+        "consistency": (100, 25, 2.5),
+        "timing": (100, 0, 2.0),
+    }[exp]
+    settings = EvalSettings(
+        grasps=args.grasps or defaults[0],
+        sim_grasps=min(args.sim_grasps or defaults[1], args.grasps or defaults[0]),
+        guidance=defaults[2] if args.guidance is None else args.guidance,
+        steps=args.steps,
+        solver=args.solver,
+        sim=args.sim and exp != "timing",
+        seed=args.seed,
+        sim_gravity=args.sim_gravity,
+    )
+    progress = not args.no_progress
+    num_points = d.get("num_points")
+    if exp == "timing":
+        import numpy as np
+
+        from equigrasp.data.pointcloud import sample_surface
+
+        rec = load_records(d, [args.split])[args.split][0]
+        pts = sample_surface(rec.mesh, 1024, np.random.default_rng(args.seed))
+        res = run_timing(model, pts, settings, repeats=args.repeats, progress=progress)
+    else:
+        records = _pick(load_records(d, [args.split])[args.split], args.objects)
+        if exp == "consistency":
+            res = run_consistency(
+                model,
+                records,
+                settings,
+                num_points=num_points,
+                rotations=args.rotations or 10,
+                progress=progress,
+            )
+        elif exp == "partial":
+            if d["cloud"] != "partial" and saved:
+                print("note: this model was trained on full clouds; evaluating on partial ones")
+            pn = num_points if d["cloud"] == "partial" else None
+            res = run_average(
+                model,
+                records,
+                settings,
+                cloud="partial",
+                num_points=pn,
+                rotations=args.rotations or 3,
+                views=args.views,
+                progress=progress,
+            )
+        else:
+            res = run_average(
+                model,
+                records,
+                settings,
+                cloud="full",
+                num_points=num_points,
+                rotations=args.rotations or 3,
+                progress=progress,
+            )
+        if args.references and exp in ("average", "partial"):
+            res["references"] = _references(model, records, settings, res["settings"], progress)
+    res["split"] = args.split
+    out = Path(args.out) if args.out else Path("eval") / model_dir.parent.name / model_dir.name
+    paths = write_report(res, out, label, paper_key)
+    print(paths["md"].read_text())
+    print("wrote " + ", ".join(str(p) for p in paths.values()))
+    return 0
+
+
+def add_parser(subparsers: Any) -> None:
+    """Register ``evaluate``."""
+    p = subparsers.add_parser(
+        "evaluate",
+        help="the paper's experiments (EMD, success, consistency, timing)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--model", required=True, help="model folder (save_pretrained)")
+    p.add_argument(
+        "--experiment",
+        default="average",
+        choices=(*EXPERIMENTS, "all"),
+        help="all = average (partial for a partial-cloud model), consistency and timing",
+    )
+    p.add_argument("--split", default="test", choices=("train", "val", "test"))
+    p.add_argument("--out", default=None, help="output folder (default eval/<model>)")
+    p.add_argument("--objects", type=int, default=None, help="at most N objects per category")
+    p.add_argument(
+        "--grasps",
+        type=int,
+        default=None,
+        help="generated grasps per object-rotation (default 100)",
+    )
+    p.add_argument(
+        "--sim-grasps",
+        type=int,
+        default=None,
+        help="simulated grasps per object-rotation (default 100; consistency 25)",
+    )
+    p.add_argument(
+        "--sim",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="simulate grasp success (MuJoCo)",
+    )
+    p.add_argument(
+        "--sim-gravity",
+        default="object",
+        choices=("object", "world", "off"),
+        help="object: gravity turns with the object (as when the benchmark was labelled); "
+        "world: world -z at the rotated pose; off: no gravity (SE(3)-invariant test)",
+    )
+    p.add_argument(
+        "--rotations",
+        type=int,
+        default=None,
+        help="rotations per object (default 3; consistency 10)",
+    )
+    p.add_argument("--views", type=int, default=3, help="viewpoints per rotation (partial)")
+    p.add_argument(
+        "--guidance",
+        type=float,
+        default=None,
+        help="guidance weight (default 2.0; consistency 2.5)",
+    )
+    p.add_argument("--steps", type=int, default=20, help="ODE steps")
+    p.add_argument("--solver", default="rkmk4", choices=("rkmk4", "euler"))
+    p.add_argument("--repeats", type=int, default=5, help="timing repeats")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--config", default=None, help="training config to take the data from")
+    p.add_argument(
+        "--set",
+        nargs="+",
+        action="extend",
+        metavar="KEY=VALUE",
+        help="data overrides, e.g. --set data.source=synthetic",
+    )
+    p.add_argument(
+        "--references",
+        action="store_true",
+        help="average/partial: also evaluate without guidance and an untrained model",
+    )
+    p.add_argument("--label", default=None, help="model name in the tables")
+    p.add_argument("--device", default=None)
+    p.add_argument(
+        "--dtype", default="float32", choices=("float32", "float64"), help="model precision"
+    )
+    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_run)

@@ -1,0 +1,415 @@
+"""The paper's evaluation experiments (DESIGN.md section 3) on a trained model.
+
+- :func:`run_average`: per-category EMD and simulated success over Super-Fibonacci rotations
+  (Table 1; with ``cloud="partial"`` and views, Table 5).
+- :func:`run_consistency`: 10 rotations with the prior samples fixed and rotated with the
+  object (guidance 2.5), mean and std over rotations averaged over objects (Fig. 5), plus
+  the 2/4/6/8-rotation study (Fig. 9).
+- :func:`run_timing`: 100 grasps from a 1024-point cloud (Table 4).
+
+Aggregation: a value is averaged over an object's rotations (and views), then over the
+objects of a category. EMD uses :func:`equigrasp.evaluate.metrics.emd` with the object name
+as the ground-truth subsampling seed, so every rotation of an object compares against the
+same ground-truth subset (rotated).
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from equigrasp.evaluate.metrics import emd
+
+__all__ = [
+    "PAPER",
+    "EvalSettings",
+    "run_average",
+    "run_consistency",
+    "run_timing",
+    "summarise",
+]
+
+CATEGORY_ORDER = ("laptop", "mug", "bowl", "pencil")
+
+#: The paper's EquiGraspFlow numbers (DESIGN.md section 3), per category.
+PAPER: dict[str, dict[str, dict[str, float]]] = {
+    "full_none": {
+        "emd": {"laptop": 0.3579, "mug": 0.4804, "bowl": 0.3114, "pencil": 0.2988},
+        "success": {"laptop": 99.72, "mug": 90.56, "bowl": 100.00, "pencil": 98.98},
+    },
+    "full_so3": {
+        "emd": {"laptop": 0.5417, "mug": 0.4828, "bowl": 0.3120, "pencil": 0.2872},
+        "success": {"laptop": 99.90, "mug": 92.26, "bowl": 100.00, "pencil": 99.71},
+    },
+    "partial_none": {
+        "emd": {"laptop": 0.3564, "mug": 0.4801, "bowl": 0.3204, "pencil": 0.2879},
+        "success": {"laptop": 95.86, "mug": 84.91, "bowl": 100.00, "pencil": 99.64},
+    },
+}
+PAPER_TIMING_MS = {"6-DOF GraspNet": 41.08, "PoiNt-SE(3)-Dif": 1666.56, "EquiGraspFlow": 256.76}
+
+
+@dataclass
+class EvalSettings:
+    """Sampling and simulation settings of one evaluation.
+
+    Attributes:
+        grasps: generated grasps per object-rotation (EMD set size).
+        sim_grasps: of those, how many are simulated for the success rate.
+        guidance: classifier-free guidance weight beta.
+        steps / solver: ODE integration.
+        sim: run the simulator (else success is not reported).
+        seed: base seed of the sampling.
+        sim_gravity: ``object`` (gravity turns with the object, as when labelled),
+            ``world`` (world -z at the rotated pose) or ``off`` (see ``_sim_success``).
+    """
+
+    grasps: int = 100
+    sim_grasps: int = 100
+    guidance: float = 2.0
+    steps: int = 20
+    solver: str = "rkmk4"
+    sim: bool = True
+    seed: int = 0
+    sim_gravity: str = "object"
+
+
+def _ordered(cats: Sequence[str]) -> list[str]:
+    known = [c for c in CATEGORY_ORDER if c in cats]
+    return known + sorted(c for c in set(cats) if c not in CATEGORY_ORDER)
+
+
+def _generator(model: Any, *key: int) -> torch.Generator:
+    ref = next(model.parameters())
+    g = torch.Generator(device=ref.device)
+    g.manual_seed(int(np.random.SeedSequence([int(k) for k in key]).generate_state(1)[0]))
+    return g
+
+
+SIM_GRAVITY = ("object", "world", "off")
+
+
+def _sim_success(
+    record: Any, pose: np.ndarray, grasps: np.ndarray, gravity: str = "object"
+) -> float:
+    """Fraction of ``grasps (n, 4, 4)`` (item frame) that hold ``record`` moved by ``pose``.
+
+    ``gravity``: ``"object"`` = gravity turns with the object (the labelling conditions:
+    simulated in the object's own frame, grasps mapped back by ``pose^-1``); ``"world"`` =
+    the object at the rotated pose under world -z gravity; ``"off"`` = no gravity (the
+    SE(3)-invariant test).
+    """
+    from equigrasp.sim.mujoco_sim import SimConfig, as_sim_object, evaluate_grasps
+
+    if gravity not in SIM_GRAVITY:
+        raise ValueError(f"unknown sim gravity mode {gravity!r}; expected one of {SIM_GRAVITY}")
+    parts = record.meta.get("parts")
+    obj = as_sim_object(list(parts) if parts is not None else record.mesh)
+    if gravity == "object":
+        res = evaluate_grasps(obj, np.linalg.inv(pose)[None] @ grasps, SimConfig())
+    else:
+        res = evaluate_grasps(obj.transformed(pose), grasps, SimConfig(gravity=gravity == "world"))
+    return float(np.mean(res.success))
+
+
+def summarise(rows: list[dict[str, Any]], keys: Sequence[str] = ("emd", "success")) -> dict:
+    """Per-object means over rotations/views, then per-category means (and std over objects).
+
+    Returns ``{"per_category": {cat: {key: mean, key_std_objects: std, "objects": n}},
+    "mean": {key: mean over categories}, "per_object": [...]}``.
+    """
+    per_obj: dict[tuple[str, str], dict[str, list[float]]] = {}
+    for r in rows:
+        d = per_obj.setdefault((r["category"], r["name"]), {k: [] for k in keys})
+        for k in keys:
+            if r.get(k) is not None:
+                d[k].append(float(r[k]))
+    objects = [
+        {"category": c, "name": n, **{k: (float(np.mean(v)) if v else None) for k, v in d.items()}}
+        for (c, n), d in per_obj.items()
+    ]
+    cats: dict[str, Any] = {}
+    for c in _ordered([o["category"] for o in objects]):
+        objs = [o for o in objects if o["category"] == c]
+        entry: dict[str, Any] = {"objects": len(objs)}
+        for k in keys:
+            vals = [o[k] for o in objs if o[k] is not None]
+            entry[k] = float(np.mean(vals)) if vals else None
+            entry[f"{k}_std_objects"] = float(np.std(vals)) if vals else None
+        cats[c] = entry
+    mean = {
+        k: (
+            float(np.mean([e[k] for e in cats.values() if e[k] is not None]))
+            if any(e[k] is not None for e in cats.values())
+            else None
+        )
+        for k in keys
+    }
+    return {"per_category": cats, "mean": mean, "per_object": objects}
+
+
+def run_average(
+    model: Any,
+    records: Sequence[Any],
+    settings: EvalSettings,
+    cloud: str = "full",
+    num_points: int | None = None,
+    rotations: int = 3,
+    views: int = 3,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """EMD (+ simulated success) over ``rotations`` (x ``views`` for partial clouds)."""
+    from tqdm.auto import tqdm
+
+    from equigrasp.data.dataset import GraspDataset
+
+    ref = next(model.parameters())
+    ds = GraspDataset(
+        list(records),
+        "test",
+        cloud=cloud,
+        num_points=num_points,
+        num_rotations=rotations,
+        num_views=views,
+        seed=settings.seed,
+        dtype=ref.dtype,
+    )
+    rows = []
+    for i in tqdm(range(len(ds)), desc=f"evaluate {cloud}", disable=not progress):
+        item = ds[i]
+        rec = ds.records[item["object_index"]]
+        gen = (
+            model.sample(
+                item["points"].to(ref.device),
+                settings.grasps,
+                steps=settings.steps,
+                guidance=settings.guidance,
+                solver=settings.solver,
+                generator=_generator(model, settings.seed, i, 11),
+            )
+            .double()
+            .cpu()
+            .numpy()
+        )
+        row = {
+            "name": item["name"],
+            "category": item["category"],
+            "rotation_index": item["rotation_index"],
+            "view_index": item["view_index"],
+            "emd": emd(gen, item["grasps"].double(), seed=item["name"]),
+            "success": None,
+        }
+        if settings.sim:
+            row["success"] = 100.0 * _sim_success(
+                rec, item["pose"].double().numpy(), gen[: settings.sim_grasps], settings.sim_gravity
+            )
+        rows.append(row)
+    return {
+        "experiment": "partial" if cloud == "partial" else "average",
+        "settings": {
+            **asdict(settings),
+            "cloud": cloud,
+            "rotations": rotations,
+            "views": views if cloud == "partial" else 1,
+        },
+        "rows": rows,
+        "summary": summarise(rows),
+    }
+
+
+def _canonical(records: Sequence[Any], num_points: int | None, seed: int, dtype: Any) -> Any:
+    from equigrasp.data.dataset import GraspDataset
+
+    return GraspDataset(
+        list(records),
+        "test",
+        cloud="full",
+        num_points=num_points,
+        num_rotations=0,
+        seed=seed,
+        dtype=dtype,
+    )
+
+
+def _rotated_runs(
+    model: Any,
+    record: Any,
+    item: dict[str, Any],
+    rotations: np.ndarray,
+    settings: EvalSettings,
+    key: int,
+    sim: bool,
+) -> list[dict[str, Any]]:
+    """Sample with fixed prior samples rotated with the object, for each rotation."""
+    from equigrasp.core.flow import sample_prior
+    from equigrasp.core.lie import to_homogeneous
+    from equigrasp.data.dataset import object_pose
+
+    ref = next(model.parameters())
+    p0 = item["points"].to(device=ref.device, dtype=ref.dtype)  # canonical (identity) item
+    c = np.asarray(record.mesh.centroid, dtype=np.float64)
+    s = model.config.position_scale
+    R0, x0 = sample_prior(
+        (settings.grasps,), ref.dtype, ref.device, _generator(model, settings.seed, key, 13)
+    )
+    T0 = to_homogeneous(R0, x0 / s + p0.mean(0))  # prior around the canonical cloud, metres
+    _, graphs = model.encode(p0[None], return_graphs=True)  # one kNN graph for all rotations
+    gt = item["grasps"].double().numpy()
+    out = []
+    for k, R in enumerate(rotations):
+        pose = object_pose(R, c)
+        P = torch.as_tensor(pose, dtype=ref.dtype, device=ref.device)
+        pts = p0 @ P[:3, :3].T + P[:3, 3]
+        gen = (
+            model.sample(
+                pts[None],
+                settings.grasps,
+                steps=settings.steps,
+                guidance=settings.guidance,
+                solver=settings.solver,
+                initial=(P @ T0)[None],
+                graphs=graphs,
+            )[0]
+            .double()
+            .cpu()
+            .numpy()
+        )
+        row = {
+            "name": record.name,
+            "category": record.category,
+            "rotation_index": k,
+            "emd": emd(gen, pose[None] @ gt, seed=record.name),
+            "success": None,
+        }
+        if sim:
+            row["success"] = 100.0 * _sim_success(
+                record, pose, gen[: settings.sim_grasps], settings.sim_gravity
+            )
+        out.append(row)
+    return out
+
+
+def _spread_stats(rows: list[dict[str, Any]], key: str) -> dict[str, Any]:
+    """Per category: mean over rotations and objects, std over rotations averaged over objects."""
+    by: dict[tuple[str, str], list[float]] = {}
+    for r in rows:
+        if r.get(key) is not None:
+            by.setdefault((r["category"], r["name"]), []).append(float(r[key]))
+    out: dict[str, Any] = {}
+    for c in _ordered([k[0] for k in by]):
+        objs = [v for (cc, _), v in by.items() if cc == c]
+        out[c] = {
+            "mean": float(np.mean([np.mean(v) for v in objs])),
+            "std": float(np.mean([np.std(v) for v in objs])),
+            "max_std": float(np.max([np.std(v) for v in objs])),
+            "objects": len(objs),
+        }
+    return out
+
+
+def run_consistency(
+    model: Any,
+    records: Sequence[Any],
+    settings: EvalSettings,
+    num_points: int | None = None,
+    rotations: int = 10,
+    study: Sequence[int] = (2, 4, 6, 8),
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Consistency over ``rotations`` Super-Fibonacci rotations and the rotation-count study."""
+    from tqdm.auto import tqdm
+
+    from equigrasp.data.rotations import super_fibonacci_rotations
+
+    ref = next(model.parameters())
+    ds = _canonical(records, num_points, settings.seed, ref.dtype)
+    rows: list[dict[str, Any]] = []
+    study_rows: dict[int, list[dict[str, Any]]] = {int(n): [] for n in study}
+    for i in tqdm(range(len(ds)), desc="consistency", disable=not progress):
+        item, rec = ds[i], ds.records[i]
+        rows += _rotated_runs(
+            model, rec, item, super_fibonacci_rotations(rotations), settings, i, settings.sim
+        )
+        for n in study_rows:
+            study_rows[n] += _rotated_runs(
+                model, rec, item, super_fibonacci_rotations(n), settings, i, False
+            )
+    stats = {"emd": _spread_stats(rows, "emd")}
+    if settings.sim:
+        stats["success"] = _spread_stats(rows, "success")
+    return {
+        "experiment": "consistency",
+        "settings": {
+            **asdict(settings),
+            "rotations": rotations,
+            "study": list(study_rows),
+            "shared_knn_graph": True,
+        },
+        "rows": rows,
+        "stats": stats,
+        "study": {str(n): _spread_stats(r, "emd") for n, r in study_rows.items()},
+        "max_emd_std": max(v["max_std"] for v in stats["emd"].values()),
+    }
+
+
+def run_timing(
+    model: Any,
+    points: np.ndarray,
+    settings: EvalSettings,
+    repeats: int = 5,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Wall time of ``settings.grasps`` grasps from ``points (N, 3)`` (median of ``repeats``)."""
+    from tqdm.auto import tqdm
+
+    ref = next(model.parameters())
+    pts = torch.as_tensor(points, dtype=ref.dtype, device=ref.device)
+
+    def sync() -> None:
+        if ref.device.type == "cuda":
+            torch.cuda.synchronize(ref.device)
+
+    def once() -> tuple[float, float]:
+        sync()
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            model.encode(pts[None])
+        sync()
+        t1 = time.perf_counter()
+        model.sample(
+            pts,
+            settings.grasps,
+            steps=settings.steps,
+            guidance=settings.guidance,
+            solver=settings.solver,
+            generator=_generator(model, settings.seed, 17),
+        )
+        sync()
+        return t1 - t0, time.perf_counter() - t1
+
+    once()  # warm-up (allocations, lazy initialisation)
+    enc, tot = [], []
+    for _ in tqdm(range(repeats), desc="timing", disable=not progress):
+        e, t = once()
+        enc.append(e)
+        tot.append(t)
+    return {
+        "experiment": "timing",
+        "settings": {**asdict(settings), "points": len(points), "repeats": repeats},
+        "sample_ms_median": 1e3 * float(np.median(tot)),
+        "sample_ms_min": 1e3 * float(np.min(tot)),
+        "encoder_ms_median": 1e3 * float(np.median(enc)),
+        "device": str(ref.device)
+        if ref.device.type != "cuda"
+        else torch.cuda.get_device_name(ref.device),
+        "threads": torch.get_num_threads(),
+        "cpu": platform.processor() or platform.machine(),
+        "torch": torch.__version__,
+        "paper_ms": PAPER_TIMING_MS,
+    }

@@ -1,0 +1,212 @@
+"""Reports of the evaluation experiments: JSON + Markdown table + PNG per experiment."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from equigrasp.evaluate.experiments import PAPER
+
+__all__ = ["write_report"]
+
+
+def _fmt(x: Any, digits: int = 4) -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "-"
+    return f"{x:.{digits}f}"
+
+
+def _cats(per_category: dict[str, Any]) -> list[str]:
+    return list(per_category)
+
+
+def _average_md(res: dict[str, Any], label: str, paper_key: str | None) -> str:
+    summ = res["summary"]["per_category"]
+    cats = _cats(summ)
+    head = "| train aug | model | " + " | ".join(c.capitalize() for c in cats) + " | mean |"
+    sep = "|" + "---|" * (len(cats) + 3)
+    aug = paper_key.split("_")[1] if paper_key else "?"
+    lines = [
+        f"# {res['experiment']} ({res['settings']['cloud']} cloud, "
+        f"{res['settings']['rotations']} rotations"
+        + (f" x {res['settings']['views']} views" if res["settings"]["views"] > 1 else "")
+        + ")",
+        "",
+    ]
+    for key, title, digits in (
+        ("emd", "EMD (lower is better)", 4),
+        ("success", "Simulated success rate (%)", 2),
+    ):
+        if all(summ[c][key] is None for c in cats):
+            continue
+        lines += [f"## {title}", "", head, sep]
+        lines.append(
+            f"| {aug} | {label} | "
+            + " | ".join(_fmt(summ[c][key], digits) for c in cats)
+            + f" | {_fmt(res['summary']['mean'][key], digits)} |"
+        )
+        for name, summ_ref in res.get("references", {}).items():
+            rc = summ_ref["per_category"]
+            lines.append(
+                f"| {aug} | {label}: {name} | "
+                + " | ".join(_fmt(rc.get(c, {}).get(key), digits) for c in cats)
+                + f" | {_fmt(summ_ref['mean'][key], digits)} |"
+            )
+        if paper_key in PAPER:
+            ref = PAPER[paper_key][key]
+            vals = [ref.get(c) for c in cats]
+            known = [v for v in vals if v is not None]
+            mean = sum(known) / len(known) if known else None
+            lines.append(
+                f"| {aug} | EquiGraspFlow (paper, ACRONYM) | "
+                + " | ".join(_fmt(v, digits) for v in vals)
+                + f" | {_fmt(mean, digits)} |"
+            )
+        lines.append("")
+    n_obj = {c: summ[c]["objects"] for c in cats}
+    lines.append(
+        f"Objects per category: {n_obj}. Grasps per object-rotation: "
+        f"{res['settings']['grasps']} (EMD), {res['settings']['sim_grasps']} simulated; "
+        f"guidance {res['settings']['guidance']}, {res['settings']['steps']} "
+        f"{res['settings']['solver']} steps."
+    )
+    return "\n".join(lines) + "\n"
+
+
+def _consistency_md(res: dict[str, Any], label: str) -> str:
+    st = res["stats"]
+    cats = list(st["emd"])
+    lines = [
+        f"# consistency ({res['settings']['rotations']} rotations, prior samples rotated "
+        f"with the object, guidance {res['settings']['guidance']})",
+        "",
+        "| model | metric | " + " | ".join(c.capitalize() for c in cats) + " |",
+        "|" + "---|" * (len(cats) + 2),
+    ]
+    for key, digits in (("emd", 4), ("success", 2)):
+        if key not in st:
+            continue
+        lines.append(
+            f"| {label} | {key} mean ± std over rotations | "
+            + " | ".join(
+                f"{_fmt(st[key][c]['mean'], digits)} ± {st[key][c]['std']:.2e}" for c in cats
+            )
+            + " |"
+        )
+    lines += [
+        "",
+        f"Largest per-object EMD std over rotations: {res['max_emd_std']:.3e} "
+        "(target <= 1e-4; exactly equivariant: 0 up to rounding).",
+        "",
+        "## EMD std over n rotations (averaged over objects)",
+        "",
+        "| rotations | " + " | ".join(c.capitalize() for c in cats) + " |",
+        "|" + "---|" * (len(cats) + 1),
+    ]
+    for n, s in res["study"].items():
+        lines.append(
+            f"| {n} | "
+            + " | ".join(f"{_fmt(s[c]['mean'])} ± {s[c]['std']:.2e}" for c in cats)
+            + " |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _timing_md(res: dict[str, Any], label: str) -> str:
+    s = res["settings"]
+    lines = [
+        f"# timing ({s['grasps']} grasps from {s['points']} points, {s['steps']} "
+        f"{s['solver']} steps, guidance {s['guidance']})",
+        "",
+        "| model | device | time (ms) |",
+        "|---|---|---|",
+        f"| {label} | {res['device']} ({res['threads']} threads) | "
+        f"{res['sample_ms_median']:.2f} (median of {s['repeats']}; encoder "
+        f"{res['encoder_ms_median']:.2f}) |",
+    ]
+    for name, ms in res["paper_ms"].items():
+        lines.append(f"| {name} (paper) | RTX 3090 | {ms:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def _png(res: dict[str, Any], path: Path, label: str, paper_key: str | None) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    exp = res["experiment"]
+    if exp in ("average", "partial"):
+        summ = res["summary"]["per_category"]
+        cats = _cats(summ)
+        keys = [k for k in ("emd", "success") if any(summ[c][k] is not None for c in cats)]
+        fig, axes = plt.subplots(1, len(keys), figsize=(5 * len(keys), 3.6), squeeze=False)
+        x = np.arange(len(cats))
+        for ax, key in zip(axes[0], keys, strict=True):
+            ours = [summ[c][key] or 0.0 for c in cats]
+            err = [summ[c][f"{key}_std_objects"] or 0.0 for c in cats]
+            ax.bar(x - 0.2, ours, 0.4, yerr=err, capsize=3, label=label)
+            if paper_key in PAPER:
+                ax.bar(
+                    x + 0.2,
+                    [PAPER[paper_key][key].get(c, 0.0) for c in cats],
+                    0.4,
+                    label="paper (ACRONYM)",
+                )
+            ax.set_xticks(x, [c.capitalize() for c in cats])
+            ax.set_ylabel("EMD" if key == "emd" else "success rate (%)")
+            ax.legend(fontsize=7)
+        fig.suptitle(f"{exp}: {label}")
+    elif exp == "consistency":
+        fig, ax = plt.subplots(figsize=(6, 3.8))
+        ns = sorted([int(n) for n in res["study"]] + [res["settings"]["rotations"]])
+        for c in res["stats"]["emd"]:
+            means, stds = [], []
+            for n in ns:
+                s = (
+                    res["stats"]["emd"]
+                    if n == res["settings"]["rotations"]
+                    else res["study"][str(n)]
+                )[c]
+                means.append(s["mean"])
+                stds.append(s["std"])
+            ax.errorbar(ns, means, yerr=stds, capsize=4, marker="o", label=c.capitalize())
+        ax.set_xlabel("number of rotations")
+        ax.set_ylabel("EMD (mean ± std over rotations)")
+        ax.set_xticks(ns)
+        ax.legend(fontsize=7)
+        ax.set_title(f"consistency: {label} (max std {res['max_emd_std']:.1e})")
+    else:
+        names = [label] + [f"{n} (paper)" for n in res["paper_ms"]]
+        vals = [res["sample_ms_median"], *res["paper_ms"].values()]
+        fig, ax = plt.subplots(figsize=(6, 3.4))
+        ax.barh(names, vals)
+        ax.set_xscale("log")
+        ax.set_xlabel(f"ms for {res['settings']['grasps']} grasps")
+        ax.set_title(f"sampling time ({res['device']})")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_report(
+    res: dict[str, Any], out_dir: str | Path, label: str, paper_key: str | None = None
+) -> dict[str, Path]:
+    """Write ``<experiment>.json``, ``.md`` and ``.png`` into ``out_dir``; returns the paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    exp = res["experiment"]
+    paths = {k: out / f"{exp}.{k}" for k in ("json", "md", "png")}
+    paths["json"].write_text(json.dumps({"model": label, **res}, indent=1))
+    if exp in ("average", "partial"):
+        md = _average_md(res, label, paper_key)
+    elif exp == "consistency":
+        md = _consistency_md(res, label)
+    else:
+        md = _timing_md(res, label)
+    paths["md"].write_text(md)
+    _png(res, paths["png"], label, paper_key)
+    return paths

@@ -1,0 +1,108 @@
+"""Where training and evaluation data come from: ``data.source`` of a config.
+
+- ``benchmark`` (default): the built-in procedural benchmark, a compact folder read by
+  :func:`equigrasp.sim.benchmark.load_benchmark` (default ``src/equigrasp/assets/benchmark_v1``).
+- ``acronym``: a folder of ACRONYM h5 files (``data.acronym.grasps_dir``), their meshes
+  (``data.acronym.mesh_root``) and a split file (``data.acronym.split_file``).
+- ``synthetic``: procedural objects with analytic antipodal grasps
+  (:mod:`equigrasp.data.synthetic`; no simulator, tiny and fast: what the tests use).
+
+Every record carries ``meta["parts"]`` (convex parts for the simulator) when known.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+__all__ = ["DEFAULT_BENCHMARK_ROOT", "SOURCES", "load_records"]
+
+SOURCES: tuple[str, ...] = ("benchmark", "acronym", "synthetic")
+DEFAULT_BENCHMARK_ROOT = Path(__file__).resolve().parents[1] / "assets" / "benchmark_v1"
+
+
+@functools.lru_cache(maxsize=64)
+def _synthetic(category: str, seed: int, n_grasps: int) -> Any:
+    from equigrasp.data.objects import make_object
+    from equigrasp.data.synthetic import synthetic_record
+
+    obj = make_object(category, seed)
+    rec = synthetic_record(obj, seed=seed, n_grasps=n_grasps)
+    rec.meta["parts"] = obj.parts
+    rec.meta["seed"] = seed
+    if rec.num_grasps == 0:
+        raise ValueError(f"synthetic object {rec.name} has no antipodal grasps")
+    return rec
+
+
+def _filter(records: list[Any], categories: Sequence[str] | None) -> list[Any]:
+    if not categories:
+        return records
+    return [r for r in records if r.category in set(categories)]
+
+
+def load_records(data: dict[str, Any], splits: Sequence[str]) -> dict[str, list[Any]]:
+    """Load ``{split: [GraspRecord]}`` for the ``data`` section of a config.
+
+    Raises ``FileNotFoundError`` (with how to build it) for a missing benchmark, and
+    ``ValueError`` for an unknown source or a split without objects.
+    """
+    source = data.get("source", "benchmark")
+    cats = data.get("categories")
+    out: dict[str, list[Any]] = {}
+    if source == "benchmark":
+        from equigrasp.sim.benchmark import load_benchmark
+
+        root = Path(data.get("root") or DEFAULT_BENCHMARK_ROOT)
+        if not (root / "index.json").is_file():
+            raise FileNotFoundError(
+                f"no built-in benchmark at {root} (missing index.json). Generate it with "
+                f"`equigrasp data generate --out <work dir> --pack {root}` (or point "
+                "data.root at a packed benchmark, or use --set data.source=synthetic)"
+            )
+        loaded = load_benchmark(root, splits=tuple(splits))
+        out = {s: _filter(loaded[s], cats) for s in splits}
+    elif source == "acronym":
+        from equigrasp.data.acronym import read_acronym, read_split
+
+        cfg = data.get("acronym") or {}
+        gdir, split_file = cfg.get("grasps_dir"), cfg.get("split_file")
+        if not gdir or not split_file:
+            raise ValueError("data.source=acronym needs data.acronym.grasps_dir and .split_file")
+        gdir = Path(gdir)
+        if not gdir.is_dir():
+            raise FileNotFoundError(f"ACRONYM grasps folder not found: {gdir}")
+        table = read_split(split_file)
+        wanted = {n for s in splits for n in table[s]}
+        lookup: dict[str, Any] = {}
+        for h5 in sorted(gdir.glob("*.h5")):
+            if h5.stem not in wanted:
+                continue
+            try:
+                rec = read_acronym(
+                    h5, cfg.get("mesh_root"), min_success=int(cfg.get("min_success", 100))
+                )
+            except ValueError as exc:
+                if "successful grasps" in str(exc):  # < min_success: skipped as in the paper
+                    continue
+                raise
+            lookup[h5.stem] = lookup[rec.name] = rec
+        # objects named by the split but skipped (too few successes) or absent are left out
+        out = {s: _filter([lookup[n] for n in table[s] if n in lookup], cats) for s in splits}
+    elif source == "synthetic":
+        cfg = data.get("synthetic") or {}
+        categories = list(cats or cfg.get("categories") or ("laptop", "mug", "bowl", "pencil"))
+        n_grasps = int(cfg.get("n_grasps", 200))
+        for s in splits:
+            seeds = cfg.get(f"{s}_seeds")
+            if seeds is None:
+                raise ValueError(f"data.synthetic.{s}_seeds is not set")
+            out[s] = [_synthetic(c, int(sd), n_grasps) for c in categories for sd in seeds]
+    else:
+        raise ValueError(f"unknown data.source {source!r}; expected one of {SOURCES}")
+    for s in splits:
+        if not out.get(s):
+            raise ValueError(f"data source {source!r} has no objects in split {s!r}")
+    return out

@@ -1,0 +1,442 @@
+"""The training loop: flow matching on grasp sets, data-parallel, exactly resumable.
+
+Randomness is keyed, not streamed. The global batch of step ``s`` has ``B =
+train.batch_clouds`` slots; slot ``j`` takes object ``perm_e[(s B + j) mod n]`` (a seeded
+permutation per epoch ``e``), draws its cloud, rotation and grasp subset from its own
+:class:`~equigrasp.data.dataset.GraspDataset` (seed derived from ``(seed, j)``, call
+counter set to ``s``) and the model's random draws (null condition, times, prior samples)
+from a ``torch.Generator`` seeded by ``(seed, s, j)``. So every draw is a function of
+``(seed, step, slot)`` only:
+
+- ``--resume`` continues exactly (same subsequent losses as an uninterrupted run);
+- with ``torchrun --nproc_per_node W`` rank ``r`` computes the slots ``j = r, r + W, ...``
+  and the summed gradient equals the single-process gradient of the same global batch.
+
+The loss of a step is the mean over slots of each cloud's flow-matching loss (mean over
+its grasps); slots are back-propagated one at a time (gradient accumulation), which bounds
+memory by one cloud. Gradients are all-reduced (sum) manually, one flat buffer per step.
+"""
+
+from __future__ import annotations
+
+import csv
+import functools
+import json
+import math
+import os
+import random
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.distributed as dist
+import yaml
+
+from equigrasp.train.config import validate
+from equigrasp.train.sources import load_records
+from equigrasp.train.state import STATE_NAME, load_state, save_state
+
+__all__ = ["Trainer", "train"]
+
+TRAIN_LOG = "train_log.csv"
+VAL_LOG = "val_log.csv"
+TRAIN_FIELDS = ["step", "loss", "rotation", "translation", "grad_norm", "lr", "elapsed_s"]
+VAL_FIELDS = ["step", "val_loss", "val_emd", "best_emd"]
+
+
+def _key(*parts: int) -> int:
+    """A 63-bit seed from integers (numpy SeedSequence hashing)."""
+    s = np.random.SeedSequence([int(p) % (2**63) for p in parts]).generate_state(2, np.uint32)
+    return (int(s[0]) << 31 | int(s[1]) >> 1) & (2**63 - 1)
+
+
+def _device(name: str) -> torch.device:
+    if name == "auto":
+        if torch.cuda.is_available():
+            local = int(os.environ.get("LOCAL_RANK", 0))
+            return torch.device(f"cuda:{local}")
+        return torch.device("cpu")
+    dev = torch.device(name)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"train.device={name!r} but CUDA is not available")
+    if dev.type == "cuda" and dev.index is None:
+        dev = torch.device(f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}")
+    return dev
+
+
+def _spread(records: list[Any], n: int) -> list[Any]:
+    """Up to ``n`` records, round-robin over categories (deterministic)."""
+    by_cat: dict[str, list[Any]] = {}
+    for r in records:
+        by_cat.setdefault(r.category, []).append(r)
+    out: list[Any] = []
+    i = 0
+    while len(out) < min(n, len(records)):
+        for c in sorted(by_cat):
+            if i < len(by_cat[c]) and len(out) < n:
+                out.append(by_cat[c][i])
+        i += 1
+    return out
+
+
+class Trainer:
+    """Holds the model, optimizer, data and logs of one run (see the module docstring).
+
+    Args:
+        cfg: a validated config (:func:`equigrasp.train.config.load_config`).
+        out_dir: run folder (``state.safetensors``, ``latest/``, ``best/``, CSV logs).
+        progress: show a tqdm bar (rank 0 only).
+    """
+
+    def __init__(self, cfg: dict[str, Any], out_dir: str | Path, progress: bool = True) -> None:
+        from equigrasp.core.model import EquiGraspFlow, EquiGraspFlowConfig
+        from equigrasp.data.dataset import GraspDataset
+
+        self.cfg = validate(cfg)
+        self.out = Path(out_dir)
+        self.progress = progress
+        self.distributed = dist.is_available() and dist.is_initialized()
+        self.rank = dist.get_rank() if self.distributed else 0
+        self.world = dist.get_world_size() if self.distributed else 1
+        t, d = cfg["train"], cfg["data"]
+        if t["threads"]:
+            torch.set_num_threads(int(t["threads"]))
+        self.device = _device(str(t["device"]))
+        self.dtype = torch.float64 if t["dtype"] == "float64" else torch.float32
+        self.seed = int(cfg["seed"])
+        splits = ["train", "val"] if cfg["val"]["objects"] > 0 else ["train"]
+        recs = load_records(d, splits)
+        self.train_records = recs["train"]
+        # seeded after loading (which may or may not run cached generators): the model's
+        # initialisation and torch.initial_seed() (part of the dataset's RNG key) are fixed
+        torch.manual_seed(self.seed)
+        np.random.seed(self.seed % 2**32)
+        random.seed(self.seed)
+        self.model = EquiGraspFlow(EquiGraspFlowConfig.from_dict(dict(cfg["model"])))
+        self.model.to(device=self.device, dtype=self.dtype)
+        if self.distributed:
+            for p in self.model.parameters():
+                dist.broadcast(p.data, 0)
+        self.optimizer = torch.optim.Adam(
+            self.model.parameters(), lr=float(t["lr"]), weight_decay=float(t["weight_decay"])
+        )
+        self.batch = int(t["batch_clouds"])
+        self.slots = [j for j in range(self.batch) if j % self.world == self.rank]
+        common = dict(cloud=d["cloud"], num_points=d["num_points"], dtype=self.dtype)
+        self.datasets = {
+            j: GraspDataset(
+                self.train_records,
+                "train",
+                augmentation=d["augmentation"],
+                seed=_key(self.seed, j, 1) % 2**31,
+                max_grasps=int(t["grasps_per_cloud"]),
+                **common,
+            )
+            for j in self.slots
+        }
+        self.val_dataset = None
+        if "val" in recs and self.rank == 0:
+            v = cfg["val"]
+            self.val_dataset = GraspDataset(
+                _spread(recs["val"], int(v["objects"])),
+                "val",
+                num_rotations=int(v["rotations"]),
+                num_views=1,
+                seed=self.seed,
+                **common,
+            )
+        self.step = 0
+        self.best_emd = math.inf
+
+    # ------------------------------------------------------------------ random keys
+    @functools.lru_cache(maxsize=4)  # noqa: B019 (a handful of epochs, trainer-lifetime)
+    def _perm(self, epoch: int) -> np.ndarray:
+        return np.random.default_rng([self.seed, epoch, 99]).permutation(len(self.train_records))
+
+    def object_index(self, step: int, slot: int) -> int:
+        """Train object of ``slot`` at ``step`` (epoch-wise seeded permutations)."""
+        n = len(self.train_records)
+        pos = step * self.batch + slot
+        return int(self._perm(pos // n)[pos % n])
+
+    def slot_generator(self, step: int, slot: int) -> torch.Generator:
+        """The model's RNG for ``slot`` at ``step``."""
+        g = torch.Generator(device=self.device)
+        g.manual_seed(_key(self.seed, step, slot, 2))
+        return g
+
+    def slot_item(self, step: int, slot: int) -> dict[str, Any]:
+        """The dataset item (cloud + grasps) of ``slot`` at ``step`` (this rank's slots)."""
+        ds = self.datasets[slot]
+        ds._calls = step  # the dataset's RNG is keyed by its call counter: make it the step
+        return ds[self.object_index(step, slot)]
+
+    # ------------------------------------------------------------------ one step
+    def compute_gradients(self, step: int) -> dict[str, float]:
+        """Zero and accumulate this rank's gradients of the global mean loss, all-reduced."""
+        self.model.train()
+        self.optimizer.zero_grad(set_to_none=True)
+        sums = torch.zeros(3, dtype=torch.float64)
+        for j in self.slots:
+            item = self.slot_item(step, j)
+            pts = item["points"].to(self.device).unsqueeze(0)
+            grasps = [item["grasps"].to(self.device)]
+            loss, parts = self.model.loss(
+                pts, grasps, generator=self.slot_generator(step, j), return_parts=True
+            )
+            (loss / self.batch).backward()
+            sums += torch.tensor(
+                [loss.item(), parts["rotation"].item(), parts["translation"].item()],
+                dtype=torch.float64,
+            )
+        params = list(self.model.parameters())
+        for p in params:
+            if p.grad is None:
+                p.grad = torch.zeros_like(p)
+        if self.distributed:
+            flat = torch.cat([p.grad.reshape(-1) for p in params])
+            dist.all_reduce(flat)
+            off = 0
+            for p in params:
+                p.grad.copy_(flat[off : off + p.numel()].view_as(p))
+                off += p.numel()
+            s = sums.to(self.device)
+            dist.all_reduce(s)
+            sums = s.cpu()
+        sums /= self.batch
+        return {"loss": float(sums[0]), "rotation": float(sums[1]), "translation": float(sums[2])}
+
+    def train_step(self) -> dict[str, float]:
+        """One optimizer step at ``self.step``; returns the logged row."""
+        row = self.compute_gradients(self.step)
+        params = list(self.model.parameters())
+        clip = self.cfg["train"]["grad_clip"]
+        if clip:
+            gn = float(torch.nn.utils.clip_grad_norm_(params, float(clip)))
+        else:
+            gn = float(torch.sqrt(sum((p.grad.double() ** 2).sum() for p in params)))
+        if not math.isfinite(row["loss"]):
+            raise FloatingPointError(f"non-finite loss {row['loss']} at step {self.step + 1}")
+        self.optimizer.step()
+        self.step += 1
+        row.update(step=self.step, grad_norm=gn, lr=self.optimizer.param_groups[0]["lr"])
+        return row
+
+    # ------------------------------------------------------------------ validation
+    @torch.no_grad()
+    def validate(self) -> dict[str, float]:
+        """Validation loss and EMD on the fixed val items (rank 0; fixed RNG keys)."""
+        from equigrasp.evaluate.metrics import emd, subsample_ground_truth
+
+        ds, v = self.val_dataset, self.cfg["val"]
+        if ds is None:
+            return {}
+        self.model.eval()
+        losses, emds = [], []
+        for i in range(len(ds)):
+            item = ds[i]
+            pts = item["points"].to(self.device)
+            gt = subsample_ground_truth(item["grasps"], int(v["loss_grasps"]), item["name"])
+            g = torch.Generator(device=self.device)
+            g.manual_seed(_key(self.seed, i, 3))
+            losses.append(float(self.model.loss(pts[None], [gt.to(self.device)], generator=g)))
+            g.manual_seed(_key(self.seed, i, 4))
+            gen = self.model.sample(
+                pts,
+                int(v["grasps"]),
+                steps=int(v["ode_steps"]),
+                guidance=float(v["guidance"]),
+                solver=str(v["solver"]),
+                generator=g,
+            )
+            emds.append(emd(gen.cpu(), item["grasps"], seed=item["name"]))
+        self.model.train()
+        return {"val_loss": float(np.mean(losses)), "val_emd": float(np.mean(emds))}
+
+    # ------------------------------------------------------------------ persistence
+    def _meta(self) -> dict[str, Any]:
+        return {
+            "step": self.step,
+            "best_emd": None if not math.isfinite(self.best_emd) else self.best_emd,
+            "config": self.cfg,
+            "world_size": self.world,
+            "dataset_calls": {str(j): ds._calls for j, ds in self.datasets.items()},
+        }
+
+    def _model_meta(self) -> dict[str, Any]:
+        return {"train_config": self.cfg, "step": self.step, "best_emd": self._meta()["best_emd"]}
+
+    def save(self) -> None:
+        """Write ``latest/`` and the training state (rank 0)."""
+        if self.rank != 0:
+            return
+        self.model.save_pretrained(self.out / "latest", metadata=self._model_meta())
+        save_state(self.out / STATE_NAME, self.model, self.optimizer, self._meta())
+
+    def resume(self) -> None:
+        """Continue from ``out/state.safetensors`` (all ranks read it)."""
+        meta = load_state(self.out / STATE_NAME, self.model, self.optimizer)
+        self.step = int(meta["step"])
+        self.best_emd = math.inf if meta["best_emd"] is None else float(meta["best_emd"])
+        for ds in self.datasets.values():
+            ds._calls = self.step
+        if self.rank == 0:
+            for name, fields in ((TRAIN_LOG, TRAIN_FIELDS), (VAL_LOG, VAL_FIELDS)):
+                _truncate_csv(self.out / name, fields, self.step)
+
+    # ------------------------------------------------------------------ loop
+    def run(self, on_step: Callable[[int], None] | None = None) -> dict[str, Any]:
+        """Train to ``train.steps``; returns the last row and best EMD."""
+        from tqdm.auto import tqdm
+
+        t, v = self.cfg["train"], self.cfg["val"]
+        total = int(t["steps"])
+        writer = self._tensorboard() if self.rank == 0 else None
+        bar = tqdm(
+            total=total,
+            initial=self.step,
+            disable=not self.progress or self.rank != 0,
+            desc=f"train {self.cfg['name']}",
+            dynamic_ncols=True,
+        )
+        start = time.perf_counter()
+        if self.step >= total and not (self.out / STATE_NAME).exists():
+            self.save()  # train.steps=0: the initialised (untrained) model, e.g. a reference row
+        row: dict[str, Any] = {}
+        vrow: dict[str, Any] = {}
+        try:
+            while self.step < total:
+                row = self.train_step()
+                row["elapsed_s"] = time.perf_counter() - start
+                if self.rank == 0 and (self.step % t["log_every"] == 0 or self.step == total):
+                    _append_csv(self.out / TRAIN_LOG, TRAIN_FIELDS, row)
+                    if writer is not None:
+                        for k in ("loss", "rotation", "translation", "grad_norm"):
+                            writer.add_scalar(f"train/{k}", row[k], self.step)
+                last = self.step == total
+                if (v["every"] and self.step % v["every"] == 0) or last:
+                    vrow = self.validate() if self.rank == 0 else {}
+                    if vrow:
+                        if vrow["val_emd"] < self.best_emd:
+                            self.best_emd = vrow["val_emd"]
+                            self.model.save_pretrained(
+                                self.out / "best", metadata=self._model_meta()
+                            )
+                        vrow.update(step=self.step, best_emd=self.best_emd)
+                        _append_csv(self.out / VAL_LOG, VAL_FIELDS, vrow)
+                        if writer is not None:
+                            writer.add_scalar("val/loss", vrow["val_loss"], self.step)
+                            writer.add_scalar("val/emd", vrow["val_emd"], self.step)
+                if self.step % t["checkpoint_every"] == 0 or last:
+                    self.save()
+                if self.distributed:
+                    dist.barrier()
+                post = {"loss": f"{row['loss']:.4f}"}
+                if vrow:
+                    post["val_emd"] = f"{vrow['val_emd']:.4f}"
+                bar.set_postfix(post, refresh=False)
+                bar.update(1)
+                if on_step is not None:
+                    on_step(self.step)
+        finally:
+            bar.close()
+            if writer is not None:
+                writer.close()
+        return {"step": self.step, "last": row, "best_emd": self.best_emd}
+
+    def _tensorboard(self) -> Any:
+        if not self.cfg["train"]["tensorboard"]:
+            return None
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+        except ImportError:
+            return None
+        return SummaryWriter(str(self.out / "tensorboard"))
+
+
+def _append_csv(path: Path, fields: list[str], row: dict[str, Any]) -> None:
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
+        if new:
+            w.writeheader()
+        w.writerow(
+            {k: (repr(row[k]) if isinstance(row.get(k), float) else row.get(k)) for k in fields}
+        )
+
+
+def _truncate_csv(path: Path, fields: list[str], step: int) -> None:
+    """Drop rows after ``step`` (logged by a killed run after its last checkpoint)."""
+    if not path.exists():
+        return
+    with path.open(newline="") as f:
+        rows = [r for r in csv.DictReader(f) if int(r["step"]) <= step]
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        w.writerows(rows)
+    os.replace(tmp, path)
+
+
+def _init_distributed() -> bool:
+    """Join the ``torchrun`` process group when ``WORLD_SIZE > 1``; returns whether we did."""
+    if int(os.environ.get("WORLD_SIZE", "1")) <= 1 or dist.is_initialized():
+        return False
+    backend = "nccl" if torch.cuda.is_available() else "gloo"
+    if backend == "nccl":
+        torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", 0)))
+    dist.init_process_group(backend=backend)
+    return True
+
+
+def train(
+    cfg: dict[str, Any],
+    out_dir: str | Path,
+    resume: bool = False,
+    progress: bool = True,
+    on_step: Callable[[int], None] | None = None,
+) -> dict[str, Any]:
+    """Train (or resume) a run in ``out_dir``; joins a ``torchrun`` group if launched so."""
+    out = Path(out_dir)
+    state = out / STATE_NAME
+    if resume:
+        if not state.is_file():
+            raise FileNotFoundError(f"--resume: no training state {state}")
+        saved = _saved_config(state)
+        for section in ("model", "data", "seed"):
+            if saved.get(section) != cfg.get(section):
+                raise ValueError(
+                    f"--resume: config section {section!r} differs from the saved run in {out}"
+                    " (only train/val settings such as train.steps may change)"
+                )
+    elif state.exists():
+        raise ValueError(
+            f"{out} already holds a training run; pass --resume to continue it or choose "
+            "another --out"
+        )
+    joined = _init_distributed()
+    try:
+        trainer = Trainer(cfg, out, progress=progress)  # loads the data: fails early
+        if trainer.rank == 0:
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
+        if trainer.distributed:
+            dist.barrier()
+        if resume:
+            trainer.resume()
+        result = trainer.run(on_step=on_step)
+    finally:
+        if joined:
+            dist.destroy_process_group()
+    return result
+
+
+def _saved_config(state: Path) -> dict[str, Any]:
+    from safetensors import safe_open
+
+    with safe_open(str(state), framework="pt") as f:
+        return json.loads((f.metadata() or {})["state"])["meta"]["config"]

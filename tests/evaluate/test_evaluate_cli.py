@@ -1,0 +1,121 @@
+"""``equigrasp evaluate``: every experiment on 2 synthetic objects with a tiny model."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from equigrasp.cli import main
+from tests.train.helpers import tiny_model_dir
+
+
+@pytest.fixture(scope="module")
+def model_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tiny_model_dir(tmp_path_factory)
+
+
+def _run(model_dir: Path, out: Path, *extra: str) -> dict:
+    argv = [
+        "evaluate",
+        "--model",
+        str(model_dir),
+        "--out",
+        str(out),
+        "--objects",
+        "1",
+        "--grasps",
+        "6",
+        "--steps",
+        "3",
+        "--no-progress",
+        *extra,
+    ]
+    assert main(argv) == 0
+    return json.loads(next(out.glob("*.json")).read_text())
+
+
+def test_average_with_simulation(model_dir: Path, tmp_path: Path) -> None:
+    res = _run(model_dir, tmp_path, "--sim-grasps", "2", "--references")
+    cats = res["summary"]["per_category"]
+    assert set(cats) == {"mug", "bowl"} and all(c["objects"] == 1 for c in cats.values())
+    assert len(res["rows"]) == 2 * 3  # 2 objects x 3 rotations
+    assert all(r["emd"] > 0 and 0 <= r["success"] <= 100 for r in res["rows"])
+    md = (tmp_path / "average.md").read_text()
+    assert "| train aug | model | Mug | Bowl | mean |" in md and "paper" in md
+    assert "no guidance (beta = 1)" in md and "untrained (same architecture)" in md
+    assert set(res["references"]) == {"no guidance (beta = 1)", "untrained (same architecture)"}
+    assert (tmp_path / "average.png").is_file()
+
+
+def test_consistency_is_rotation_invariant(model_dir: Path, tmp_path: Path) -> None:
+    res = _run(model_dir, tmp_path, "--experiment", "consistency", "--no-sim")
+    assert len(res["rows"]) == 2 * 10
+    assert res["max_emd_std"] < 1e-4  # shared kNN graph: equivariant up to float32 rounding
+    assert set(res["study"]) == {"2", "4", "6", "8"}
+    assert (tmp_path / "consistency.png").is_file()
+    assert "Largest per-object EMD std" in (tmp_path / "consistency.md").read_text()
+
+
+def test_partial_and_timing(model_dir: Path, tmp_path: Path) -> None:
+    res = _run(
+        model_dir,
+        tmp_path / "p",
+        "--experiment",
+        "partial",
+        "--no-sim",
+        "--rotations",
+        "2",
+        "--views",
+        "2",
+    )
+    assert len(res["rows"]) == 2 * 2 * 2
+    assert {r["view_index"] for r in res["rows"]} == {0, 1}
+    res = _run(model_dir, tmp_path / "t", "--experiment", "timing", "--repeats", "1")
+    assert res["sample_ms_median"] > 0 and res["settings"]["points"] == 1024
+    assert "EquiGraspFlow (paper)" in (tmp_path / "t" / "timing.md").read_text()
+
+
+def test_evaluate_errors(model_dir: Path, tmp_path: Path, capsys) -> None:
+    assert main(["evaluate", "--model", str(tmp_path / "none")]) == 2
+    assert "model file not found" in capsys.readouterr().err
+    assert main(["evaluate", "--model", str(model_dir), "--objects", "0"]) == 2
+    assert "--objects must be positive" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["evaluate", "--model", str(model_dir), "--experiment", "nope"])
+    assert (
+        main(
+            [
+                "evaluate",
+                "--model",
+                str(model_dir),
+                "--set",
+                "data.source=benchmark",
+                "data.root=" + str(tmp_path / "b"),
+                "--no-progress",
+            ]
+        )
+        == 2
+    )
+    assert "equigrasp data generate" in capsys.readouterr().err
+
+
+def test_sim_gravity_modes_are_consistent_under_rotation() -> None:
+    import numpy as np
+
+    from equigrasp.data.dataset import object_pose
+    from equigrasp.data.rotations import super_fibonacci_rotations
+    from equigrasp.evaluate.experiments import _sim_success
+    from equigrasp.train.sources import load_records
+    from tests.train.helpers import tiny_config
+
+    rec = load_records(tiny_config()["data"], ["test"])["test"][0]
+    gt = rec.grasps[:4]
+    pose = object_pose(super_fibonacci_rotations(3)[1], np.asarray(rec.mesh.centroid))
+    for mode in ("object", "off"):  # both are invariant to moving object and grasps together
+        assert _sim_success(rec, pose, pose[None] @ gt, mode) == _sim_success(
+            rec, np.eye(4), gt, mode
+        )
+    with pytest.raises(ValueError, match="sim gravity"):
+        _sim_success(rec, pose, gt, "sideways")

@@ -1,0 +1,137 @@
+"""Training loop: configs, checkpoints, exact resume (also after a kill), clear errors."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+import yaml
+
+from equigrasp.cli import main
+from equigrasp.core.model import EquiGraspFlow
+from equigrasp.train.config import DEFAULTS, load_config
+from equigrasp.train.state import STATE_NAME
+from equigrasp.train.trainer import train
+from tests.train.helpers import ROOT, TINY, tiny_config
+
+
+def _losses(run: Path) -> list[tuple[str, str]]:
+    with (run / "train_log.csv").open() as f:
+        return [(r["step"], r["loss"]) for r in csv.DictReader(f)]
+
+
+def test_shipped_configs_load() -> None:
+    for name in ("full_so3", "full_none", "partial_none", "tiny"):
+        cfg = load_config(ROOT / "configs" / f"{name}.yaml")
+        assert cfg["train"]["lr"] > 0
+    cfg = load_config(ROOT / "configs" / "full_so3.yaml")
+    assert cfg["data"]["source"] == "benchmark" and cfg["data"]["augmentation"] == "so3"
+    assert cfg["train"]["lr"] == 1e-4 and cfg["train"]["weight_decay"] == 1e-5
+    assert cfg["train"]["batch_clouds"] == 4 and cfg["train"]["grasps_per_cloud"] == 1000
+    assert load_config(ROOT / "configs" / "partial_none.yaml")["data"]["cloud"] == "partial"
+    assert DEFAULTS["model"] == {}
+
+
+def test_config_errors(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match=r"unknown config key 'train\.stepz'"):
+        load_config(TINY, ["train.stepz=3"])
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        load_config(TINY, ["train.steps"])
+    with pytest.raises(ValueError, match="must be an integer >= 0"):
+        load_config(TINY, ["train.steps=-1"])
+    with pytest.raises(ValueError, match=r"data\.source"):
+        load_config(TINY, ["data.source=imagenet"])
+    with pytest.raises(ValueError, match="unknown EquiGraspFlow config keys"):
+        load_config(TINY, ["model.widht=3"])
+    with pytest.raises(FileNotFoundError, match="config file not found"):
+        load_config(tmp_path / "nope.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("train: {steps: 2}\nfoo: 1\n")
+    with pytest.raises(ValueError, match="unknown config key 'foo'"):
+        load_config(bad)
+
+
+def test_missing_benchmark_says_how_to_generate(tmp_path: Path, capsys) -> None:
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(yaml.safe_dump({"data": {"source": "benchmark", "root": str(tmp_path / "b")}}))
+    rc = main(["train", "--config", str(cfg), "--out", str(tmp_path / "run"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "equigrasp: error: no built-in benchmark" in err
+    assert "equigrasp data generate" in err and "--pack" in err
+
+
+def test_train_writes_models_logs_and_state(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    rc = main(["train", "--config", str(TINY), "--out", str(out), "--no-progress"])
+    assert rc == 0
+    for f in ("config.yaml", "train_log.csv", "val_log.csv", STATE_NAME):
+        assert (out / f).is_file(), f
+    assert [s for s, _ in _losses(out)] == [str(i) for i in range(1, 7)]
+    model = EquiGraspFlow.from_pretrained(out / "best")
+    assert model.config.z_channels == 8
+    meta = json.loads((out / "latest" / "config.json").read_text())["metadata"]
+    assert meta["step"] == 6 and meta["train_config"]["data"]["source"] == "synthetic"
+    with (out / "val_log.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [r["step"] for r in rows] == ["3", "6"]
+    assert float(rows[-1]["best_emd"]) == min(float(r["val_emd"]) for r in rows)
+    assert not list(out.glob("*.tmp*"))  # atomic writes leave no temporaries
+    # an existing run is not overwritten silently
+    assert main(["train", "--config", str(TINY), "--out", str(out), "--no-progress"]) == 2
+
+
+def test_killed_run_resumes_with_identical_losses(tmp_path: Path) -> None:
+    cfg = tiny_config("train.steps=7", "train.checkpoint_every=3", "val.every=2")
+    full = tmp_path / "full"
+    train(cfg, full, progress=False)
+
+    class KilledError(Exception):
+        pass
+
+    def kill_at(step: int) -> None:
+        if step == 5:  # dies after logging steps 4 and 5; the last checkpoint is step 3
+            raise KilledError
+
+    part = tmp_path / "part"
+    with pytest.raises(KilledError):
+        train(cfg, part, progress=False, on_step=kill_at)
+    assert [s for s, _ in _losses(part)] == ["1", "2", "3", "4", "5"]
+    rc = main(["train", "--out", str(part), "--resume", "--no-progress"])
+    assert rc == 0
+    assert _losses(part) == _losses(full)  # exact: the CSV holds repr(float)
+    assert (part / "val_log.csv").read_text() == (full / "val_log.csv").read_text()
+    a = EquiGraspFlow.from_pretrained(full / "latest").state_dict()
+    b = EquiGraspFlow.from_pretrained(part / "latest").state_dict()
+    assert all((a[k] == b[k]).all() for k in a)
+
+
+def test_resume_extends_and_rejects_changed_data(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    cfg = tiny_config("train.steps=2", "val.every=0", "val.objects=0")
+    train(cfg, out, progress=False)
+    assert (
+        main(["train", "--out", str(out), "--resume", "--set", "train.steps=3", "--no-progress"])
+        == 0
+    )
+    assert [s for s, _ in _losses(out)] == ["1", "2", "3"]
+    with pytest.raises(ValueError, match="differs from the saved run"):
+        train(tiny_config("train.steps=4", "seed=1"), out, resume=True, progress=False)
+    with pytest.raises(FileNotFoundError, match="no training state"):
+        train(cfg, tmp_path / "none", resume=True, progress=False)
+
+
+def test_zero_steps_saves_the_untrained_model(tmp_path: Path) -> None:
+    out = tmp_path / "untrained"
+    train(tiny_config("train.steps=0", "val.objects=0"), out, progress=False)
+    assert EquiGraspFlow.from_pretrained(out / "latest").config.k == 8
+    assert not (out / "train_log.csv").exists()
+
+
+def test_failed_start_leaves_no_run_folder(tmp_path: Path) -> None:
+    cfg = tiny_config("data.source=benchmark", f"data.root={tmp_path / 'nothing'}")
+    with pytest.raises(FileNotFoundError):
+        train(cfg, tmp_path / "run", progress=False)
+    assert not (tmp_path / "run").exists()
