@@ -231,3 +231,15 @@ def test_bad_input() -> None:
     a = m.sample(P.numpy(), 3, generator=torch.Generator().manual_seed(0))
     b = m.sample(P, 3, generator=torch.Generator().manual_seed(0))
     assert torch.equal(a, b) and isinstance(np.asarray(a), np.ndarray)
+
+
+def test_chunked_field_equals_unchunked() -> None:
+    m = model(SMALL)
+    z = torch.randn(2, 3, SMALL.z_channels, dtype=D)
+    g = torch.Generator().manual_seed(0)
+    R = random_rotations(2, 11, dtype=D, generator=g)
+    x = torch.randn(2, 11, 3, dtype=D, generator=g)
+    for beta in (0.0, 1.0, 2.0):
+        w0, v0 = m._guided_field(z, beta)(0.3, R, x)
+        w1, v1 = m._guided_field(z, beta, chunk=4)(0.3, R, x)
+        assert torch.allclose(w0, w1, atol=1e-14) and torch.allclose(v0, v1, atol=1e-14)
