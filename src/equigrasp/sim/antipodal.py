@@ -45,7 +45,8 @@ class AntipodalConfig:
         point_spacing: mean spacing of the surface samples of the pre-filter (m).
         max_points: cap on the number of those samples.
         batch: contact points drawn per round.
-        max_rounds: rounds of :func:`sample_antipodal` before giving up.
+        max_rounds: rounds of :func:`sample_antipodal` before giving up (mugs pass the
+            pre-filter ~2.5% of the time and need ~60 rounds for 800 candidates).
     """
 
     max_width: float = 0.078
@@ -56,7 +57,7 @@ class AntipodalConfig:
     point_spacing: float = 0.002
     max_points: int = 60000
     batch: int = 1024
-    max_rounds: int = 40
+    max_rounds: int = 200
 
 
 @dataclass
