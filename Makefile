@@ -28,12 +28,11 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_core.py --reference
 	@if [ -f benchmarks/bench_sim.py ]; then $(PY) benchmarks/bench_sim.py; fi
 
-# The end-to-end demo (a shipped pretrained model on the built-in benchmark) is issue 5 and
-# is not built yet; until then this target says so and fails rather than pretend.
+# The end-to-end demo (equigrasp/demo.py): the shipped full-cloud model on the built-in
+# benchmark's test objects, real captures, report in demo_out/. It says so and exits 2
+# while the shipped model is missing.
 demo: $(STAMP)
-	@echo "make demo: not available yet - it needs the built-in benchmark and the shipped"
-	@echo "pretrained model (issue 5). See README.md for what works today (make test, make bench)."
-	@exit 1
+	$(PY) -m equigrasp.demo
 
 clean:
 	rm -rf $(VENV) build *.egg-info demo_out

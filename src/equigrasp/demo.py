@@ -1,0 +1,330 @@
+"""The end-to-end demo behind ``make demo`` (``python -m equigrasp.demo``).
+
+With a trained model (by default the shipped full-cloud ``so3`` model in
+``src/equigrasp/assets/models/full_so3``) and the built-in benchmark's test split, for a few
+objects of each category in several Super-Fibonacci rotations it
+
+1. samples grasps, measures the EMD to the ground-truth successful grasps and the simulated
+   success rate (MuJoCo grasp-and-shake, :mod:`equigrasp.evaluate.experiments`);
+2. checks equivariance: grasps of the rotated and translated object (from the rotated
+   prior samples, one shared kNN graph) equal the rotated grasps;
+3. runs on the real depth-camera mug (``../shared/fixtures/realsense/blue_mug.npy``) and the
+   real ACRONYM mug (EMD against its 1290 real successful grasps, simulated success), when
+   the fixtures are present;
+
+and writes ``report.md``, ``report.html``, ``results.json`` and PNGs into ``--out``
+(``demo_out``), printing a short summary table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import html
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+PACKAGE = Path(__file__).resolve().parent
+DEFAULT_MODEL = PACKAGE / "assets" / "models" / "full_so3"
+DEFAULT_BENCHMARK = PACKAGE / "assets" / "benchmark_v1"
+
+
+def _fixtures(path: str | None) -> Path | None:
+    if path:
+        p = Path(path)
+    elif os.environ.get("EQUIGRASP_FIXTURES"):
+        p = Path(os.environ["EQUIGRASP_FIXTURES"])
+    else:
+        p = PACKAGE.parents[2] / "shared" / "fixtures"  # a checkout with ../shared beside it
+    return p if p.is_dir() else None
+
+
+def _pick(records: list[Any], per_category: int) -> list[Any]:
+    picked: dict[str, list[Any]] = {}
+    for r in records:
+        if len(picked.setdefault(r.category, [])) < per_category:
+            picked[r.category].append(r)
+    return [r for rs in picked.values() for r in rs]
+
+
+def equivariance_check(model: Any, records: list[Any], grasps: int, seed: int) -> list[dict]:
+    """Max deviation between ``sample(T'P, T'T0)`` and ``T' sample(P, T0)`` per object.
+
+    Float32, with the kNN graph of the unrotated cloud shared (see the model docstring).
+    """
+    from equigrasp.core.flow import sample_prior
+    from equigrasp.core.lie import random_rotations, to_homogeneous
+    from equigrasp.data.pointcloud import sample_surface
+
+    out = []
+    g = torch.Generator().manual_seed(seed)
+    for rec in records:
+        P = torch.as_tensor(sample_surface(rec.mesh, 1024, rng=seed), dtype=torch.float32)
+        s = model.config.position_scale
+        R0, x0 = sample_prior((grasps,), generator=g)
+        T0 = to_homogeneous(R0, x0 / s + P.mean(0))
+        _, graphs = model.encode(P[None], return_graphs=True)
+        base = model.sample(P, grasps, initial=T0, graphs=graphs)
+        worst = 0.0
+        for _ in range(3):
+            R = random_rotations(generator=g)
+            t = 0.3 * torch.randn(3, generator=g)
+            Tp = to_homogeneous(R, t)
+            moved = model.sample(P @ R.T + t, grasps, initial=Tp @ T0, graphs=graphs)
+            worst = max(worst, float((moved - Tp @ base).abs().max()))
+        out.append({"name": rec.name, "category": rec.category, "max_abs_deviation": worst})
+    return out
+
+
+def real_capture(model: Any, fixtures: Path, out: Path, grasps: int, seed: int) -> dict | None:
+    """Grasps on the real RealSense mug capture (camera frame, metres), with pictures."""
+    from equigrasp.data.pointcloud import load_point_cloud, voxel_downsample
+    from equigrasp.evaluate.viz import save_html, save_png
+
+    path = fixtures / "realsense" / "blue_mug.npy"
+    if not path.is_file():
+        return None
+    # A pickled dict: only ever loaded from this trusted fixture.
+    pts = load_point_cloud(path, key="smoothed_object_pc", allow_pickle=True)
+    cloud = voxel_downsample(pts, 1024, rng=seed)
+    t = time.perf_counter()
+    gen = model.sample(
+        torch.as_tensor(cloud, dtype=torch.float32),
+        grasps,
+        generator=torch.Generator().manual_seed(seed),
+    ).numpy()
+    dt = time.perf_counter() - t
+    save_png(out / "realsense_mug.png", cloud, gen, f"{grasps} grasps, real RealSense mug")
+    save_html(out / "realsense_mug.html", cloud, gen, "real RealSense mug", self_contained=False)
+    return {
+        "points_in_capture": len(pts),
+        "grasps": grasps,
+        "seconds": dt,
+        "png": "realsense_mug.png",
+        "html": "realsense_mug.html",
+    }
+
+
+def acronym_mug(
+    model: Any, fixtures: Path, out: Path, grasps: int, sim_grasps: int, seed: int
+) -> dict | None:
+    """EMD against the real ACRONYM mug's successful grasps and simulated success."""
+    from equigrasp.data.acronym import read_acronym
+    from equigrasp.data.pointcloud import sample_surface
+    from equigrasp.evaluate.metrics import emd
+    from equigrasp.evaluate.viz import save_png
+    from equigrasp.sim.mujoco_sim import SimConfig, as_sim_object, evaluate_grasps
+
+    h5 = next((fixtures / "acronym" / "grasps").glob("*.h5"), None)
+    if h5 is None:
+        return None
+    rec = read_acronym(h5, fixtures / "acronym")
+    cloud = sample_surface(rec.mesh, 1024, rng=seed)
+    gen = (
+        model.sample(
+            torch.as_tensor(cloud, dtype=torch.float32),
+            grasps,
+            generator=torch.Generator().manual_seed(seed),
+        )
+        .double()
+        .numpy()
+    )
+    res = evaluate_grasps(as_sim_object(rec.mesh), gen[:sim_grasps], SimConfig())
+    save_png(
+        out / "acronym_mug.png",
+        cloud,
+        gen[:sim_grasps],
+        "real ACRONYM mug (green: held)",
+        success=list(res.success),
+    )
+    return {
+        "ground_truth_grasps": len(rec.grasps),
+        "grasps": grasps,
+        "emd": emd(gen, rec.grasps, seed=rec.name),
+        "success": 100.0 * float(np.mean(res.success)),
+        "png": "acronym_mug.png",
+    }
+
+
+def _table(rows: list[list[str]], head: list[str]) -> str:
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def write_report(res: dict[str, Any], out: Path) -> str:
+    """``report.md``, ``report.html`` and ``results.json``; returns the Markdown."""
+    cats = res["average"]["summary"]["per_category"]
+    fmt = lambda v, d=4: "-" if v is None else f"{v:.{d}f}"  # noqa: E731
+    md = [
+        f"# EquiGrasp demo\n\nModel: `{res['model']}`; {res['rotations']} rotations per "
+        f"object, {res['grasps']} grasps per object-rotation ({res['sim_grasps']} simulated)."
+        f" Wall time {res['seconds']:.0f} s.\n",
+        "## Benchmark test objects\n",
+    ]
+    md.append(
+        _table(
+            [[c, str(e["objects"]), fmt(e["emd"]), fmt(e["success"], 1)] for c, e in cats.items()],
+            ["category", "objects", "EMD (rad+m, lower is better)", "simulated success %"],
+        )
+    )
+    md.append("\n## Equivariance (float32, shared kNN graph)\n")
+    md.append(
+        _table(
+            [[e["name"], f"{e['max_abs_deviation']:.2e}"] for e in res["equivariance"]],
+            ["object", "max abs. deviation of sample(T'P, T'T0) from T' sample(P, T0)"],
+        )
+    )
+    if res.get("acronym_mug"):
+        a = res["acronym_mug"]
+        md.append(
+            f"\n## Real ACRONYM mug (never seen in training)\n\nEMD {a['emd']:.4f} against "
+            f"its {a['ground_truth_grasps']} successful grasps; simulated success "
+            f"{a['success']:.1f}%.\n\n![ACRONYM mug]({a['png']})"
+        )
+    if res.get("realsense"):
+        r = res["realsense"]
+        md.append(
+            f"\n## Real depth-camera capture\n\n{r['grasps']} grasps in {r['seconds']:.2f}"
+            f" s on the segmented RealSense mug ({r['points_in_capture']} points, voxel "
+            f"down-sampled to 1024).\n\n![RealSense mug]({r['png']})"
+        )
+    md.append("\n## Pictures\n")
+    md += [f"![{p}]({p})" for p in res["pictures"]]
+    text = "\n".join(md) + "\n"
+    (out / "report.md").write_text(text)
+    body = []
+    for line in text.splitlines():
+        if line.startswith("!["):
+            src = line[line.index("(") + 1 : -1]
+            body.append(f'<p><img src="{html.escape(src)}" style="max-width:100%"></p>')
+        elif line.startswith("#"):
+            level = len(line) - len(line.lstrip("#"))
+            body.append(f"<h{level}>{html.escape(line.lstrip('#').strip())}</h{level}>")
+        elif line.startswith("|"):
+            if set(line.replace("|", "").strip()) <= {"-"}:
+                continue
+            cells = [html.escape(c.strip()) for c in line.strip("|").split("|")]
+            body.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+        elif line.strip():
+            body.append(f"<p>{html.escape(line)}</p>")
+    page, in_table = [], False
+    for b in body:
+        if b.startswith("<tr>") and not in_table:
+            page.append('<table border="1" cellpadding="4">')
+            in_table = True
+        if not b.startswith("<tr>") and in_table:
+            page.append("</table>")
+            in_table = False
+        page.append(b)
+    if in_table:
+        page.append("</table>")
+    (out / "report.html").write_text(
+        "<!doctype html><meta charset='utf-8'><title>EquiGrasp demo</title>\n" + "\n".join(page)
+    )
+    (out / "results.json").write_text(json.dumps(res, indent=2, default=float))
+    return text
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the demo; returns the exit code."""
+    from equigrasp.core.model import EquiGraspFlow
+    from equigrasp.evaluate.experiments import EvalSettings, run_average
+    from equigrasp.evaluate.viz import save_png
+    from equigrasp.sim.benchmark import load_benchmark
+
+    t0 = time.perf_counter()
+    model_dir = Path(args.model)
+    if not (model_dir / "config.json").is_file():
+        raise FileNotFoundError(
+            f"no trained model at {model_dir}. The shipped pretrained models are not in this "
+            "checkout yet; train one (equigrasp train --config configs/full_so3.yaml) and pass "
+            "--model RUN/best"
+        )
+    bench = Path(args.benchmark)
+    if not (bench / "index.json").is_file():
+        raise FileNotFoundError(
+            f"no built-in benchmark at {bench} (equigrasp data generate ... --pack DIR builds one)"
+        )
+    torch.manual_seed(args.seed)
+    model = EquiGraspFlow.from_pretrained(model_dir).eval()
+    records = _pick(load_benchmark(bench, splits=("test",))["test"], args.objects)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    settings = EvalSettings(grasps=args.grasps, sim_grasps=args.sim_grasps, seed=args.seed)
+    avg = run_average(model, records, settings, rotations=args.rotations, progress=True)
+    pictures = []
+    from equigrasp.data.dataset import GraspDataset
+
+    ds = GraspDataset(records, "test", num_rotations=args.rotations, seed=args.seed)
+    shown: set[str] = set()
+    for i in range(len(ds)):
+        item = ds[i]
+        if item["category"] in shown or item["rotation_index"] != 1:
+            continue
+        shown.add(item["category"])
+        gen = model.sample(
+            item["points"], args.sim_grasps, generator=torch.Generator().manual_seed(args.seed)
+        ).numpy()
+        name = f"{item['name']}_rot1.png"
+        save_png(out / name, item["points"].numpy(), gen, f"{item['name']}, rotated")
+        pictures.append(name)
+    first = _pick(records, 1)
+    res: dict[str, Any] = {
+        "model": str(model_dir),
+        "rotations": args.rotations,
+        "grasps": args.grasps,
+        "sim_grasps": args.sim_grasps,
+        "average": avg,
+        "equivariance": equivariance_check(model, first, 32, args.seed),
+        "pictures": pictures,
+    }
+    fx = _fixtures(args.fixtures)
+    if fx is not None:
+        res["realsense"] = real_capture(model, fx, out, args.sim_grasps, args.seed)
+        res["acronym_mug"] = acronym_mug(model, fx, out, args.grasps, args.sim_grasps, args.seed)
+    res["seconds"] = time.perf_counter() - t0
+    text = write_report(res, out)
+    summary = text.split("## Equivariance")[0].split("## Benchmark test objects")[1]
+    print("\nEquiGrasp demo: benchmark test objects" + summary)
+    worst = max(e["max_abs_deviation"] for e in res["equivariance"])
+    print(f"equivariance: max deviation {worst:.1e} over {len(res['equivariance'])} objects")
+    if res.get("acronym_mug"):
+        a = res["acronym_mug"]
+        print(f"real ACRONYM mug: EMD {a['emd']:.4f}, simulated success {a['success']:.1f}%")
+    print(f"report: {out / 'report.md'} and {out / 'report.html'} ({res['seconds']:.0f} s)")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command-line entry point."""
+    ap = argparse.ArgumentParser(
+        prog="python -m equigrasp.demo",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument("--model", default=str(DEFAULT_MODEL), help="model folder")
+    ap.add_argument("--benchmark", default=str(DEFAULT_BENCHMARK), help="benchmark folder")
+    ap.add_argument("--out", default="demo_out")
+    ap.add_argument("--objects", type=int, default=2, help="test objects per category")
+    ap.add_argument("--rotations", type=int, default=3)
+    ap.add_argument("--grasps", type=int, default=50, help="grasps per object-rotation (EMD)")
+    ap.add_argument("--sim-grasps", type=int, default=20, help="of those, simulated")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--fixtures", default=None, help="real-data fixtures folder")
+    args = ap.parse_args(argv)
+    try:
+        return run(args)
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"equigrasp demo: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
