@@ -243,6 +243,7 @@ def generate(
     progress: bool = True,
     pack_to: str | Path | None = None,
     splits: Sequence[str] | None = None,
+    shard: tuple[int, int] | None = None,
 ) -> dict[str, Any]:
     """Label objects (see the module docstring); returns the manifest dict.
 
@@ -265,6 +266,11 @@ def generate(
         if unknown:
             raise ValueError(f"unknown splits {sorted(unknown)}; expected some of {SPLITS}")
         jobs = [j for j in jobs if j.split in splits]
+    if shard is not None:
+        i, n = shard
+        if not 0 <= i < n:
+            raise ValueError(f"shard must be i/n with 0 <= i < n, got {i}/{n}")
+        jobs = jobs[i::n]
     todo = [j for j in jobs if not _done(out, j)]
     skipped = len(jobs) - len(todo)
     t0 = time.perf_counter()
@@ -364,6 +370,14 @@ def _counts(text: str) -> tuple[int, ...]:
             from exc
 
 
+def _shard(text: str) -> tuple[int, int]:
+    try:
+        i, n = (int(x) for x in text.split("/"))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected i/n, got {text!r}") from exc
+    return i, n
+
+
 def _cmd_generate(args: argparse.Namespace) -> int:
     cats = tuple(c.strip() for c in args.categories.split(","))
     counts: dict[str, Sequence[int]] = {}
@@ -382,7 +396,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
     man = generate(
         args.out, counts, cats, args.candidates, args.min_successes, args.workers, args.seed,
         sim=sim, antipodal=antipodal, progress=not args.no_progress, pack_to=args.pack,
-        splits=splits,
+        splits=splits, shard=args.shard,
     )
     print(f"{man['objects']} objects ({man['objects_labelled_now']} labelled now, "
           f"{man['objects_skipped_as_done']} already done), {man['objects_kept']} kept "
@@ -435,6 +449,9 @@ def add_parser(subparsers: Any) -> None:
     g.add_argument("--cone-deg", type=float, default=LABEL_CONE_DEG,
                    help="antipodal cone half-angle of the candidates (deg; default "
                         f"{LABEL_CONE_DEG:g}: wide enough that labels discriminate)")
+    g.add_argument("--shard", type=_shard, default=None,
+                   help="i/n: only every n-th object starting at i (parallel runs into "
+                        "separate folders, merged afterwards)")
     g.add_argument("--splits", default=None,
                    help="only these splits (comma-separated); names/seeds stay those of "
                         "the full counts, and packing keeps the other splits already there")
