@@ -97,3 +97,13 @@ def test_split_by_split_generation_and_packing(tmp_path):
         np.testing.assert_array_equal(a.grasps, b.grasps)
     index = json.loads((bench / "index.json").read_text())
     assert {"train", "test"} <= set(index["labelling"])
+
+
+def test_shards_partition_the_objects(tmp_path):
+    counts = {"train": (3,), "val": (0,), "test": (0,)}
+    names = []
+    for i in range(2):
+        generate(tmp_path / f"s{i}", counts, ("pencil",), candidates=8, min_successes=1,
+                 progress=False, shard=(i, 2))
+        names.append(sorted(p.stem for p in (tmp_path / f"s{i}" / "stats").glob("*.json")))
+    assert names == [["pencil_000000", "pencil_000002"], ["pencil_000001"]]
