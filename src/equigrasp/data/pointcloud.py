@@ -293,19 +293,24 @@ def _array_from_npz(path: Path, key: str | None) -> np.ndarray:
     if isinstance(z, np.ndarray):  # a .npy file under an .npz name
         return z
     with z:
-        keys = list(z.keys())
-        if key is not None:
-            if key not in keys:
-                raise ValueError(f"{path}: no array {key!r} (arrays: {keys})")
-            return np.asarray(z[key])
-        for k in ("points", "xyz", "pc", "point_cloud", "pcd"):
-            if k in keys:
-                return np.asarray(z[k])
-        if len(keys) == 1:
-            return np.asarray(z[keys[0]])
-    raise ValueError(
-        f"{path}: cannot tell which array holds the points (arrays: {keys}); pass key="
-    )
+        return np.asarray(z[_choose_key(path, list(z.keys()), key, "array")])
+
+
+_POINT_KEYS = ("points", "xyz", "pc", "point_cloud", "pcd", "smoothed_object_pc")
+
+
+def _choose_key(path: Path, keys: list[str], key: str | None, what: str) -> str:
+    """Which of ``keys`` (of an .npz or a pickled dict) holds the points."""
+    if key is not None:
+        if key not in keys:
+            raise ValueError(f"{path}: no {what} {key!r} (has: {keys})")
+        return key
+    for k in _POINT_KEYS:
+        if k in keys:
+            return k
+    if len(keys) == 1:
+        return keys[0]
+    raise ValueError(f"{path}: cannot tell which {what} holds the points (has: {keys}); pass key=")
 
 
 def _array_from_npy(path: Path, key: str | None, allow_pickle: bool) -> np.ndarray:
@@ -323,14 +328,7 @@ def _array_from_npy(path: Path, key: str | None, allow_pickle: bool) -> np.ndarr
     if arr.dtype == object and arr.shape == ():
         obj: Any = arr.item()
         if isinstance(obj, dict):
-            if key is not None:
-                if key not in obj:
-                    raise ValueError(f"{path}: no entry {key!r} (keys: {sorted(obj)})")
-                return np.asarray(obj[key])
-            for k in ("points", "xyz", "pc", "point_cloud", "smoothed_object_pc"):
-                if k in obj:
-                    return np.asarray(obj[k])
-            raise ValueError(f"{path}: cannot tell which entry holds the points; pass key=")
+            return np.asarray(obj[_choose_key(path, sorted(obj), key, "entry")])
         return np.asarray(obj)
     return np.asarray(arr)
 
