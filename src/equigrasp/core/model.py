@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -70,7 +70,6 @@ class EquiGraspFlowConfig:
     position_scale: float = 8.0
     p_uncond: float = 0.2
     chunk_elements: int = 1 << 20
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.encoder_widths = tuple(int(w) for w in self.encoder_widths)
