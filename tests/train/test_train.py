@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import csv
+import itertools
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -135,3 +137,48 @@ def test_failed_start_leaves_no_run_folder(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError):
         train(cfg, tmp_path / "run", progress=False)
     assert not (tmp_path / "run").exists()
+
+
+def test_learning_rate_schedule() -> None:
+    from equigrasp.train.trainer import learning_rate
+
+    t = {"lr": 1e-3, "steps": 110, "warmup_steps": 10, "lr_schedule": "cosine", "lr_min": 1e-5}
+    lrs = [learning_rate(t, s) for s in range(110)]
+    assert lrs[0] == pytest.approx(1e-4) and lrs[9] == pytest.approx(1e-3)
+    assert lrs[10] == pytest.approx(1e-3)  # the cosine starts at lr after the warm-up
+    assert lrs[60] == pytest.approx(0.5 * (1e-3 + 1e-5))  # halfway
+    assert all(a >= b for a, b in itertools.pairwise(lrs[10:]))
+    assert learning_rate(t, 10**6) == pytest.approx(1e-5)
+    assert learning_rate({"lr": 3e-4, "steps": 5}, 4) == 3e-4  # constant, no warm-up
+
+
+def test_scheduled_run_resumes_exactly_and_logs_the_rate(tmp_path: Path) -> None:
+    over = (
+        "train.steps=6",
+        "train.checkpoint_every=3",
+        "train.lr_schedule=cosine",
+        "train.warmup_steps=2",
+    )
+    full, part = tmp_path / "full", tmp_path / "part"
+    train(tiny_config(*over), full, progress=False)
+    train(tiny_config(*over[1:], "train.steps=3"), part, progress=False)
+    rc = main(["train", "--out", str(part), "--resume", "--no-progress", "--set", "train.steps=6"])
+    assert rc == 0
+    assert _losses(part) == _losses(full)
+    with (full / "train_log.csv").open() as f:
+        lrs = [float(r["lr"]) for r in csv.DictReader(f)]
+    assert lrs[0] == pytest.approx(0.5e-3) and lrs[1] == pytest.approx(1e-3)
+    assert lrs[-1] == pytest.approx(0.5e-3 * (1 + math.cos(0.75 * math.pi)))
+
+
+def test_training_curves_png(tmp_path: Path) -> None:
+    from equigrasp.train.plot import main as plot_main
+    from equigrasp.train.plot import read_log
+
+    run = tmp_path / "run"
+    train(tiny_config("train.steps=4", "val.every=2"), run, progress=False)
+    assert list(read_log(run / "val_log.csv")["step"]) == [2.0, 4.0]
+    out = tmp_path / "curves.png"
+    assert plot_main([str(run), "--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert plot_main([str(tmp_path / "missing"), "--out", str(out)]) == 2

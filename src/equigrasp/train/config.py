@@ -43,6 +43,9 @@ DEFAULTS: dict[str, Any] = {
         "lr": 1.0e-4,
         "weight_decay": 1.0e-5,  # Adam L2 regularisation
         "grad_clip": None,  # max gradient norm, None = off
+        "lr_schedule": "constant",  # constant | cosine (to lr_min at train.steps)
+        "warmup_steps": 0,  # linear warm-up from 0 to lr over this many steps
+        "lr_min": 0.0,  # cosine end value
         "log_every": 1,  # CSV/TensorBoard rows every n steps
         "checkpoint_every": 500,
         "device": "auto",  # auto | cpu | cuda | cuda:N
@@ -128,11 +131,14 @@ def validate(cfg: dict[str, Any]) -> dict[str, Any]:
         raise ValueError(f"data.cloud must be full or partial, got {d['cloud']!r}")
     if d["augmentation"] not in ("none", "so3"):
         raise ValueError(f"data.augmentation must be none or so3, got {d['augmentation']!r}")
-    for key in ("steps", "batch_clouds", "grasps_per_cloud", "log_every", "checkpoint_every"):
-        val, lo = t[key], 0 if key == "steps" else 1
+    ints = ("steps", "batch_clouds", "grasps_per_cloud", "log_every", "checkpoint_every")
+    for key in (*ints, "warmup_steps"):
+        val, lo = t[key], 0 if key in ("steps", "warmup_steps") else 1
         if isinstance(val, bool) or not isinstance(val, int) or val < lo:
             raise ValueError(f"train.{key} must be an integer >= {lo}, got {val!r}")
-    for key in ("lr", "weight_decay"):
+    if t["lr_schedule"] not in ("constant", "cosine"):
+        raise ValueError(f"train.lr_schedule must be constant or cosine, got {t['lr_schedule']!r}")
+    for key in ("lr", "weight_decay", "lr_min"):
         if not isinstance(t[key], int | float) or t[key] < 0:
             raise ValueError(f"train.{key} must be a non-negative number, got {t[key]!r}")
     if t["dtype"] not in ("float32", "float64"):

@@ -39,7 +39,7 @@ from equigrasp.train.config import validate
 from equigrasp.train.sources import load_records
 from equigrasp.train.state import STATE_NAME, load_state, save_state
 
-__all__ = ["Trainer", "train"]
+__all__ = ["Trainer", "learning_rate", "train"]
 
 TRAIN_LOG = "train_log.csv"
 VAL_LOG = "val_log.csv"
@@ -51,6 +51,23 @@ def _key(*parts: int) -> int:
     """A 63-bit seed from integers (numpy SeedSequence hashing)."""
     s = np.random.SeedSequence([int(p) % (2**63) for p in parts]).generate_state(2, np.uint32)
     return (int(s[0]) << 31 | int(s[1]) >> 1) & (2**63 - 1)
+
+
+def learning_rate(t: dict[str, Any], step: int) -> float:
+    """The learning rate of optimizer step ``step`` (0-based) from the ``train`` section.
+
+    A pure function of the step (no scheduler state), so ``--resume`` stays exact. ``cosine``
+    decays from ``lr`` to ``lr_min`` over ``steps``; ``warmup_steps`` ramps linearly first.
+    """
+    base, warm = float(t["lr"]), int(t.get("warmup_steps", 0))
+    if warm > 0 and step < warm:
+        return base * (step + 1) / warm
+    if t.get("lr_schedule", "constant") == "cosine":
+        total = max(int(t["steps"]) - warm, 1)
+        frac = min(max(step - warm, 0) / total, 1.0)
+        lo = float(t.get("lr_min", 0.0))
+        return lo + 0.5 * (base - lo) * (1.0 + math.cos(math.pi * frac))
+    return base
 
 
 def _device(name: str) -> torch.device:
@@ -220,6 +237,9 @@ class Trainer:
             gn = float(torch.sqrt(sum((p.grad.double() ** 2).sum() for p in params)))
         if not math.isfinite(row["loss"]):
             raise FloatingPointError(f"non-finite loss {row['loss']} at step {self.step + 1}")
+        lr = learning_rate(self.cfg["train"], self.step)
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
         self.optimizer.step()
         self.step += 1
         row.update(step=self.step, grad_norm=gn, lr=self.optimizer.param_groups[0]["lr"])

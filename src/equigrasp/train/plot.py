@@ -1,0 +1,105 @@
+"""Training curves of one or more run folders: ``python -m equigrasp.train.plot RUN... --out PNG``.
+
+Reads each run's ``train_log.csv`` (loss per logged step, smoothed by a running mean over
+``--smooth`` rows) and ``val_log.csv`` (validation loss and EMD) and draws three panels:
+training loss, validation loss and validation EMD against the step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["plot_runs", "read_log"]
+
+
+def read_log(path: str | Path) -> dict[str, np.ndarray]:
+    """The numeric columns of a CSV log as arrays (empty cells become NaN)."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"no training log {p}")
+    with p.open() as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return {}
+    out: dict[str, np.ndarray] = {}
+    for key in rows[0]:
+        try:
+            vals = [float(r[key]) if r[key] not in ("", None) else np.nan for r in rows]
+        except ValueError:
+            continue
+        out[key] = np.array(vals)
+    return out
+
+
+def _smooth(y: np.ndarray, n: int) -> np.ndarray:
+    if n <= 1 or len(y) < n:
+        return y
+    c = np.cumsum(np.insert(y, 0, 0.0))
+    head = c[1:n] / np.arange(1, n)
+    return np.concatenate([head, (c[n:] - c[:-n]) / n])
+
+
+def plot_runs(
+    runs: Sequence[str | Path],
+    out: str | Path,
+    labels: Sequence[str] | None = None,
+    smooth: int = 10,
+) -> Path:
+    """Write the curves of ``runs`` (run folders) to the PNG ``out``; returns its path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = list(labels) if labels else [Path(r).name for r in runs]
+    if len(labels) != len(runs):
+        raise ValueError(f"{len(labels)} labels for {len(runs)} runs")
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+    for run, label in zip(runs, labels, strict=True):
+        tr = read_log(Path(run) / "train_log.csv")
+        val_path = Path(run) / "val_log.csv"
+        va = read_log(val_path) if val_path.is_file() else {}
+        if tr:
+            axes[0].plot(tr["step"], _smooth(tr["loss"], smooth), label=label)
+        if va:
+            axes[1].plot(va["step"], va["val_loss"], marker=".", label=label)
+            axes[2].plot(va["step"], va["val_emd"], marker=".", label=label)
+    titles = (f"training loss (running mean of {smooth} logs)", "validation loss", "validation EMD")
+    for ax, title in zip(axes, titles, strict=True):
+        ax.set_title(title)
+        ax.set_xlabel("step")
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.tight_layout()
+    path = Path(out)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command-line entry point."""
+    ap = argparse.ArgumentParser(prog="python -m equigrasp.train.plot", description=__doc__)
+    ap.add_argument("runs", nargs="+", help="run folders (equigrasp train --out)")
+    ap.add_argument("--out", required=True, help="PNG to write")
+    ap.add_argument("--labels", nargs="+", default=None)
+    ap.add_argument("--smooth", type=int, default=10)
+    args = ap.parse_args(argv)
+    try:
+        path = plot_runs(args.runs, args.out, args.labels, args.smooth)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
