@@ -8,12 +8,16 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["EquiGraspFlow", "EquiGraspFlowConfig"]
+__all__ = ["EquiGraspFlow", "EquiGraspFlowConfig", "load_pretrained"]
 __version__ = "0.1.0"
 
 
 def __getattr__(name: str) -> Any:
     # Lazy so that importing a harness module does not pay for the model's import.
+    if name == "load_pretrained":
+        from equigrasp.pretrained import load_pretrained
+
+        return load_pretrained
     if name in __all__:
         from equigrasp.core import model
 

@@ -240,7 +240,9 @@ def run(args: argparse.Namespace) -> int:
     from equigrasp.sim.benchmark import load_benchmark
 
     t0 = time.perf_counter()
-    model_dir = Path(args.model)
+    from equigrasp.pretrained import resolve_model
+
+    model_dir = resolve_model(args.model)
     if not (model_dir / "config.json").is_file():
         raise FileNotFoundError(
             f"no trained model at {model_dir}. The shipped pretrained models are not in this "

@@ -69,7 +69,10 @@ def _run(args: argparse.Namespace) -> int:
     if args.out and Path(args.out).suffix.lower() not in (".npz", ".json"):
         raise ValueError(f"--out must end in .npz or .json, got {args.out}")
     dtype = torch.float64 if args.dtype == "float64" else torch.float32
-    model = EquiGraspFlow.from_pretrained(args.model, device=args.device, dtype=dtype)
+    from equigrasp.pretrained import resolve_model
+
+    model_dir = resolve_model(args.model)
+    model = EquiGraspFlow.from_pretrained(model_dir, device=args.device, dtype=dtype)
     model.eval()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -135,7 +138,11 @@ def add_parser(subparsers: Any) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--model", required=True, help="model folder (save_pretrained)")
+    p.add_argument(
+        "--model",
+        required=True,
+        help="model folder (save_pretrained) or a shipped model: full_so3, full_none, partial_none",
+    )
     p.add_argument("--points", required=True, help="point cloud file (metres)")
     p.add_argument(
         "--key",

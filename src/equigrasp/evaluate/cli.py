@@ -85,10 +85,11 @@ def _run(args: argparse.Namespace) -> int:
         run_timing,
     )
     from equigrasp.evaluate.report import write_report
+    from equigrasp.pretrained import resolve_model
     from equigrasp.train.config import DEFAULTS, apply_overrides, load_config, merge
     from equigrasp.train.sources import load_records
 
-    model_dir = Path(args.model)
+    model_dir = resolve_model(args.model)
     if args.objects is not None and args.objects < 1:
         raise ValueError(f"--objects must be positive, got {args.objects}")
     if args.grasps is not None and args.grasps < 1:
@@ -192,7 +193,11 @@ def add_parser(subparsers: Any) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--model", required=True, help="model folder (save_pretrained)")
+    p.add_argument(
+        "--model",
+        required=True,
+        help="model folder (save_pretrained) or a shipped model: full_so3, full_none, partial_none",
+    )
     p.add_argument(
         "--experiment",
         default="average",

@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# The README's results table: `equigrasp evaluate` on the shipped models, test split of the
+# built-in benchmark, OBJECTS test objects per category (default 5), two jobs at a time
+# (one per core). Writes JSON + Markdown + PNG per experiment into OUT (default docs/results).
+# Usage: benchmarks/evaluate_shipped.sh [OUT]   (env: OBJECTS, FIXTURES, PY)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PY:-.venv/bin/python}
+OUT=${1:-docs/results}
+N=${OBJECTS:-5}
+M=${MODELS:-src/equigrasp/assets/models}
+FIXTURES=${FIXTURES:-../shared/fixtures}
+EV=("$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N")
+mkdir -p "$OUT"
+
+"${EV[@]}" --model $M/full_so3 --experiment average --references --label "full, so3" \
+  --out "$OUT/full_so3" > "$OUT/full_so3_average.log" 2>&1 &
+"${EV[@]}" --model $M/full_none --experiment average --label "full, none" \
+  --out "$OUT/full_none" > "$OUT/full_none_average.log" 2>&1 &
+wait
+"${EV[@]}" --model $M/partial_none --experiment partial --label "partial, none" \
+  --out "$OUT/partial_none" > "$OUT/partial_none_partial.log" 2>&1 &
+"${EV[@]}" --model $M/full_so3 --experiment consistency --label "full, so3" \
+  --out "$OUT/full_so3" > "$OUT/full_so3_consistency.log" 2>&1 &
+wait
+"${EV[@]}" --model $M/full_none --experiment consistency --label "full, none" \
+  --out "$OUT/full_none" > "$OUT/full_none_consistency.log" 2>&1 &
+if [ -d "$FIXTURES/acronym/grasps" ]; then
+  # the real ACRONYM mug (not in training): EMD against its successful grasps, 3 rotations
+  G=$(cd "$FIXTURES/acronym/grasps" && pwd)
+  STEM=$(basename "$(ls "$G"/*.h5 | head -n 1)" .h5)
+  mkdir -p "$OUT/acronym_mug"
+  printf '{"train": [], "val": [], "test": ["%s"]}\n' "$STEM" > "$OUT/acronym_mug/split.json"
+  "${EV[@]}" --model $M/full_so3 --experiment average --label "full, so3" \
+    --out "$OUT/acronym_mug" --set data.source=acronym "data.acronym.grasps_dir=$G" \
+    "data.acronym.split_file=$OUT/acronym_mug/split.json" \
+    > "$OUT/acronym_mug/average.log" 2>&1 &
+fi
+wait
+# timing alone (nothing else running), 2 threads
+"$PY" -m equigrasp.cli evaluate --model $M/full_so3 --experiment timing --threads 2 \
+  --no-progress --label "full, so3" --out "$OUT/full_so3" > "$OUT/full_so3_timing.log" 2>&1
+cat "$OUT"/*/*.md

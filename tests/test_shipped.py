@@ -1,0 +1,67 @@
+"""The shipped pretrained models: they load, say how they were trained, and have learned.
+
+The learning check is cheap (one test object, 50 grasps) but can fail: the shipped full-cloud
+model must be much closer (EMD) to the object's successful grasps than an untrained model of
+the same architecture, on a rotated copy of a test object it never saw.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from equigrasp import EquiGraspFlow
+from equigrasp.demo import DEFAULT_BENCHMARK, DEFAULT_MODEL
+from equigrasp.evaluate.metrics import emd
+
+MODELS = DEFAULT_MODEL.parent
+SHIPPED = {
+    "full_so3": ("full", "so3"),
+    "full_none": ("full", "none"),
+    "partial_none": ("partial", "none"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_shipped_model_loads_with_its_training_record(name: str) -> None:
+    model = EquiGraspFlow.from_pretrained(MODELS / name)
+    meta = json.loads((MODELS / name / "config.json").read_text())["metadata"]
+    cloud, aug = SHIPPED[name]
+    cfg = meta["train_config"]
+    assert (cfg["data"]["cloud"], cfg["data"]["augmentation"]) == (cloud, aug)
+    assert cfg["data"]["source"] == "benchmark"
+    assert meta["step"] >= 1000 and meta["best_emd"] < 1.0
+    assert sum(p.numel() for p in model.parameters()) > 500_000  # the paper's architecture
+
+
+def test_shipped_full_model_beats_an_untrained_one() -> None:
+    from equigrasp.data.dataset import GraspDataset
+    from equigrasp.sim.benchmark import load_benchmark
+
+    test = load_benchmark(DEFAULT_BENCHMARK)["test"]
+    rec = next(r for r in test if r.category == "mug")
+    item = GraspDataset([rec], "test", cloud="full", num_rotations=2, seed=0)[1]  # rotated
+    trained = EquiGraspFlow.from_pretrained(DEFAULT_MODEL).eval()
+    torch.manual_seed(0)
+    fresh = EquiGraspFlow(trained.config).eval()
+    gt = item["grasps"].double()
+    scores = []
+    for model in (trained, fresh):
+        g = model.sample(item["points"], 50, generator=torch.Generator().manual_seed(0))
+        scores.append(emd(g.double(), gt, seed=0))
+    assert scores[0] < 0.8 * scores[1], scores
+
+
+def test_names_resolve_to_shipped_folders(tmp_path) -> None:
+    import equigrasp
+    from equigrasp.pretrained import MODELS_DIR, resolve_model
+
+    assert resolve_model("full_none") == MODELS_DIR / "full_none"
+    assert resolve_model(tmp_path) == tmp_path  # an existing folder wins
+    assert resolve_model("elsewhere/model") == Path("elsewhere/model")
+    with pytest.raises(ValueError, match=r"unknown pretrained model 'mugs'.*full_so3"):
+        equigrasp.load_pretrained("mugs")
+    assert isinstance(equigrasp.load_pretrained("partial_none"), EquiGraspFlow)
