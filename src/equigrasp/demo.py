@@ -237,11 +237,10 @@ def run(args: argparse.Namespace) -> int:
     from equigrasp.core.model import EquiGraspFlow
     from equigrasp.evaluate.experiments import EvalSettings, run_average
     from equigrasp.evaluate.viz import save_png
+    from equigrasp.pretrained import resolve_model
     from equigrasp.sim.benchmark import load_benchmark
 
     t0 = time.perf_counter()
-    from equigrasp.pretrained import resolve_model
-
     model_dir = resolve_model(args.model)
     if not (model_dir / "config.json").is_file():
         raise FileNotFoundError(
