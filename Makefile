@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: install test test-all lint bench demo clean
+.PHONY: install test test-all lint bench demo results clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -29,10 +29,14 @@ bench: $(STAMP)
 	@if [ -f benchmarks/bench_sim.py ]; then $(PY) benchmarks/bench_sim.py; fi
 
 # The end-to-end demo (equigrasp/demo.py): the shipped full-cloud model on the built-in
-# benchmark's test objects, real captures, report in demo_out/. It says so and exits 2
-# while the shipped model is missing.
+# benchmark's test objects, real captures, report in demo_out/.
 demo: $(STAMP)
 	$(PY) -m equigrasp.demo
+
+# The README's results table: equigrasp evaluate on the shipped models (OBJECTS per
+# category of the test split, default 5), written to docs/results/ (~25 min on 2 cores).
+results: $(STAMP)
+	PY=$(PY) benchmarks/evaluate_shipped.sh docs/results
 
 clean:
 	rm -rf $(VENV) build *.egg-info demo_out

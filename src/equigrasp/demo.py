@@ -244,9 +244,9 @@ def run(args: argparse.Namespace) -> int:
     model_dir = resolve_model(args.model)
     if not (model_dir / "config.json").is_file():
         raise FileNotFoundError(
-            f"no trained model at {model_dir}. The shipped pretrained models are not in this "
-            "checkout yet; train one (equigrasp train --config configs/full_so3.yaml) and pass "
-            "--model RUN/best"
+            f"no trained model at {model_dir} (config.json missing). Pass --model with a "
+            "model folder (e.g. RUN/best of equigrasp train) or a shipped model's name: "
+            "full_so3, full_none, partial_none"
         )
     bench = Path(args.benchmark)
     if not (bench / "index.json").is_file():

@@ -45,8 +45,34 @@ def test_average_with_simulation(model_dir: Path, tmp_path: Path) -> None:
     md = (tmp_path / "average.md").read_text()
     assert "| train aug | model | Mug | Bowl | mean |" in md and "paper" in md
     assert "no guidance (beta = 1)" in md and "untrained (same architecture)" in md
-    assert set(res["references"]) == {"no guidance (beta = 1)", "untrained (same architecture)"}
+    oracle = "ground truth (held-out successful grasps)"
+    assert set(res["references"]) == {
+        "no guidance (beta = 1)",
+        "untrained (same architecture)",
+        oracle,
+    }
+    refs = res["references"]
+    for cat in ("mug", "bowl"):  # labelled successes are far closer than untrained samples
+        ref_cat = refs[oracle]["per_category"][cat]
+        assert (
+            ref_cat["emd"] < 0.7 * refs["untrained (same architecture)"]["per_category"][cat]["emd"]
+        )
     assert (tmp_path / "average.png").is_file()
+
+
+def test_held_out_grasps_avoid_the_emd_subset() -> None:
+    import numpy as np
+
+    from equigrasp.evaluate.experiments import _held_out
+    from equigrasp.evaluate.metrics import subsample_indices
+
+    gt = np.tile(np.eye(4), (40, 1, 1))
+    gt[:, 0, 3] = np.arange(40)  # row j is identified by its x
+    held = _held_out(gt, 10, "mug_7", 0)
+    used = set(subsample_indices(40, 10, "mug_7").tolist())
+    assert len(held) == 10 and not used & {int(x) for x in held[:, 0, 3]}
+    with pytest.raises(ValueError, match="too few ground-truth grasps"):
+        _held_out(gt[:5], 10, "mug_7", 0)
 
 
 def test_consistency_is_rotation_invariant(model_dir: Path, tmp_path: Path) -> None:

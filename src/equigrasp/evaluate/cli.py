@@ -52,7 +52,8 @@ def _pick(records: list[Any], per_category: int | None) -> list[Any]:
 def _references(
     model: Any, records: list[Any], settings: Any, used: dict[str, Any], progress: bool
 ) -> dict[str, Any]:
-    """Reference rows: the same model without guidance, and an untrained model."""
+    """Reference rows: the same model without guidance, an untrained model, and the
+    object's own held-out successful grasps (the EMD floor and the simulator's ceiling)."""
     import dataclasses
 
     import torch
@@ -70,6 +71,9 @@ def _references(
     fresh = EquiGraspFlow(model.config).to(device=ref.device, dtype=ref.dtype).eval()
     out["untrained (same architecture)"] = run_average(
         fresh, records, settings, progress=progress, **kw
+    )
+    out["ground truth (held-out successful grasps)"] = run_average(
+        model, records, settings, progress=progress, oracle=True, **kw
     )
     return {k: v["summary"] for k, v in out.items()}
 
@@ -260,7 +264,8 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument(
         "--references",
         action="store_true",
-        help="average/partial: also evaluate without guidance and an untrained model",
+        help="average/partial: also evaluate without guidance, an untrained model and held-out "
+        "ground-truth grasps",
     )
     p.add_argument("--label", default=None, help="model name in the tables")
     p.add_argument("--device", default=None)

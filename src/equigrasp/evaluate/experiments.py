@@ -154,6 +154,18 @@ def summarise(rows: list[dict[str, Any]], keys: Sequence[str] = ("emd", "success
     return {"per_category": cats, "mean": mean, "per_object": objects}
 
 
+def _held_out(gt: np.ndarray, n: int, name: str, index: int) -> np.ndarray:
+    """``n`` of ``gt (G, 4, 4)`` outside the EMD's own subset (same ``name`` seed)."""
+    from equigrasp.evaluate.metrics import subsample_indices
+
+    used = set(subsample_indices(len(gt), n, name).tolist())
+    rest = np.array([j for j in range(len(gt)) if j not in used])
+    if len(rest) == 0:
+        raise ValueError(f"{name}: too few ground-truth grasps ({len(gt)}) for a held-out set")
+    rng = np.random.default_rng([index, len(gt), n])
+    return gt[np.sort(rng.choice(rest, size=min(n, len(rest)), replace=False))]
+
+
 def run_average(
     model: Any,
     records: Sequence[Any],
@@ -163,8 +175,15 @@ def run_average(
     rotations: int = 3,
     views: int = 3,
     progress: bool = True,
+    oracle: bool = False,
 ) -> dict[str, Any]:
-    """EMD (+ simulated success) over ``rotations`` (x ``views`` for partial clouds)."""
+    """EMD (+ simulated success) over ``rotations`` (x ``views`` for partial clouds).
+
+    ``oracle=True`` replaces the model's samples by ``settings.grasps`` of the object's own
+    successful grasps, drawn from those the EMD does not compare against: the floor of the
+    EMD at this set size, and the success rate of re-simulating labelled successes (the
+    simulator's ceiling). ``model`` is then only used for its dtype/device.
+    """
     from tqdm.auto import tqdm
 
     from equigrasp.data.dataset import GraspDataset
@@ -184,19 +203,22 @@ def run_average(
     for i in tqdm(range(len(ds)), desc=f"evaluate {cloud}", disable=not progress):
         item = ds[i]
         rec = ds.records[item["object_index"]]
-        gen = (
-            model.sample(
-                item["points"].to(ref.device),
-                settings.grasps,
-                steps=settings.steps,
-                guidance=settings.guidance,
-                solver=settings.solver,
-                generator=_generator(model, settings.seed, i, 11),
+        if oracle:
+            gen = _held_out(item["grasps"].double().numpy(), settings.grasps, item["name"], i)
+        else:
+            gen = (
+                model.sample(
+                    item["points"].to(ref.device),
+                    settings.grasps,
+                    steps=settings.steps,
+                    guidance=settings.guidance,
+                    solver=settings.solver,
+                    generator=_generator(model, settings.seed, i, 11),
+                )
+                .double()
+                .cpu()
+                .numpy()
             )
-            .double()
-            .cpu()
-            .numpy()
-        )
         row = {
             "name": item["name"],
             "category": item["category"],
