@@ -1,0 +1,105 @@
+"""The README's results table from the JSON files of ``benchmarks/evaluate_shipped.sh``.
+
+Usage: ``python benchmarks/results_table.py [docs/results]`` prints Markdown: EMD and
+simulated success per category for the shipped models, their reference rows and the
+paper's numbers, then consistency, timing and the real ACRONYM mug.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from equigrasp.evaluate.experiments import PAPER, PAPER_TIMING_MS
+
+CATS = ("laptop", "mug", "bowl", "pencil")
+
+
+def _load(path: Path) -> dict[str, Any] | None:
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def _row(label: str, per_cat: dict[str, Any], key: str, fmt: str) -> str:
+    vals = [
+        per_cat.get(c, {}).get(key) if isinstance(per_cat.get(c), dict) else per_cat.get(c)
+        for c in CATS
+    ]
+    cells = [format(v, fmt) if v is not None else "-" for v in vals]
+    present = [v for v in vals if v is not None]
+    mean = format(sum(present) / len(present), fmt) if present else "-"
+    return f"| {label} | " + " | ".join(cells) + f" | {mean} |"
+
+
+def main(root: str = "docs/results") -> int:
+    r = Path(root)
+    so3, none = _load(r / "full_so3" / "average.json"), _load(r / "full_none" / "average.json")
+    part = _load(r / "partial_none" / "partial.json")
+    lines: list[str] = []
+    for key, fmt, title in (
+        ("emd", ".3f", "EMD (lower is better)"),
+        ("success", ".1f", "simulated success (%)"),
+    ):
+        lines += [
+            f"**{title}**",
+            "",
+            "| model | Laptop | Mug | Bowl | Pencil | mean |",
+            "|---|---|---|---|---|---|",
+        ]
+        for label, res, paper in (
+            ("full cloud, so3 aug.", so3, "full_so3"),
+            ("full cloud, no aug.", none, "full_none"),
+            ("partial cloud, no aug.", part, "partial_none"),
+        ):
+            if res is None:
+                continue
+            lines.append(_row(f"ours: {label}", res["summary"]["per_category"], key, fmt))
+            lines.append(_row(f"paper: {label} (ACRONYM)", PAPER[paper][key], key, fmt))
+        for name, summ in ((so3 or {}).get("references") or {}).items():
+            lines.append(_row(f"reference, full so3: {name}", summ["per_category"], key, fmt))
+        lines.append("")
+    if so3:
+        s = so3["settings"]
+        n = {c: v["objects"] for c, v in so3["summary"]["per_category"].items()}
+        lines.append(
+            f"Test split, objects per category {n}, {s['rotations']} rotations each; "
+            f"{s['grasps']} grasps per object-rotation for the EMD, {s['sim_grasps']} of them "
+            f"simulated; guidance {s['guidance']}, {s['steps']} {s['solver']} steps."
+        )
+        lines.append("")
+    for name in ("full_so3", "full_none"):
+        c = _load(r / name / "consistency.json")
+        if c:
+            st = c["stats"]
+            emd_means = ", ".join(f"{k} {v['mean']:.3f}" for k, v in st["emd"].items())
+            line = (
+                f"- consistency ({name}, {len(c['rows'])} object-rotations, guidance "
+                f"{c['settings']['guidance']}): EMD mean per category {emd_means}; largest "
+                f"per-object EMD std over rotations {c['max_emd_std']:.1e} (target <= 1e-4)"
+            )
+            if "success" in st:
+                sm = max(v["max_std"] for v in st["success"].values())
+                line += f"; largest per-object success std {sm:.1e} points"
+            lines.append(line)
+    t = _load(r / "full_so3" / "timing.json")
+    if t:
+        lines.append(
+            f"- timing: {t['sample_ms_median']:.0f} ms per 100 grasps from 1024 points (median "
+            f"of {t['settings']['repeats']}, encoder {t['encoder_ms_median']:.0f} ms; "
+            f"{t['device']}, {t['threads']} threads); paper "
+            f"{PAPER_TIMING_MS['EquiGraspFlow']} ms on an RTX 3090"
+        )
+    a = _load(r / "acronym_mug" / "average.json")
+    if a:
+        m = a["summary"]["per_category"]["mug"]
+        lines.append(
+            f"- real ACRONYM mug (not in training, 3 rotations): EMD {m['emd']:.3f}, "
+            f"simulated success {m['success']:.1f}%"
+        )
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(*sys.argv[1:]))
