@@ -176,6 +176,12 @@ def write_report(res: dict[str, Any], out: Path) -> str:
     )
     md.append("\n## Equivariance (float32, shared kNN graph)\n")
     md.append(
+        "Three random rigid motions T' per object (rotation + up to ~0.3 m translation); the "
+        "deviation is over all 4x4 pose entries (metres for positions), float32 rounding "
+        "carried through 20 RKMK4 steps. In float64 the same check gives about 1e-9 "
+        "(tests/core).\n\n"
+    )
+    md.append(
         _table(
             [[e["name"], f"{e['max_abs_deviation']:.2e}"] for e in res["equivariance"]],
             ["object", "max abs. deviation of sample(T'P, T'T0) from T' sample(P, T0)"],
