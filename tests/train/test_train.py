@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from equigrasp.cli import main
-from equigrasp.core.model import EquiGraspFlow
+from equigrasp.core.model import EquiGraspFlow, EquiGraspFlowConfig
 from equigrasp.train.config import DEFAULTS, load_config
 from equigrasp.train.state import STATE_NAME
 from equigrasp.train.trainer import train
@@ -182,3 +182,19 @@ def test_training_curves_png(tmp_path: Path) -> None:
     assert plot_main([str(run), "--out", str(out)]) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert plot_main([str(tmp_path / "missing"), "--out", str(out)]) == 2
+
+
+def test_init_from_starts_a_new_run_from_trained_weights(tmp_path: Path) -> None:
+    first = tmp_path / "first"
+    train(tiny_config("train.steps=3", "val.objects=0"), first, progress=False)
+    second = tmp_path / "second"
+    cfg = tiny_config("train.steps=0", "val.objects=0", f"train.init_from={first / 'latest'}")
+    train(cfg, second, progress=False)
+    a = EquiGraspFlow.from_pretrained(first / "latest").state_dict()
+    b = EquiGraspFlow.from_pretrained(second / "latest").state_dict()
+    assert all((a[k] == b[k]).all() for k in a)
+    other = tmp_path / "other"
+    EquiGraspFlow(EquiGraspFlowConfig(k=4)).save_pretrained(other)
+    bad = tiny_config("train.steps=0", "val.objects=0", f"train.init_from={other}")
+    with pytest.raises(ValueError, match="architecture differs"):
+        train(bad, tmp_path / "third", progress=False)

@@ -52,6 +52,7 @@ DEFAULTS: dict[str, Any] = {
         "dtype": "float32",  # float32 | float64
         "tensorboard": True,  # only if tensorboard is importable
         "threads": None,  # torch.set_num_threads; None = leave
+        "init_from": None,  # model folder (save_pretrained) to start from; None = random init
     },
     "val": {
         "every": 1000,  # steps between validations (0 = only at the end)

@@ -133,6 +133,14 @@ class Trainer:
         np.random.seed(self.seed % 2**32)
         random.seed(self.seed)
         self.model = EquiGraspFlow(EquiGraspFlowConfig.from_dict(dict(cfg["model"])))
+        if t.get("init_from"):  # e.g. continue a finished schedule with a fresh one
+            init = EquiGraspFlow.from_pretrained(t["init_from"])
+            if init.config != self.model.config:
+                raise ValueError(
+                    f"train.init_from={t['init_from']!r}: its architecture differs from the "
+                    "config's model section"
+                )
+            self.model.load_state_dict(init.state_dict())
         self.model.to(device=self.device, dtype=self.dtype)
         if self.distributed:
             for p in self.model.parameters():
