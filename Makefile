@@ -34,7 +34,8 @@ demo: $(STAMP)
 	$(PY) -m equigrasp.demo
 
 # The README's results table: equigrasp evaluate on the shipped models (OBJECTS per
-# category of the test split, default 5), written to docs/results/ (~20 min on 2 cores).
+# category of the test split, default 5), written to docs/results/
+# (~23 min on 2 cores; OBJECTS=1 make results: ~5 min).
 results: $(STAMP)
 	PY=$(PY) benchmarks/evaluate_shipped.sh docs/results
 

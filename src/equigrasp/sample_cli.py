@@ -61,6 +61,7 @@ def _run(args: argparse.Namespace) -> int:
 
     from equigrasp.core.model import EquiGraspFlow
     from equigrasp.data.pointcloud import load_point_cloud, voxel_downsample
+    from equigrasp.pretrained import resolve_model
 
     if args.num < 1:
         raise ValueError(f"--num must be positive, got {args.num}")
@@ -69,8 +70,6 @@ def _run(args: argparse.Namespace) -> int:
     if args.out and Path(args.out).suffix.lower() not in (".npz", ".json"):
         raise ValueError(f"--out must end in .npz or .json, got {args.out}")
     dtype = torch.float64 if args.dtype == "float64" else torch.float32
-    from equigrasp.pretrained import resolve_model
-
     model_dir = resolve_model(args.model)
     model = EquiGraspFlow.from_pretrained(model_dir, device=args.device, dtype=dtype)
     model.eval()

@@ -158,8 +158,7 @@ def _held_out(gt: np.ndarray, n: int, name: str, index: int) -> np.ndarray:
     """``n`` of ``gt (G, 4, 4)`` outside the EMD's own subset (same ``name`` seed)."""
     from equigrasp.evaluate.metrics import subsample_indices
 
-    used = set(subsample_indices(len(gt), n, name).tolist())
-    rest = np.array([j for j in range(len(gt)) if j not in used])
+    rest = np.setdiff1d(np.arange(len(gt)), subsample_indices(len(gt), n, name))
     if len(rest) == 0:
         raise ValueError(f"{name}: too few ground-truth grasps ({len(gt)}) for a held-out set")
     rng = np.random.default_rng([index, len(gt), n])
