@@ -55,8 +55,10 @@ def model(
         probe = cloud(m.config.k + 40, seed + 1, dtype=dtype)
         R = torch.eye(3, dtype=dtype).expand(1, 8, 3, 3)
         x = torch.zeros(1, 8, 3, dtype=dtype)
-        z = m.encoder((probe - probe.mean(0))[None] * m.config.position_scale)[0]
+        scaled = (probe - probe.mean(0))[None] * m.config.position_scale
+        z = m.encoder(scaled)[0]
         pose = torch.cat((R, x.unsqueeze(-1)), -1)
-        w, v = m.field(torch.full((1, 8), 0.5, dtype=dtype), pose, m.field.condition(z))
+        cond = m.field.condition(z, moment=m.moments(scaled))
+        w, v = m.field(torch.full((1, 8), 0.5, dtype=dtype), pose, cond)
         m.field.out.weight.mul_(1.0 / float(torch.cat((w, v)).abs().max()))
     return m

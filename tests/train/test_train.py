@@ -198,3 +198,19 @@ def test_init_from_starts_a_new_run_from_trained_weights(tmp_path: Path) -> None
     bad = tiny_config("train.steps=0", "val.objects=0", f"train.init_from={other}")
     with pytest.raises(ValueError, match="architecture differs"):
         train(bad, tmp_path / "third", progress=False)
+    # a paper model seeds a moment-channel model: same weights, moment weights at zero
+    mom = tmp_path / "moments"
+    cfg = tiny_config(
+        "train.steps=0", "val.objects=0", "model.moment_channels=true",
+        f"train.init_from={first / 'latest'}",
+    )  # fmt: skip
+    train(cfg, mom, progress=False)
+    c = EquiGraspFlow.from_pretrained(mom / "latest")
+    assert c.config.moment_channels
+    cs = c.state_dict()
+    assert all((a[k] == cs[k]).all() for k in a)
+    assert (cs["field.moment_weight"] == 0).all()
+    # ... but not the other way round
+    back = tiny_config("train.steps=0", "val.objects=0", f"train.init_from={mom / 'latest'}")
+    with pytest.raises(ValueError, match="architecture differs"):
+        train(back, tmp_path / "fourth", progress=False)

@@ -59,6 +59,9 @@ class EquiGraspFlowConfig:
         p_uncond: probability of the null condition during training (guidance).
         chunk_elements: per-edge tensor elements per chunk of points (speed/memory only;
             the default, ~4 MB in float32, keeps a chunk in a core's L2 cache).
+        moment_channels: not in the paper (default off): also feed the velocity field the
+            four vectors ``M R_1, M R_2, M R_3, M x`` with ``M`` the centred, scaled cloud's
+            second-moment matrix (see :class:`~equigrasp.core.vn.VelocityField`).
     """
 
     encoder_widths: tuple[int, ...] = (21, 21, 42, 85, 170)
@@ -70,6 +73,7 @@ class EquiGraspFlowConfig:
     position_scale: float = 8.0
     p_uncond: float = 0.2
     chunk_elements: int = 1 << 20
+    moment_channels: bool = False
 
     def __post_init__(self) -> None:
         self.encoder_widths = tuple(int(w) for w in self.encoder_widths)
@@ -141,7 +145,13 @@ class EquiGraspFlow(nn.Module):
             config.eps,
             config.chunk_elements,
         )
-        self.field = VelocityField(config.z_channels, config.field_hidden, config.slope, config.eps)
+        self.field = VelocityField(
+            config.z_channels,
+            config.field_hidden,
+            config.slope,
+            config.eps,
+            moments=config.moment_channels,
+        )
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -169,6 +179,11 @@ class EquiGraspFlow(nn.Module):
         """``points (B, N, 3)`` metres -> centred, scaled cloud and its mean ``(B, 3)``."""
         mu = points.mean(1)
         return (points - mu.unsqueeze(1)) * self.config.position_scale, mu
+
+    @staticmethod
+    def moments(scaled: Tensor) -> Tensor:
+        """Second-moment matrices ``(B, 3, 3)`` of centred clouds ``scaled (B, N, 3)``."""
+        return scaled.transpose(-1, -2) @ scaled / scaled.shape[-2]
 
     def _encode_scaled(
         self, scaled: Tensor, graphs: Sequence[Tensor] | None = None
@@ -256,7 +271,8 @@ class EquiGraspFlow(nn.Module):
         if bool(keep.any()):
             z_keep, _ = self._encode_scaled(scaled[keep])
             z = z.index_put((keep.nonzero().squeeze(1),), z_keep)
-        cond = self.field.condition(z).index(rows)
+        moment = self.moments(scaled) * keep.to(dtype).view(B, 1, 1)  # null rows: M = 0
+        cond = self.field.condition(z, moment=moment).index(rows)
 
         M = flat.shape[0]
         R0, x0 = sample_prior((M,), dtype, device, generator)
@@ -326,30 +342,37 @@ class EquiGraspFlow(nn.Module):
             R0, x0 = from_homogeneous(T0)
             x0 = (x0 - mu.unsqueeze(1)) * s
         z, _ = self._encode_scaled(scaled, graphs)
-        R, x = integrate(self._guided_field(z, float(guidance)), R0, x0, steps, solver)
+        field = self._guided_field(z, float(guidance), moment=self.moments(scaled))
+        R, x = integrate(field, R0, x0, steps, solver)
         out = to_homogeneous(R, x / s + mu.unsqueeze(1))
         return out if batched else out[0]
 
-    def _guided_field(self, z: Tensor, beta: float, chunk: int = 512):
+    def _guided_field(self, z: Tensor, beta: float, chunk: int = 512, moment: Tensor | None = None):
         """Guided field for ``z (B, 3, C_z)`` over ``(B, n)`` poses, both branches batched.
 
+        ``moment (B, 3, 3)``: the clouds' second moments (used with moment channels only).
         Grasps are evaluated ``chunk`` at a time (per cloud): for large ``n`` this keeps the
         elementwise work of the VN nonlinearities in cache (1000 grasps: ~30% faster).
         """
         fld = self.field
-        cond = fld.condition(z)
+        cond = fld.condition(z, moment=moment)
         first, lift = cond.first.unsqueeze(1), cond.lift.unsqueeze(1)  # (B, 1, 3, .)
+        mom = None if cond.moment is None else cond.moment.unsqueeze(1)  # (B, 1, 3, 3)
         mats = fld.matrices()
 
         def u1(tt: Tensor, R: Tensor, x: Tensor) -> tuple[Tensor, Tensor]:
             pose = torch.cat((R, x.unsqueeze(-1)), -1)
             hp, lp = fld.pose_part(pose, mats)
-            if beta == 1.0:
-                return fld.finish(hp + first, lp + lift, tt, mats)
             if beta == 0.0:
                 return fld.finish(hp, lp, tt, mats)
-            h0 = torch.stack((hp + first, hp))
-            l0 = torch.stack((lp + lift, lp))
+            hc, lc = hp + first, lp + lift  # the conditional branch
+            if mom is not None:
+                mh, ml = fld.moment_part(pose, mom)
+                hc, lc = hc + mh, lc + ml
+            if beta == 1.0:
+                return fld.finish(hc, lc, tt, mats)
+            h0 = torch.stack((hc, hp))
+            l0 = torch.stack((lc, lp))
             w, v = fld.finish(h0, l0, tt, mats)
             return torch.lerp(w[1], w[0], beta), torch.lerp(v[1], v[0], beta)
 

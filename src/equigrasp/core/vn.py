@@ -419,15 +419,21 @@ class FieldCondition:
     """The ``z``-dependent parts of the velocity field, computed once per cloud.
 
     ``first (B, 3, 2 H1)``: the z part of the first layer's stacked pre-activation;
-    ``lift (B, 3, 1)``: the z part of the lifting layer's equivariant vector.
+    ``lift (B, 3, 1)``: the z part of the lifting layer's equivariant vector;
+    ``moment (B, 3, 3)``: the cloud's second-moment matrix when the field has moment
+    channels (``None``, or zeros, for the null condition).
     """
 
     first: Tensor
     lift: Tensor
+    moment: Tensor | None = None
 
     def index(self, rows: Tensor) -> FieldCondition:
         """Per-row condition for a flat batch of grasps: ``rows (M,)`` cloud indices."""
-        return FieldCondition(self.first.index_select(0, rows), self.lift.index_select(0, rows))
+        moment = None if self.moment is None else self.moment.index_select(0, rows)
+        return FieldCondition(
+            self.first.index_select(0, rows), self.lift.index_select(0, rows), moment
+        )
 
 
 class VelocityField(nn.Module):
@@ -436,6 +442,16 @@ class VelocityField(nn.Module):
     Input channels ``[z (C_z); R_1, R_2, R_3, x (4); t f_lift (1)]``; hidden
     VN-Linear+LeakyReLU layers ``hidden``; output VN-Linear to two vectors: the spatial
     angular velocity ``w`` and the linear velocity ``v``.
+
+    ``moments=True`` (not in the paper) adds four input channels ``M R_1, M R_2, M R_3, M x``
+    to the first layer and to the lifting layer, with ``M = (1/N) sum_i p_i p_i^T`` the
+    second-moment matrix of the centred, scaled cloud. ``M -> Q M Q^T`` under a rotation
+    ``Q``, so ``M T -> Q M T``: exactly equivariant. Why: the VN encoder is odd in the
+    centred cloud (``z(-P) = -z(P)``), and any pooled SO(3)-equivariant vector of an object
+    with a two-fold symmetry axis orthogonal to another axis vanishes, so for near-symmetric
+    objects (pencils) ``z`` is tiny and dominated by point-sampling noise, while ``M`` is
+    even and stable and carries the object's axes. Their weights start at zero, so a
+    moment field initialised from a paper model computes the paper model's function.
     """
 
     def __init__(
@@ -444,6 +460,7 @@ class VelocityField(nn.Module):
         hidden: Sequence[int] = (256, 256, 128, 128, 128),
         slope: float = 0.2,
         eps: float = 1e-6,
+        moments: bool = False,
     ) -> None:
         super().__init__()
         self.z_channels = z_channels
@@ -455,9 +472,20 @@ class VelocityField(nn.Module):
             c_in = h
         self.layers = nn.ModuleList(layers)
         self.out = VNLinear(c_in, 2)
+        self.moments = bool(moments)
+        if self.moments:
+            width = self.layers[0].stacked().shape[0]
+            # (2 H1 + 1, 4): rows of the first layer's [W; U] and, last, the lifting layer's
+            self.moment_weight = nn.Parameter(torch.zeros(width + 1, 4))
 
-    def condition(self, z: Tensor | None, batch: int = 1) -> FieldCondition:
-        """Precompute the z parts for ``z (B, 3, C_z)``; ``None`` is the null condition."""
+    def condition(
+        self, z: Tensor | None, batch: int = 1, moment: Tensor | None = None
+    ) -> FieldCondition:
+        """Precompute the z parts for ``z (B, 3, C_z)``; ``None`` is the null condition.
+
+        ``moment (B, 3, 3)``: the clouds' second-moment matrices, required when the field
+        has moment channels (zeros for null-condition rows), ignored otherwise.
+        """
         Cz = self.z_channels
         first = self.layers[0].stacked()
         if z is None:
@@ -465,7 +493,22 @@ class VelocityField(nn.Module):
             return FieldCondition(
                 ref.new_zeros(batch, 3, first.shape[0]), ref.new_zeros(batch, 3, 1)
             )
-        return FieldCondition(z @ first[:, :Cz].t(), z @ self.lift.weight[:, :Cz].t())
+        if not self.moments:
+            moment = None
+        elif moment is None or tuple(moment.shape) != (z.shape[0], 3, 3):
+            got = None if moment is None else tuple(moment.shape)
+            raise ValueError(
+                f"this field has moment channels: condition() needs moment of shape "
+                f"({z.shape[0]}, 3, 3), got {got}"
+            )
+        return FieldCondition(z @ first[:, :Cz].t(), z @ self.lift.weight[:, :Cz].t(), moment)
+
+    def moment_part(self, pose: Tensor, moment: Tensor) -> tuple[Tensor, Tensor]:
+        """Moment-channel pre-activations of ``pose (..., 3, 4)`` for ``moment`` broadcastable
+        to ``(..., 3, 3)``: the first layer's ``(..., 3, 2 H1)`` and the lift's ``(..., 3, 1)``.
+        """
+        mh = (moment @ pose) @ self.moment_weight.t()
+        return mh[..., :-1], mh[..., -1:]
 
     def matrices(self) -> list[Tensor]:
         """Transposed stacked weights ``[W; U]^T`` of every layer, the output map last.
@@ -510,7 +553,11 @@ class VelocityField(nn.Module):
         Returns ``w (..., 3)`` and ``v (..., 3)``.
         """
         hp, lp = self.pose_part(pose)
-        first, lift = cond.first, cond.lift
+        first, lift, moment = cond.first, cond.lift, cond.moment
         while first.dim() < hp.dim():
             first, lift = first.unsqueeze(-3), lift.unsqueeze(-3)
+            moment = None if moment is None else moment.unsqueeze(-3)
+        if self.moments and moment is not None:
+            mh, ml = self.moment_part(pose, moment)
+            hp, lp = hp + mh, lp + ml
         return self.finish(hp + first, lp + lift, t)

@@ -20,6 +20,7 @@ memory by one cloud. Gradients are all-reduced (sum) manually, one flat buffer p
 from __future__ import annotations
 
 import csv
+import dataclasses
 import functools
 import json
 import math
@@ -135,12 +136,22 @@ class Trainer:
         self.model = EquiGraspFlow(EquiGraspFlowConfig.from_dict(dict(cfg["model"])))
         if t.get("init_from"):  # e.g. continue a finished schedule with a fresh one
             init = EquiGraspFlow.from_pretrained(t["init_from"])
-            if init.config != self.model.config:
+            mine = self.model.config
+            # a paper model may seed a moment-channel model: the moment weights start at zero,
+            # so the new model starts out computing exactly the saved model's function
+            adds_moments = (
+                mine.moment_channels
+                and not init.config.moment_channels
+                and dataclasses.replace(init.config, moment_channels=True) == mine
+            )
+            if init.config != mine and not adds_moments:
                 raise ValueError(
                     f"train.init_from={t['init_from']!r}: its architecture differs from the "
                     "config's model section"
                 )
-            self.model.load_state_dict(init.state_dict())
+            missing, _ = self.model.load_state_dict(init.state_dict(), strict=not adds_moments)
+            if adds_moments and set(missing) != {"field.moment_weight"}:
+                raise ValueError(f"train.init_from: unexpected missing weights {missing}")
         self.model.to(device=self.device, dtype=self.dtype)
         if self.distributed:
             for p in self.model.parameters():
