@@ -38,8 +38,9 @@ def random_se3(rng: np.random.Generator, scale: float = 0.5) -> np.ndarray:
     return T
 
 
-def perturb(grasps: np.ndarray, dist: float, angle_deg: float, rng: np.random.Generator
-            ) -> np.ndarray:
+def perturb(
+    grasps: np.ndarray, dist: float, angle_deg: float, rng: np.random.Generator
+) -> np.ndarray:
     """Move each grasp by ``dist`` in a random direction and rotate it by ``angle_deg`` about
     a random axis through the grasp centre."""
     from scipy.spatial.transform import Rotation

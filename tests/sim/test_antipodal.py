@@ -18,8 +18,9 @@ def test_candidates_are_valid_and_deterministic(mug):
     cs = sample_antipodal(mug.mesh, 100, seed=3)
     assert cs.grasps.shape == (100, 4, 4)
     R = cs.grasps[:, :3, :3]
-    np.testing.assert_allclose(R.transpose(0, 2, 1) @ R, np.broadcast_to(np.eye(3), R.shape),
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        R.transpose(0, 2, 1) @ R, np.broadcast_to(np.eye(3), R.shape), atol=1e-9
+    )
     np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-9)
     assert np.all(cs.widths <= AntipodalConfig().max_width)
     again = sample_antipodal(mug.mesh, 100, seed=3)

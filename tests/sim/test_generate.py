@@ -32,8 +32,15 @@ def test_parser_defaults():
 def test_generate_end_to_end_with_resume(tmp_path, capsys):
     out = tmp_path / "gen"
     counts = {"train": (1, 1), "val": (0, 0), "test": (1, 0)}
-    man = generate(out, counts, ("pencil", "mug"), candidates=24, min_successes=5,
-                   progress=False, pack_to=tmp_path / "bench")
+    man = generate(
+        out,
+        counts,
+        ("pencil", "mug"),
+        candidates=24,
+        min_successes=5,
+        progress=False,
+        pack_to=tmp_path / "bench",
+    )
     assert man["objects"] == 3 and man["objects_labelled_now"] == 3
     assert len(list((out / "grasps").glob("*.h5"))) == 3
     assert (out / "meshes" / "Mug").is_dir()
@@ -59,21 +66,37 @@ def test_generate_end_to_end_with_resume(tmp_path, capsys):
     # resume: nothing is recomputed, files untouched; a removed object is redone
     h5 = out / "grasps" / "mug_000000.h5"
     mtime = h5.stat().st_mtime_ns
-    man2 = generate(out, counts, ("pencil", "mug"), candidates=24, min_successes=5,
-                    progress=False)
+    man2 = generate(out, counts, ("pencil", "mug"), candidates=24, min_successes=5, progress=False)
     assert man2["objects_labelled_now"] == 0 and man2["objects_skipped_as_done"] == 3
     assert h5.stat().st_mtime_ns == mtime
     (out / "stats" / "pencil_000001.json").unlink()
-    man3 = generate(out, counts, ("pencil", "mug"), candidates=24, min_successes=5,
-                    progress=False)
+    man3 = generate(out, counts, ("pencil", "mug"), candidates=24, min_successes=5, progress=False)
     assert man3["objects_labelled_now"] == 1
     assert not list(out.rglob(".*.tmp")) and not list(out.rglob(".*h5"))
     assert json.loads((out / "manifest.json").read_text())["objects"] == 3
 
     # the CLI reaches the same code
-    rc = main(["data", "generate", "--out", str(out), "--categories", "pencil,mug",
-               "--train", "1,1", "--val", "0,0", "--test", "1,0", "--candidates", "24",
-               "--min-successes", "5", "--no-progress"])
+    rc = main(
+        [
+            "data",
+            "generate",
+            "--out",
+            str(out),
+            "--categories",
+            "pencil,mug",
+            "--train",
+            "1,1",
+            "--val",
+            "0,0",
+            "--test",
+            "1,0",
+            "--candidates",
+            "24",
+            "--min-successes",
+            "5",
+            "--no-progress",
+        ]
+    )
     assert rc == 0
     assert "already done" in capsys.readouterr().out
 
@@ -84,12 +107,28 @@ def test_split_by_split_generation_and_packing(tmp_path):
     counts = {"train": (1, 1), "val": (0, 0), "test": (1, 1)}
     cats = ("pencil", "laptop")
     bench = tmp_path / "bench"
-    generate(tmp_path / "a", counts, cats, candidates=16, min_successes=1, progress=False,
-             pack_to=bench, splits=("test",))
+    generate(
+        tmp_path / "a",
+        counts,
+        cats,
+        candidates=16,
+        min_successes=1,
+        progress=False,
+        pack_to=bench,
+        splits=("test",),
+    )
     first = load_benchmark(bench, splits=("test",))["test"]
     assert [r.name for r in first] == ["pencil_000001", "laptop_000001"]  # indices after train
-    generate(tmp_path / "b", counts, cats, candidates=16, min_successes=1, progress=False,
-             pack_to=bench, splits=("train",))
+    generate(
+        tmp_path / "b",
+        counts,
+        cats,
+        candidates=16,
+        min_successes=1,
+        progress=False,
+        pack_to=bench,
+        splits=("train",),
+    )
     both = load_benchmark(bench)
     assert [r.name for r in both["train"]] == ["pencil_000000", "laptop_000000"]
     assert [r.name for r in both["test"]] == [r.name for r in first]
@@ -103,7 +142,14 @@ def test_shards_partition_the_objects(tmp_path):
     counts = {"train": (3,), "val": (0,), "test": (0,)}
     names = []
     for i in range(2):
-        generate(tmp_path / f"s{i}", counts, ("pencil",), candidates=8, min_successes=1,
-                 progress=False, shard=(i, 2))
+        generate(
+            tmp_path / f"s{i}",
+            counts,
+            ("pencil",),
+            candidates=8,
+            min_successes=1,
+            progress=False,
+            shard=(i, 2),
+        )
         names.append(sorted(p.stem for p in (tmp_path / f"s{i}" / "stats").glob("*.json")))
     assert names == [["pencil_000000", "pencil_000002"], ["pencil_000001"]]

@@ -35,8 +35,9 @@ def test_grasp_in_collision_rejected():
 @pytest.mark.parametrize("gravity", [False, True])
 def test_holding_by_one_millimetre_fails(gravity):
     # Fingertips 1 mm below the top of a round object: squeezed out.
-    r = evaluate_grasps(lying_cylinder(), top_down_grasp(0.02 - 0.001),
-                        SimConfig(gravity=gravity))[0]
+    r = evaluate_grasps(lying_cylinder(), top_down_grasp(0.02 - 0.001), SimConfig(gravity=gravity))[
+        0
+    ]
     assert not r.success and r.reason in ("slipped", "dropped")
     # ... while a deep grasp of the same object holds.
     assert evaluate_grasps(lying_cylinder(), top_down_grasp(0.02 - 0.03))[0].success
@@ -45,8 +46,9 @@ def test_holding_by_one_millimetre_fails(gravity):
 def test_deterministic_and_batch_independent():
     obj = SimObject(lying_cylinder())
     rng = np.random.default_rng(0)
-    G = np.stack([top_down_grasp(0.02 - d, x=rng.uniform(-0.01, 0.01))
-                  for d in rng.uniform(0.001, 0.04, 12)])
+    G = np.stack(
+        [top_down_grasp(0.02 - d, x=rng.uniform(-0.01, 0.01)) for d in rng.uniform(0.001, 0.04, 12)]
+    )
     a = evaluate_grasps(obj, G)
     b = GraspSimulator(obj, SimConfig(batch_size=5)).evaluate(G[::-1])
     assert a.reason.tolist() == b.reason[::-1].tolist()
@@ -141,12 +143,15 @@ def test_bad_input_errors():
 def test_concave_mesh_decomposition_and_sim(tmp_path, monkeypatch):
     monkeypatch.setenv("EQUIGRASP_CACHE", str(tmp_path))
     # A U-shaped solid: convex hull would fill the gap between the prongs.
-    a = trimesh.creation.box((0.06, 0.02, 0.01), trimesh.transformations.translation_matrix(
-        [0, 0, -0.025]))
-    b = trimesh.creation.box((0.01, 0.02, 0.06), trimesh.transformations.translation_matrix(
-        [-0.025, 0, 0]))
-    c = trimesh.creation.box((0.01, 0.02, 0.06), trimesh.transformations.translation_matrix(
-        [0.025, 0, 0]))
+    a = trimesh.creation.box(
+        (0.06, 0.02, 0.01), trimesh.transformations.translation_matrix([0, 0, -0.025])
+    )
+    b = trimesh.creation.box(
+        (0.01, 0.02, 0.06), trimesh.transformations.translation_matrix([-0.025, 0, 0])
+    )
+    c = trimesh.creation.box(
+        (0.01, 0.02, 0.06), trimesh.transformations.translation_matrix([0.025, 0, 0])
+    )
     u = trimesh.boolean.union([a, b, c], engine="manifold")
     parts = convex_decomposition(u, method="split")
     assert len(parts) >= 3
@@ -164,8 +169,7 @@ def test_concave_mesh_decomposition_and_sim(tmp_path, monkeypatch):
 
 def test_acronym_mesh_decomposes(fixtures, tmp_path, monkeypatch):
     monkeypatch.setenv("EQUIGRASP_CACHE", str(tmp_path))
-    mesh = trimesh.load(
-        next((fixtures / "acronym" / "meshes" / "Mug").glob("*.obj")), force="mesh")
+    mesh = trimesh.load(next((fixtures / "acronym" / "meshes" / "Mug").glob("*.obj")), force="mesh")
     mesh.apply_scale(0.0002682457830986903)
     parts = convex_decomposition(mesh, method="split")
     hull_vol = sum(trimesh.convex.convex_hull(p).volume for p in parts)

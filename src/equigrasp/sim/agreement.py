@@ -121,8 +121,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--subset", type=int, default=None, help="simulate a random subset")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-gravity", action="store_true", help="zero gravity (SE(3)-invariant)")
-    ap.add_argument("--box-fingers", action="store_true",
-                    help="whole-finger box contacts instead of the Panda pads")
+    ap.add_argument(
+        "--box-fingers",
+        action="store_true",
+        help="whole-finger box contacts instead of the Panda pads",
+    )
     ap.add_argument("--pad-half-width", type=float, default=None, help="pad half width (m)")
     ap.add_argument("--shake-axes", default=None, help="e.g. 'zyx'; '' for the single axis")
     ap.add_argument("--force", type=float, default=None, help="finger force (N)")
@@ -160,8 +163,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"ACRONYM=fail     {tn:9d}  {fp:12d}")
     print(f"ACRONYM=success  {fn:9d}  {tp:12d}")
     print(f"agreement {100 * rep['agreement']:.1f}%  our reasons {rep['reasons']}")
-    print(f"simulated at {rep['grasps_per_s']:.1f} grasps/s "
-          f"(decomposition {rep['decompose_s']:.2f} s)")
+    print(
+        f"simulated at {rep['grasps_per_s']:.1f} grasps/s "
+        f"(decomposition {rep['decompose_s']:.2f} s)"
+    )
     if args.json:
         Path(args.json).write_text(json.dumps(rep, indent=2))
     return 0

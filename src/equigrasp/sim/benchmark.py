@@ -137,9 +137,7 @@ def write_benchmark(
         counts[split] = {
             "objects": len(objs),
             "grasps": int(offsets[-1]),
-            "per_category": {
-                c: sum(1 for o in objs if o["category"] == c) for c in sorted(cats)
-            },
+            "per_category": {c: sum(1 for o in objs if o["category"] == c) for c in sorted(cats)},
         }
     index = {
         "format": BENCHMARK_FORMAT,

@@ -175,9 +175,7 @@ def convex_decomposition(
     if method not in ("coacd", "split"):
         raise ValueError(f"unknown decomposition method {method!r}")
     params = (
-        (coacd_threshold,)
-        if method == "coacd"
-        else (concavity, max_depth, min_extent, max_parts)
+        (coacd_threshold,) if method == "coacd" else (concavity, max_depth, min_extent, max_parts)
     )
     key = _key(mesh, method, params)
     if use_cache and key in _MEMORY:

@@ -101,8 +101,16 @@ def make_jobs(
                 raise ValueError("object counts must be >= 0")
             for _ in range(n):
                 jobs.append(
-                    Job(split, cat, i, seed * 100000 + i, candidates, str(out),
-                        sim or SimConfig(), antipodal or AntipodalConfig())
+                    Job(
+                        split,
+                        cat,
+                        i,
+                        seed * 100000 + i,
+                        candidates,
+                        str(out),
+                        sim or SimConfig(),
+                        antipodal or AntipodalConfig(),
+                    )
                 )
                 i += 1
     return jobs
@@ -158,8 +166,15 @@ def label_object(job: Job) -> dict[str, Any]:
     _atomic(
         out / "grasps" / f"{obj.name}.h5",
         lambda p: write_acronym(
-            p, cs.grasps, res.success, mesh_rel, 1.0, mesh=obj.mesh,
-            density=job.sim.density, friction=job.sim.friction[0], **extra,
+            p,
+            cs.grasps,
+            res.success,
+            mesh_rel,
+            1.0,
+            mesh=obj.mesh,
+            density=job.sim.density,
+            friction=job.sim.friction[0],
+            **extra,
         ),
     )
     stats = {
@@ -178,8 +193,11 @@ def label_object(job: Job) -> dict[str, Any]:
             "prefilter_rejected": cs.n_filtered_out,
             "prefilter_pass_rate": cs.prefilter_pass_rate,
         },
-        "cpu_s": {"sample": cpu1 - cpu0, "simulate": cpu2 - cpu1,
-                  "total": time.process_time() - cpu0},
+        "cpu_s": {
+            "sample": cpu1 - cpu0,
+            "simulate": cpu2 - cpu1,
+            "total": time.process_time() - cpu0,
+        },
         "wall_s": time.perf_counter() - wall0,
     }
     _atomic(_stats_path(out, obj.name), lambda p: p.write_text(json.dumps(stats, indent=1)))
@@ -205,8 +223,10 @@ def _summarise(all_stats: list[dict[str, Any]], min_successes: int) -> dict[str,
             "successes": int(succ.sum()),
             "candidate_success_rate": float(succ.sum() / max(cand.sum(), 1)),
             "successes_per_object": {
-                "mean": float(succ.mean()), "min": int(succ.min()),
-                "median": float(np.median(succ)), "max": int(succ.max()),
+                "mean": float(succ.mean()),
+                "min": int(succ.min()),
+                "median": float(np.median(succ)),
+                "max": int(succ.max()),
             },
             "reasons": reasons,
             "prefilter_pass_rate": float(1 - rej / raw) if raw else float("nan"),
@@ -256,8 +276,9 @@ def generate(
     counts = counts or DEFAULT_COUNTS
     for split in SPLITS:
         if len(counts[split]) != len(categories):
-            raise ValueError(f"{split}: {len(counts[split])} counts for {len(categories)} "
-                             "categories")
+            raise ValueError(
+                f"{split}: {len(counts[split])} counts for {len(categories)} categories"
+            )
     if candidates < 1 or workers < 1:
         raise ValueError("candidates and workers must be >= 1")
     jobs = make_jobs(out, counts, categories, candidates, seed, sim, antipodal)
@@ -298,8 +319,10 @@ def generate(
     kept = {s["name"] for s in stats if s["successes"] >= min_successes}
     all_split: dict[str, list[str]] = {sp: [] for sp in SPLITS}
     for cat in categories:
-        split = {sp: [j.name for j in jobs if j.category == cat and j.split == sp
-                      and j.name in kept] for sp in SPLITS}
+        split = {
+            sp: [j.name for j in jobs if j.category == cat and j.split == sp and j.name in kept]
+            for sp in SPLITS
+        }
         for sp in SPLITS:
             all_split[sp] += split[sp]
         _atomic(out / "splits" / f"{cat}.json", lambda p, s=split: write_split(p, s))
@@ -341,8 +364,7 @@ def pack(src: str | Path, dest: str | Path, min_successes: int | None = None) ->
     src = Path(src)
     table = read_split(src / "splits" / "all.json")
     manifest = json.loads((src / "manifest.json").read_text())
-    ms = int(min_successes if min_successes is not None else
-             manifest["settings"]["min_successes"])
+    ms = int(min_successes if min_successes is not None else manifest["settings"]["min_successes"])
     objects: dict[str, list[dict[str, Any]] | None] = {}
     for split in SPLITS:
         if not table[split] and (Path(dest) / f"{split}.npz").is_file():
@@ -354,10 +376,15 @@ def pack(src: str | Path, dest: str | Path, min_successes: int | None = None) ->
             tf, ok = read_acronym_grasps(src / "grasps" / f"{name}.h5")
             if ok.sum() < ms:
                 continue
-            objects[split].append({
-                "category": st["category"], "seed": st["seed"], "params": st["params"],
-                "grasps": tf[ok], "num_candidates": len(tf),
-            })
+            objects[split].append(
+                {
+                    "category": st["category"],
+                    "seed": st["seed"],
+                    "params": st["params"],
+                    "grasps": tf[ok],
+                    "num_candidates": len(tf),
+                }
+            )
     info = {"settings": manifest["settings"], "per_category": manifest["per_category"]}
     return write_benchmark(dest, objects, {s: info for s in SPLITS if objects[s] is not None})
 
@@ -366,8 +393,9 @@ def _counts(text: str) -> tuple[int, ...]:
     try:
         return tuple(int(x) for x in text.split(","))
     except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") \
-            from exc
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated integers, got {text!r}"
+        ) from exc
 
 
 def _shard(text: str) -> tuple[int, int]:
@@ -394,20 +422,36 @@ def _cmd_generate(args: argparse.Namespace) -> int:
     antipodal = AntipodalConfig(cone_deg=args.cone_deg)
     splits = None if args.splits is None else tuple(x.strip() for x in args.splits.split(","))
     man = generate(
-        args.out, counts, cats, args.candidates, args.min_successes, args.workers, args.seed,
-        sim=sim, antipodal=antipodal, progress=not args.no_progress, pack_to=args.pack,
-        splits=splits, shard=args.shard,
+        args.out,
+        counts,
+        cats,
+        args.candidates,
+        args.min_successes,
+        args.workers,
+        args.seed,
+        sim=sim,
+        antipodal=antipodal,
+        progress=not args.no_progress,
+        pack_to=args.pack,
+        splits=splits,
+        shard=args.shard,
     )
-    print(f"{man['objects']} objects ({man['objects_labelled_now']} labelled now, "
-          f"{man['objects_skipped_as_done']} already done), {man['objects_kept']} kept "
-          f"(>= {args.min_successes} successes), {man['wall_s_this_run']:.1f} s")
-    print(f"{'category':10s} {'objects':>7s} {'kept':>5s} {'cand. success':>13s} "
-          f"{'succ/object':>11s} {'prefilter pass':>14s} {'CPU s':>8s}")
+    print(
+        f"{man['objects']} objects ({man['objects_labelled_now']} labelled now, "
+        f"{man['objects_skipped_as_done']} already done), {man['objects_kept']} kept "
+        f"(>= {args.min_successes} successes), {man['wall_s_this_run']:.1f} s"
+    )
+    print(
+        f"{'category':10s} {'objects':>7s} {'kept':>5s} {'cand. success':>13s} "
+        f"{'succ/object':>11s} {'prefilter pass':>14s} {'CPU s':>8s}"
+    )
     for cat, s in man["per_category"].items():
-        print(f"{cat:10s} {s['objects']:7d} {s['objects_kept']:5d} "
-              f"{100 * s['candidate_success_rate']:12.1f}% "
-              f"{s['successes_per_object']['mean']:11.1f} "
-              f"{100 * s['prefilter_pass_rate']:13.1f}% {s['cpu_s']:8.1f}")
+        print(
+            f"{cat:10s} {s['objects']:7d} {s['objects_kept']:5d} "
+            f"{100 * s['candidate_success_rate']:12.1f}% "
+            f"{s['successes_per_object']['mean']:11.1f} "
+            f"{100 * s['prefilter_pass_rate']:13.1f}% {s['cpu_s']:8.1f}"
+        )
     print(f"manifest: {Path(args.out) / 'manifest.json'}")
     if args.pack:
         total = sum(man["pack"].values())
@@ -428,33 +472,62 @@ def add_parser(subparsers: Any) -> None:
     data.set_defaults(func=lambda a: (data.print_help(), 2)[1])
 
     g = sub.add_parser(
-        "generate", help="label procedural objects by simulation (ACRONYM-format output)",
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+        "generate",
+        help="label procedural objects by simulation (ACRONYM-format output)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     g.add_argument("--out", required=True, help="output folder (resumable)")
     g.add_argument("--categories", default=",".join(CATEGORIES))
     for split in SPLITS:
-        g.add_argument(f"--{split}", type=_counts, default=None,
-                       help=f"objects per category for {split} (comma-separated; default "
-                            f"{','.join(map(str, DEFAULT_COUNTS[split]))})")
-    g.add_argument("--per-split", type=int, default=None,
-                   help="same number of objects for every category and split")
+        g.add_argument(
+            f"--{split}",
+            type=_counts,
+            default=None,
+            help=f"objects per category for {split} (comma-separated; default "
+            f"{','.join(map(str, DEFAULT_COUNTS[split]))})",
+        )
+    g.add_argument(
+        "--per-split",
+        type=int,
+        default=None,
+        help="same number of objects for every category and split",
+    )
     g.add_argument("--candidates", type=int, default=2000, help="simulated per object")
-    g.add_argument("--min-successes", type=int, default=100,
-                   help="objects with fewer successes are left out of the splits")
+    g.add_argument(
+        "--min-successes",
+        type=int,
+        default=100,
+        help="objects with fewer successes are left out of the splits",
+    )
     g.add_argument("--workers", type=int, default=1, help="processes (one per core)")
     g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--gravity", action=argparse.BooleanOptionalAction, default=None,
-                   help="simulate with gravity (default: SimConfig's, on)")
-    g.add_argument("--cone-deg", type=float, default=LABEL_CONE_DEG,
-                   help="antipodal cone half-angle of the candidates (deg; default "
-                        f"{LABEL_CONE_DEG:g}: wide enough that labels discriminate)")
-    g.add_argument("--shard", type=_shard, default=None,
-                   help="i/n: only every n-th object starting at i (parallel runs into "
-                        "separate folders, merged afterwards)")
-    g.add_argument("--splits", default=None,
-                   help="only these splits (comma-separated); names/seeds stay those of "
-                        "the full counts, and packing keeps the other splits already there")
+    g.add_argument(
+        "--gravity",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="simulate with gravity (default: SimConfig's, on)",
+    )
+    g.add_argument(
+        "--cone-deg",
+        type=float,
+        default=LABEL_CONE_DEG,
+        help="antipodal cone half-angle of the candidates (deg; default "
+        f"{LABEL_CONE_DEG:g}: wide enough that labels discriminate)",
+    )
+    g.add_argument(
+        "--shard",
+        type=_shard,
+        default=None,
+        help="i/n: only every n-th object starting at i (parallel runs into "
+        "separate folders, merged afterwards)",
+    )
+    g.add_argument(
+        "--splits",
+        default=None,
+        help="only these splits (comma-separated); names/seeds stay those of "
+        "the full counts, and packing keeps the other splits already there",
+    )
     g.add_argument("--pack", default=None, help="also write the compact benchmark here")
     g.add_argument("--no-progress", action="store_true")
     g.set_defaults(func=_cmd_generate)

@@ -374,8 +374,10 @@ def build_scene_xml(obj: SimObject, config: SimConfig) -> str:
     pf = "" if c.pad_friction is None else f' friction="{_fmt(c.pad_friction)}"'
     if c.pad_geometry:
         hi = gr.FINGER_BOX.hi
-        pad = gr.Box((gr.FINGER_BOX.lo[0], -c.pad_half_width, hi[2] - c.pad_height),
-                     (hi[0], c.pad_half_width, hi[2]))
+        pad = gr.Box(
+            (gr.FINGER_BOX.lo[0], -c.pad_half_width, hi[2] - c.pad_height),
+            (hi[0], c.pad_half_width, hi[2]),
+        )
         rp, rb = gr.finger_parts(pad, c.finger_recess)
         geoms_r = [("pad_r", rp), ("body_r", rb)]
         geoms_l = [("pad_l", rp.mirrored_x()), ("body_l", rb.mirrored_x())]
@@ -388,6 +390,7 @@ def build_scene_xml(obj: SimObject, config: SimConfig) -> str:
             f'size="{_fmt(b.half_size)}" mass="0"{pf if n.startswith("pad") else ""}/>'
             for n, b in items
         )
+
     if c.object_mass is not None:
         total = sum(ConvexHull(p).volume for p in obj.parts)
         density = float(c.object_mass) / total
@@ -403,8 +406,9 @@ def build_scene_xml(obj: SimObject, config: SimConfig) -> str:
     )
     fm = c.finger_mass
     finger_inertia = _fmt(fm / 12.0 * np.array([0.02**2 + 0.05**2] * 3))
-    hand_inertia = _fmt(c.hand_mass / 12.0 * np.array([0.06**2 + 0.09**2, 0.2**2 + 0.09**2,
-                                                          0.2**2 + 0.06**2]))
+    hand_inertia = _fmt(
+        c.hand_mass / 12.0 * np.array([0.06**2 + 0.09**2, 0.2**2 + 0.09**2, 0.2**2 + 0.06**2])
+    )
     joint_common = (
         f'type="slide" range="0 {gr.FINGER_TRAVEL!r}" limited="true" '
         f'damping="{c.finger_damping!r}" armature="{c.finger_armature!r}" '
@@ -487,9 +491,7 @@ def _quat_angle(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
 
 def _axis_angle_mats(axis: np.ndarray, angles: np.ndarray) -> np.ndarray:
     """(N,) angles about a unit ``axis`` -> (N, 3, 3) rotation matrices (Rodrigues)."""
-    K = np.array(
-        [[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]]
-    )
+    K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
     s = np.sin(angles)[:, None, None]
     c = np.cos(angles)[:, None, None]
     return np.eye(3) + s * K + (1.0 - c) * (K @ K)
@@ -582,9 +584,7 @@ class GraspSimulator:
             d.mocap_pos[0] = T[g, :3, 3]
             d.mocap_quat[0] = quats[g]
             mujoco.mj_forward(m, d)
-            contact[g] = d.sensordata[_S_PAD_R] + d.sensordata[_S_PAD_L] + d.sensordata[
-                _S_PALM
-            ] > 0
+            contact[g] = d.sensordata[_S_PAD_R] + d.sensordata[_S_PAD_L] + d.sensordata[_S_PALM] > 0
             mujoco.mj_getState(m, d, states[g], self._spec)
         return states, contact
 
@@ -679,9 +679,7 @@ class GraspSimulator:
         res.motion_shaking_angular[gidx] = _quat_angle(e2[:, _S_QUAT], end[go, _S_QUAT])
 
 
-def evaluate_grasps(
-    obj: Any, grasps: Any, config: SimConfig | None = None
-) -> GraspEvaluation:
+def evaluate_grasps(obj: Any, grasps: Any, config: SimConfig | None = None) -> GraspEvaluation:
     """Simulate grasp-and-shake for each grasp on one object.
 
     Args:
