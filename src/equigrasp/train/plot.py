@@ -3,6 +3,9 @@
 Reads each run's ``train_log.csv`` (loss per logged step, smoothed by a running mean over
 ``--smooth`` rows) and ``val_log.csv`` (validation loss and EMD) and draws three panels:
 training loss, validation loss and validation EMD against the step.
+
+A run given as ``FIRST+THEN`` (folders joined by ``+``) is one curve: ``THEN`` (a run started
+with ``train.init_from`` = FIRST's model) continues FIRST, its steps shifted by FIRST's last.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_runs", "read_log"]
+__all__ = ["plot_runs", "read_chain", "read_log"]
 
 
 def read_log(path: str | Path) -> dict[str, np.ndarray]:
@@ -45,6 +48,31 @@ def _smooth(y: np.ndarray, n: int) -> np.ndarray:
     return np.concatenate([head, (c[n:] - c[:-n]) / n])
 
 
+def _join(logs: list[dict[str, np.ndarray]], offsets: list[float]) -> dict[str, np.ndarray]:
+    logs_off = [
+        {**log, "step": log["step"] + off} for log, off in zip(logs, offsets, strict=True) if log
+    ]
+    if not logs_off:
+        return {}
+    keys = set.intersection(*(set(log) for log in logs_off))
+    return {k: np.concatenate([log[k] for log in logs_off]) for k in keys}
+
+
+def read_chain(run: str | Path) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Training and validation logs of ``run``, or of ``FIRST+THEN+...`` joined end to end."""
+    parts = [Path(r) for r in str(run).split("+")] if not Path(run).exists() else [Path(run)]
+    trains, vals, offsets, offset = [], [], [], 0.0
+    for part in parts:
+        tr = read_log(part / "train_log.csv")
+        val_path = part / "val_log.csv"
+        trains.append(tr)
+        vals.append(read_log(val_path) if val_path.is_file() else {})
+        offsets.append(offset)
+        if tr:
+            offset += float(tr["step"][-1])
+    return _join(trains, offsets), _join(vals, offsets)
+
+
 def plot_runs(
     runs: Sequence[str | Path],
     out: str | Path,
@@ -62,9 +90,7 @@ def plot_runs(
         raise ValueError(f"{len(labels)} labels for {len(runs)} runs")
     fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
     for run, label in zip(runs, labels, strict=True):
-        tr = read_log(Path(run) / "train_log.csv")
-        val_path = Path(run) / "val_log.csv"
-        va = read_log(val_path) if val_path.is_file() else {}
+        tr, va = read_chain(run)
         if tr:
             axes[0].plot(tr["step"], _smooth(tr["loss"], smooth), label=label)
         if va:
@@ -87,7 +113,11 @@ def plot_runs(
 def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point."""
     ap = argparse.ArgumentParser(prog="python -m equigrasp.train.plot", description=__doc__)
-    ap.add_argument("runs", nargs="+", help="run folders (equigrasp train --out)")
+    ap.add_argument(
+        "runs",
+        nargs="+",
+        help="run folders (equigrasp train --out); FIRST+THEN joins a continued run",
+    )
     ap.add_argument("--out", required=True, help="PNG to write")
     ap.add_argument("--labels", nargs="+", default=None)
     ap.add_argument("--smooth", type=int, default=10)
