@@ -107,28 +107,11 @@ def test_split_by_split_generation_and_packing(tmp_path):
     counts = {"train": (1, 1), "val": (0, 0), "test": (1, 1)}
     cats = ("pencil", "laptop")
     bench = tmp_path / "bench"
-    generate(
-        tmp_path / "a",
-        counts,
-        cats,
-        candidates=16,
-        min_successes=1,
-        progress=False,
-        pack_to=bench,
-        splits=("test",),
-    )
+    kw = {"candidates": 16, "min_successes": 1, "progress": False, "pack_to": bench}
+    generate(tmp_path / "a", counts, cats, splits=("test",), **kw)
     first = load_benchmark(bench, splits=("test",))["test"]
     assert [r.name for r in first] == ["pencil_000001", "laptop_000001"]  # indices after train
-    generate(
-        tmp_path / "b",
-        counts,
-        cats,
-        candidates=16,
-        min_successes=1,
-        progress=False,
-        pack_to=bench,
-        splits=("train",),
-    )
+    generate(tmp_path / "b", counts, cats, splits=("train",), **kw)
     both = load_benchmark(bench)
     assert [r.name for r in both["train"]] == ["pencil_000000", "laptop_000000"]
     assert [r.name for r in both["test"]] == [r.name for r in first]
