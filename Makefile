@@ -32,7 +32,7 @@ bench: $(STAMP)
 # The end-to-end demo (equigrasp/demo.py): the shipped full-cloud model on the built-in
 # benchmark's test objects, real captures, report in demo_out/.
 demo: $(STAMP)
-	$(PY) -m equigrasp.demo
+	$(PY) -m equigrasp.demo $(if $(MODEL),--model $(MODEL))
 
 # The README's results table: equigrasp evaluate on the shipped models (OBJECTS per
 # category of the test split, default 5), written to docs/results/

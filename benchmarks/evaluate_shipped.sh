@@ -25,6 +25,10 @@ wait
 wait
 "${EV[@]}" --model $M/full_none --experiment consistency --label "full, none" \
   --out "$OUT/full_none" > "$OUT/full_none_consistency.log" 2>&1 &
+if [ -d "$M/full_so3_moments" ]; then
+  "${EV[@]}" --model $M/full_so3_moments --experiment average --label "full, so3, moments" \
+    --out "$OUT/full_so3_moments" > "$OUT/full_so3_moments_average.log" 2>&1 &
+fi
 if [ -d "$FIXTURES/acronym/grasps" ]; then
   # the real ACRONYM mug (not in training): EMD against its successful grasps, 3 rotations
   G=$(cd "$FIXTURES/acronym/grasps" && pwd)

@@ -1,7 +1,8 @@
 """The README's results table from the JSON files of ``benchmarks/evaluate_shipped.sh``.
 
 Usage: ``python benchmarks/results_table.py [docs/results]`` prints Markdown: EMD and
-simulated success per category for the shipped models, their reference rows and the
+simulated success per category for the shipped models (``full_so3_moments`` too, when its
+folder is there), their reference rows and the
 paper's numbers, then consistency, timing and the real ACRONYM mug.
 """
 
@@ -36,6 +37,7 @@ def main(root: str = "docs/results") -> int:
     r = Path(root)
     so3, none = _load(r / "full_so3" / "average.json"), _load(r / "full_none" / "average.json")
     part = _load(r / "partial_none" / "partial.json")
+    mom = _load(r / "full_so3_moments" / "average.json")
     lines: list[str] = []
     for key, fmt, title in (
         ("emd", ".3f", "EMD (lower is better)"),
@@ -56,6 +58,9 @@ def main(root: str = "docs/results") -> int:
                 continue
             lines.append(_row(f"ours: {label}", res["summary"]["per_category"], key, fmt))
             lines.append(_row(f"paper: {label} (ACRONYM)", PAPER[paper][key], key, fmt))
+        if mom is not None:  # not in the paper: no paper row
+            label = "ours: full cloud, so3 aug., moment channels"
+            lines.append(_row(label, mom["summary"]["per_category"], key, fmt))
         for name, summ in ((so3 or {}).get("references") or {}).items():
             lines.append(_row(f"reference, full so3: {name}", summ["per_category"], key, fmt))
         lines.append("")

@@ -22,6 +22,7 @@ SHIPPED = {
     "full_so3": ("full", "so3"),
     "full_none": ("full", "none"),
     "partial_none": ("partial", "none"),
+    "full_so3_moments": ("full", "so3"),
 }
 
 
@@ -34,6 +35,11 @@ def test_shipped_model_loads_with_its_training_record(name: str) -> None:
     assert (cfg["data"]["cloud"], cfg["data"]["augmentation"]) == (cloud, aug)
     assert cfg["data"]["source"] == "benchmark"
     assert meta["step"] >= 1000 and meta["best_emd"] < 1.0
+    if "continued_from" in meta:  # trained in stages (train.init_from): the whole history
+        first = meta["continued_from"]
+        assert meta["total_steps"] == first["step"] + meta["step"]
+        assert first["train_config"]["data"]["augmentation"] == aug
+    assert model.config.moment_channels == name.endswith("_moments")
     assert sum(p.numel() for p in model.parameters()) > 500_000  # the paper's architecture
 
 

@@ -243,7 +243,7 @@ def run(args: argparse.Namespace) -> int:
     from equigrasp.core.model import EquiGraspFlow
     from equigrasp.evaluate.experiments import EvalSettings, run_average
     from equigrasp.evaluate.viz import save_png
-    from equigrasp.pretrained import resolve_model
+    from equigrasp.pretrained import PRETRAINED, resolve_model
     from equigrasp.sim.benchmark import load_benchmark
 
     t0 = time.perf_counter()
@@ -252,7 +252,7 @@ def run(args: argparse.Namespace) -> int:
         raise FileNotFoundError(
             f"no trained model at {model_dir} (config.json missing). Pass --model with a "
             "model folder (e.g. RUN/best of equigrasp train) or a shipped model's name: "
-            "full_so3, full_none, partial_none"
+            + ", ".join(PRETRAINED)
         )
     bench = Path(args.benchmark)
     if not (bench / "index.json").is_file():
@@ -316,7 +316,11 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    ap.add_argument("--model", default=str(DEFAULT_MODEL), help="model folder")
+    ap.add_argument(
+        "--model",
+        default=str(DEFAULT_MODEL),
+        help="model folder or a shipped model's name (default: full_so3)",
+    )
     ap.add_argument("--benchmark", default=str(DEFAULT_BENCHMARK), help="benchmark folder")
     ap.add_argument("--out", default="demo_out")
     ap.add_argument("--objects", type=int, default=2, help="test objects per category")

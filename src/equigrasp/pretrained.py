@@ -1,8 +1,10 @@
 """The pretrained models shipped in ``equigrasp/assets/models`` (see the README's results).
 
 ``full_so3`` (full clouds, SO(3) augmentation; the demo's model), ``full_none`` (full clouds,
-no augmentation) and ``partial_none`` (partial clouds, no augmentation), all trained with
-``equigrasp train`` on the built-in benchmark (docs/TRAINING.md). Wherever the CLI takes
+no augmentation), ``partial_none`` (partial clouds, no augmentation), all the paper's
+architecture, and ``full_so3_moments`` (``full_so3``'s recipe with ``moment_channels=True``,
+not in the paper), all trained with ``equigrasp train`` on the built-in benchmark
+(docs/TRAINING.md). Wherever the CLI takes
 ``--model DIR`` it also takes one of these names.
 """
 
@@ -14,7 +16,7 @@ from typing import Any
 __all__ = ["MODELS_DIR", "PRETRAINED", "load_pretrained", "resolve_model"]
 
 MODELS_DIR = Path(__file__).resolve().parent / "assets" / "models"
-PRETRAINED = ("full_so3", "full_none", "partial_none")
+PRETRAINED = ("full_so3", "full_none", "partial_none", "full_so3_moments")
 
 
 def resolve_model(name_or_dir: str | Path) -> Path:

@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from equigrasp.pretrained import PRETRAINED
+
 __all__ = ["add_parser", "pregrasp_poses", "sample_grasps"]
 
 
@@ -140,7 +142,7 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument(
         "--model",
         required=True,
-        help="model folder (save_pretrained) or a shipped model: full_so3, full_none, partial_none",
+        help="model folder (save_pretrained) or a shipped model: " + ", ".join(PRETRAINED),
     )
     p.add_argument("--points", required=True, help="point cloud file (metres)")
     p.add_argument(

@@ -21,6 +21,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+from equigrasp.pretrained import PRETRAINED
+
 __all__ = ["add_parser"]
 
 EXPERIMENTS = ("average", "consistency", "partial", "timing")
@@ -200,7 +202,7 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument(
         "--model",
         required=True,
-        help="model folder (save_pretrained) or a shipped model: full_so3, full_none, partial_none",
+        help="model folder (save_pretrained) or a shipped model: " + ", ".join(PRETRAINED),
     )
     p.add_argument(
         "--experiment",
