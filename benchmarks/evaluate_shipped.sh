@@ -41,6 +41,19 @@ if [ -d "$FIXTURES/acronym/grasps" ]; then
     > "$OUT/acronym_mug/average.log" 2>&1 &
 fi
 wait
+if [ -d "$M/full_so3_moments" ]; then
+  "${EV[@]}" --model $M/full_so3_moments --experiment consistency --label "full, so3, moments" \
+    --out "$OUT/full_so3_moments" > "$OUT/full_so3_moments_consistency.log" 2>&1 &
+  if [ -d "$FIXTURES/acronym/grasps" ]; then
+    mkdir -p "$OUT/acronym_mug_moments"
+    cp "$OUT/acronym_mug/split.json" "$OUT/acronym_mug_moments/split.json"
+    "${EV[@]}" --model $M/full_so3_moments --experiment average --label "full, so3, moments" \
+      --out "$OUT/acronym_mug_moments" --set data.source=acronym "data.acronym.grasps_dir=$G" \
+      "data.acronym.split_file=$OUT/acronym_mug_moments/split.json" \
+      > "$OUT/acronym_mug_moments/average.log" 2>&1 &
+  fi
+fi
+wait
 # timing alone (nothing else running), 2 threads
 "$PY" -m equigrasp.cli evaluate --model $M/full_so3 --experiment timing --threads 2 \
   --no-progress --label "full, so3" --out "$OUT/full_so3" > "$OUT/full_so3_timing.log" 2>&1

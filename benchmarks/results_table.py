@@ -73,7 +73,7 @@ def main(root: str = "docs/results") -> int:
             f"simulated; guidance {s['guidance']}, {s['steps']} {s['solver']} steps."
         )
         lines.append("")
-    for name in ("full_so3", "full_none"):
+    for name in ("full_so3", "full_none", "full_so3_moments"):
         c = _load(r / name / "consistency.json")
         if c:
             st = c["stats"]
@@ -95,13 +95,14 @@ def main(root: str = "docs/results") -> int:
             f"{t['device']}, {t['threads']} threads); paper "
             f"{PAPER_TIMING_MS['EquiGraspFlow']} ms on an RTX 3090"
         )
-    a = _load(r / "acronym_mug" / "average.json")
-    if a:
-        m = a["summary"]["per_category"]["mug"]
-        lines.append(
-            f"- real ACRONYM mug (not in training, 3 rotations): EMD {m['emd']:.3f}, "
-            f"simulated success {m['success']:.1f}%"
-        )
+    for folder, model in (("acronym_mug", "full_so3"), ("acronym_mug_moments", "full_so3_moments")):
+        a = _load(r / folder / "average.json")
+        if a:
+            m = a["summary"]["per_category"]["mug"]
+            lines.append(
+                f"- real ACRONYM mug ({model}; not in training, 3 rotations): EMD "
+                f"{m['emd']:.3f}, simulated success {m['success']:.1f}%"
+            )
     print("\n".join(lines))
     return 0
 
