@@ -1,11 +1,10 @@
 """The pretrained models shipped in ``equigrasp/assets/models`` (see the README's results).
 
 ``full_so3`` (full clouds, SO(3) augmentation; the demo's model), ``full_none`` (full clouds,
-no augmentation), ``partial_none`` (partial clouds, no augmentation), all the paper's
+no augmentation) and ``partial_none`` (partial clouds, no augmentation), the paper's
 architecture, and ``full_so3_moments`` (``full_so3``'s recipe with ``moment_channels=True``,
 not in the paper), all trained with ``equigrasp train`` on the built-in benchmark
-(docs/TRAINING.md). Wherever the CLI takes
-``--model DIR`` it also takes one of these names.
+(docs/TRAINING.md). Wherever the CLI takes ``--model DIR`` it also takes one of these names.
 """
 
 from __future__ import annotations

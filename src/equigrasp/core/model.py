@@ -271,7 +271,9 @@ class EquiGraspFlow(nn.Module):
         if bool(keep.any()):
             z_keep, _ = self._encode_scaled(scaled[keep])
             z = z.index_put((keep.nonzero().squeeze(1),), z_keep)
-        moment = self.moments(scaled) * keep.to(dtype).view(B, 1, 1)  # null rows: M = 0
+        moment = None
+        if self.config.moment_channels:  # null-condition rows get M = 0
+            moment = self.moments(scaled) * keep.to(dtype).view(B, 1, 1)
         cond = self.field.condition(z, moment=moment).index(rows)
 
         M = flat.shape[0]
@@ -342,7 +344,8 @@ class EquiGraspFlow(nn.Module):
             R0, x0 = from_homogeneous(T0)
             x0 = (x0 - mu.unsqueeze(1)) * s
         z, _ = self._encode_scaled(scaled, graphs)
-        field = self._guided_field(z, float(guidance), moment=self.moments(scaled))
+        moment = self.moments(scaled) if self.config.moment_channels else None
+        field = self._guided_field(z, float(guidance), moment=moment)
         R, x = integrate(field, R0, x0, steps, solver)
         out = to_homogeneous(R, x / s + mu.unsqueeze(1))
         return out if batched else out[0]

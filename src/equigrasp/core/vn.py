@@ -557,7 +557,7 @@ class VelocityField(nn.Module):
         while first.dim() < hp.dim():
             first, lift = first.unsqueeze(-3), lift.unsqueeze(-3)
             moment = None if moment is None else moment.unsqueeze(-3)
-        if self.moments and moment is not None:
+        if moment is not None:  # condition() keeps it only for a moment-channel field
             mh, ml = self.moment_part(pose, moment)
             hp, lp = hp + mh, lp + ml
         return self.finish(hp + first, lp + lift, t)

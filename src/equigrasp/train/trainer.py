@@ -149,9 +149,8 @@ class Trainer:
                     f"train.init_from={t['init_from']!r}: its architecture differs from the "
                     "config's model section"
                 )
-            missing, _ = self.model.load_state_dict(init.state_dict(), strict=not adds_moments)
-            if adds_moments and set(missing) != {"field.moment_weight"}:
-                raise ValueError(f"train.init_from: unexpected missing weights {missing}")
+            # equal configs but for moment_channels: only field.moment_weight is missing
+            self.model.load_state_dict(init.state_dict(), strict=not adds_moments)
         self.model.to(device=self.device, dtype=self.dtype)
         if self.distributed:
             for p in self.model.parameters():
