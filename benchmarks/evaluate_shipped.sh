@@ -54,6 +54,10 @@ if [ -d "$M/full_so3_moments" ]; then
   fi
 fi
 wait
+if [ -d "$M/full_none_moments" ]; then
+  "${EV[@]}" --model $M/full_none_moments --experiment average --label "full, none, moments" \
+    --out "$OUT/full_none_moments" > "$OUT/full_none_moments_average.log" 2>&1
+fi
 # timing alone (nothing else running), 2 threads
 "$PY" -m equigrasp.cli evaluate --model $M/full_so3 --experiment timing --threads 2 \
   --no-progress --label "full, so3" --out "$OUT/full_so3" > "$OUT/full_so3_timing.log" 2>&1

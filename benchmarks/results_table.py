@@ -1,9 +1,9 @@
 """The README's results table from the JSON files of ``benchmarks/evaluate_shipped.sh``.
 
 Usage: ``python benchmarks/results_table.py [docs/results]`` prints Markdown: EMD and
-simulated success per category for the shipped models (``full_so3_moments`` too, when its
-folder is there), their reference rows and the
-paper's numbers, then consistency, timing and the real ACRONYM mug.
+simulated success per category for the shipped models (the moment-channel ones and earlier
+training stages too, when their folders are there: ``EXTRA_ROWS``), their reference rows and
+the paper's numbers, then consistency, timing and the real ACRONYM mug.
 """
 
 from __future__ import annotations
@@ -16,6 +16,11 @@ from typing import Any
 from equigrasp.evaluate.experiments import PAPER, PAPER_TIMING_MS
 
 CATS = ("laptop", "mug", "bowl", "pencil")
+EXTRA_ROWS = (
+    ("full_so3_moments", "full cloud, so3 aug., moment channels"),
+    ("full_so3_moments_stage2", "full cloud, so3 aug., moment channels, stage 2 only"),
+    ("full_none_moments", "full cloud, no aug., moment channels"),
+)
 
 
 def _load(path: Path) -> dict[str, Any] | None:
@@ -37,7 +42,12 @@ def main(root: str = "docs/results") -> int:
     r = Path(root)
     so3, none = _load(r / "full_so3" / "average.json"), _load(r / "full_none" / "average.json")
     part = _load(r / "partial_none" / "partial.json")
-    mom = _load(r / "full_so3_moments" / "average.json")
+    # not in the paper (no paper rows): moment channels, and earlier stages kept for A/Bs
+    extra = [
+        (label, res)
+        for folder, label in EXTRA_ROWS
+        if (res := _load(r / folder / "average.json")) is not None
+    ]
     lines: list[str] = []
     for key, fmt, title in (
         ("emd", ".3f", "EMD (lower is better)"),
@@ -58,9 +68,8 @@ def main(root: str = "docs/results") -> int:
                 continue
             lines.append(_row(f"ours: {label}", res["summary"]["per_category"], key, fmt))
             lines.append(_row(f"paper: {label} (ACRONYM)", PAPER[paper][key], key, fmt))
-        if mom is not None:  # not in the paper: no paper row
-            label = "ours: full cloud, so3 aug., moment channels"
-            lines.append(_row(label, mom["summary"]["per_category"], key, fmt))
+        for label, res in extra:
+            lines.append(_row(f"ours: {label}", res["summary"]["per_category"], key, fmt))
         for name, summ in ((so3 or {}).get("references") or {}).items():
             lines.append(_row(f"reference, full so3: {name}", summ["per_category"], key, fmt))
         lines.append("")

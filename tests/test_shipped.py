@@ -23,6 +23,7 @@ SHIPPED = {
     "full_none": ("full", "none"),
     "partial_none": ("partial", "none"),
     "full_so3_moments": ("full", "so3"),
+    "full_none_moments": ("full", "none"),
 }
 
 
@@ -41,6 +42,13 @@ def test_shipped_model_loads_with_its_training_record(name: str) -> None:
         assert first["train_config"]["data"]["augmentation"] == aug
     assert model.config.moment_channels == name.endswith("_moments")
     assert sum(p.numel() for p in model.parameters()) > 500_000  # the paper's architecture
+
+
+def test_every_shipped_folder_is_registered() -> None:
+    from equigrasp.pretrained import PRETRAINED
+
+    folders = {p.name for p in MODELS.iterdir() if (p / "config.json").is_file()}
+    assert folders == set(PRETRAINED) == set(SHIPPED)
 
 
 def test_shipped_full_model_beats_an_untrained_one() -> None:

@@ -1,0 +1,105 @@
+"""Why grasps fail, per category: failure reasons, distance to the labels, label tolerance.
+
+Usage: ``python benchmarks/diagnose_grasps.py [MODEL] [--split val] [--objects 3]
+[--categories laptop,mug,bowl,pencil] [--tolerance]``
+
+For the first ``--objects`` objects of each category of ``--split`` (canonical pose, one
+surface sampling), 100 grasps from ``MODEL`` (guidance 2, 20 RKMK4 steps) are simulated and
+compared with the object's labelled successes:
+
+- ``success`` and the simulator's failure reasons (``empty`` = closed on nothing);
+- ``far``: the share of grasps whose hand origin is more than 15 mm from every labelled
+  grasp, and ``d50``: the median distance to the nearest one (mm). The same two numbers for
+  100 *held-out labelled* grasps against the other labels give the scale the labels allow.
+
+``--tolerance`` also re-simulates 50 labelled successes per object with Gaussian noise on
+the position (5/10/20 mm per axis) or the orientation (5/10 degrees per axis): how precise a
+grasp must be on each category. Comparing ``--split train`` with ``--split val`` tells
+under-fitting (both bad) from over-fitting (train good, val bad).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
+
+from equigrasp.core.model import EquiGraspFlow
+from equigrasp.data.pointcloud import sample_surface
+from equigrasp.demo import DEFAULT_BENCHMARK
+from equigrasp.pretrained import resolve_model
+from equigrasp.sim.benchmark import load_benchmark
+from equigrasp.sim.mujoco_sim import SimConfig, as_sim_object, evaluate_grasps
+
+FAR = 0.015  # metres
+
+
+def _near(query: np.ndarray, labels: np.ndarray) -> tuple[float, float]:
+    """(share farther than FAR, median nearest distance in mm) of ``query (n, 4, 4)``."""
+    d = np.linalg.norm(query[:, None, :3, 3] - labels[None, :, :3, 3], axis=-1).min(1)
+    return 100.0 * float(np.mean(d > FAR)), 1000.0 * float(np.median(d))
+
+
+def _perturbed(grasps: np.ndarray, dx: float, drot_deg: float, rng: np.random.Generator):
+    out = grasps.copy()
+    out[:, :3, 3] += dx * rng.standard_normal((len(out), 3))
+    if drot_deg:
+        rv = np.radians(drot_deg) * rng.standard_normal((len(out), 3))
+        out[:, :3, :3] = out[:, :3, :3] @ Rotation.from_rotvec(rv).as_matrix()
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("model", nargs="?", default="full_so3")
+    ap.add_argument("--split", default="val", choices=("train", "val", "test"))
+    ap.add_argument("--objects", type=int, default=3)
+    ap.add_argument("--categories", default="laptop,mug,bowl,pencil")
+    ap.add_argument("--tolerance", action="store_true")
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    model = EquiGraspFlow.from_pretrained(resolve_model(args.model)).eval()
+    records = load_benchmark(DEFAULT_BENCHMARK)[args.split]
+    rng = np.random.default_rng(0)
+    for cat in args.categories.split(","):
+        recs = [r for r in records if r.category == cat][: args.objects]
+        if not recs:
+            raise SystemExit(f"no {cat!r} objects in the {args.split} split")
+        for r in recs:
+            obj = as_sim_object(list(r.meta["parts"]))
+            pts = np.asarray(sample_surface(r.mesh, 1024, 0), dtype=np.float32)
+            with torch.no_grad():
+                gen = model.sample(
+                    torch.from_numpy(pts), 100, generator=torch.Generator().manual_seed(0)
+                )
+            gen = gen.double().numpy()
+            res = evaluate_grasps(obj, gen, SimConfig())
+            labels = np.asarray(r.grasps)
+            order = rng.permutation(len(labels))
+            held, rest = labels[order[:100]], labels[order[100:]]
+            fails = {k: v for k, v in res.counts().items() if k != "success" and v}
+            (gf, gd), (hf, hd) = _near(gen, rest), _near(held, rest)
+            print(
+                f"{r.name}: success {100 * res.success.mean():.0f}% {fails}; generated far "
+                f"{gf:.0f}% d50 {gd:.0f} mm; held-out labels far {hf:.0f}% d50 {hd:.0f} mm",
+                flush=True,
+            )
+        if args.tolerance:
+            cells = []
+            for dx, dr in ((0.005, 0), (0.01, 0), (0.02, 0), (0, 5), (0, 10)):
+                succ = []
+                for r in recs:
+                    labels = np.asarray(r.grasps)
+                    pick = labels[rng.choice(len(labels), 50, replace=False)]
+                    obj = as_sim_object(list(r.meta["parts"]))
+                    grasps = _perturbed(pick, dx, dr, rng)
+                    succ.append(evaluate_grasps(obj, grasps, SimConfig()).success.mean())
+                cells.append(f"{1000 * dx:.0f} mm/{dr} deg: {100 * np.mean(succ):.0f}%")
+            print(f"{cat} labelled successes under noise: " + ", ".join(cells), flush=True)
+
+
+if __name__ == "__main__":
+    main()
