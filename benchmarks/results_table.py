@@ -17,9 +17,9 @@ from equigrasp.evaluate.experiments import PAPER, PAPER_TIMING_MS
 
 CATS = ("laptop", "mug", "bowl", "pencil")
 EXTRA_ROWS = (
-    ("full_so3_moments", "full cloud, so3 aug., moment channels"),
-    ("full_so3_moments_stage2", "full cloud, so3 aug., moment channels, stage 2 only"),
-    ("full_none_moments", "full cloud, no aug., moment channels"),
+    ("full_so3_moments", "full cloud, so3 aug., moment channels (6650 steps)"),
+    ("full_so3_moments_stage2", "full cloud, so3 aug., moment channels, stage 2 (2650 steps)"),
+    ("full_none_moments", "full cloud, no aug., moment channels (2650 steps)"),
 )
 
 
@@ -104,7 +104,11 @@ def main(root: str = "docs/results") -> int:
             f"{t['device']}, {t['threads']} threads); paper "
             f"{PAPER_TIMING_MS['EquiGraspFlow']} ms on an RTX 3090"
         )
-    for folder, model in (("acronym_mug", "full_so3"), ("acronym_mug_moments", "full_so3_moments")):
+    for folder, model in (
+        ("acronym_mug", "full_so3"),
+        ("acronym_mug_moments_stage2", "full_so3_moments after stage 2"),
+        ("acronym_mug_moments", "full_so3_moments"),
+    ):
         a = _load(r / folder / "average.json")
         if a:
             m = a["summary"]["per_category"]["mug"]

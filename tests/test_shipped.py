@@ -36,10 +36,12 @@ def test_shipped_model_loads_with_its_training_record(name: str) -> None:
     assert (cfg["data"]["cloud"], cfg["data"]["augmentation"]) == (cloud, aug)
     assert cfg["data"]["source"] == "benchmark"
     assert meta["step"] >= 1000 and meta["best_emd"] < 1.0
-    if "continued_from" in meta:  # trained in stages (train.init_from): the whole history
-        first = meta["continued_from"]
-        assert meta["total_steps"] == first["step"] + meta["step"]
-        assert first["train_config"]["data"]["augmentation"] == aug
+    stage = meta
+    while "continued_from" in stage:  # trained in stages (train.init_from): the whole history
+        prev = stage["continued_from"]
+        assert stage["total_steps"] == prev.get("total_steps", prev["step"]) + stage["step"]
+        assert prev["train_config"]["data"]["augmentation"] == aug
+        stage = prev
     assert model.config.moment_channels == name.endswith("_moments")
     assert sum(p.numel() for p in model.parameters()) > 500_000  # the paper's architecture
 
