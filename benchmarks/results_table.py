@@ -20,6 +20,7 @@ EXTRA_ROWS = (
     ("full_so3_moments", "full cloud, so3 aug., moment channels (6650 steps)"),
     ("full_so3_moments_stage2", "full cloud, so3 aug., moment channels, stage 2 (2650 steps)"),
     ("full_none_moments", "full cloud, no aug., moment channels (2650 steps)"),
+    ("partial_none_moments", "partial cloud, no aug., moment channels (2900 steps)"),
 )
 
 
@@ -46,7 +47,8 @@ def main(root: str = "docs/results") -> int:
     extra = [
         (label, res)
         for folder, label in EXTRA_ROWS
-        if (res := _load(r / folder / "average.json")) is not None
+        if (res := _load(r / folder / "average.json") or _load(r / folder / "partial.json"))
+        is not None
     ]
     lines: list[str] = []
     for key, fmt, title in (
