@@ -56,8 +56,13 @@ fi
 wait
 if [ -d "$M/full_none_moments" ]; then
   "${EV[@]}" --model $M/full_none_moments --experiment average --label "full, none, moments" \
-    --out "$OUT/full_none_moments" > "$OUT/full_none_moments_average.log" 2>&1
+    --out "$OUT/full_none_moments" > "$OUT/full_none_moments_average.log" 2>&1 &
 fi
+if [ -d "$M/partial_none_moments" ]; then
+  "${EV[@]}" --model $M/partial_none_moments --experiment partial --label "partial, none, moments" \
+    --out "$OUT/partial_none_moments" > "$OUT/partial_none_moments_partial.log" 2>&1 &
+fi
+wait
 # timing alone (nothing else running), 2 threads
 "$PY" -m equigrasp.cli evaluate --model $M/full_so3 --experiment timing --threads 2 \
   --no-progress --label "full, so3" --out "$OUT/full_so3" > "$OUT/full_so3_timing.log" 2>&1

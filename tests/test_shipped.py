@@ -24,6 +24,7 @@ SHIPPED = {
     "partial_none": ("partial", "none"),
     "full_so3_moments": ("full", "so3"),
     "full_none_moments": ("full", "none"),
+    "partial_none_moments": ("partial", "none"),
 }
 
 
@@ -35,7 +36,7 @@ def test_shipped_model_loads_with_its_training_record(name: str) -> None:
     cfg = meta["train_config"]
     assert (cfg["data"]["cloud"], cfg["data"]["augmentation"]) == (cloud, aug)
     assert cfg["data"]["source"] == "benchmark"
-    assert meta["step"] >= 1000 and meta["best_emd"] < 1.0
+    assert meta.get("total_steps", meta["step"]) >= 1000 and meta["best_emd"] < 1.0
     stage = meta
     while "continued_from" in stage:  # trained in stages (train.init_from): the whole history
         prev = stage["continued_from"]

@@ -15,7 +15,14 @@ from typing import Any
 __all__ = ["MODELS_DIR", "PRETRAINED", "load_pretrained", "resolve_model"]
 
 MODELS_DIR = Path(__file__).resolve().parent / "assets" / "models"
-PRETRAINED = ("full_so3", "full_none", "partial_none", "full_so3_moments", "full_none_moments")
+PRETRAINED = (
+    "full_so3",
+    "full_none",
+    "partial_none",
+    "full_so3_moments",
+    "full_none_moments",
+    "partial_none_moments",
+)
 
 
 def resolve_model(name_or_dir: str | Path) -> Path:
