@@ -29,28 +29,25 @@ if [ -d "$M/full_so3_moments" ]; then
   "${EV[@]}" --model $M/full_so3_moments --experiment average --label "full, so3, moments" \
     --out "$OUT/full_so3_moments" > "$OUT/full_so3_moments_average.log" 2>&1 &
 fi
-if [ -d "$FIXTURES/acronym/grasps" ]; then
-  # the real ACRONYM mug (not in training): EMD against its successful grasps, 3 rotations
+acronym_mug() {  # MODEL FOLDER LABEL: the real ACRONYM mug (not in training), 3 rotations
+  local G STEM
   G=$(cd "$FIXTURES/acronym/grasps" && pwd)
   STEM=$(basename "$(ls "$G"/*.h5 | head -n 1)" .h5)
-  mkdir -p "$OUT/acronym_mug"
-  printf '{"train": [], "val": [], "test": ["%s"]}\n' "$STEM" > "$OUT/acronym_mug/split.json"
-  "${EV[@]}" --model $M/full_so3 --experiment average --label "full, so3" \
-    --out "$OUT/acronym_mug" --set data.source=acronym "data.acronym.grasps_dir=$G" \
-    "data.acronym.split_file=$OUT/acronym_mug/split.json" \
-    > "$OUT/acronym_mug/average.log" 2>&1 &
+  mkdir -p "$OUT/$2"
+  printf '{"train": [], "val": [], "test": ["%s"]}\n' "$STEM" > "$OUT/$2/split.json"
+  "${EV[@]}" --model "$1" --experiment average --label "$3" --out "$OUT/$2" \
+    --set data.source=acronym "data.acronym.grasps_dir=$G" \
+    "data.acronym.split_file=$OUT/$2/split.json" > "$OUT/$2/average.log" 2>&1
+}
+if [ -d "$FIXTURES/acronym/grasps" ]; then
+  acronym_mug $M/full_so3 acronym_mug "full, so3" &
 fi
 wait
 if [ -d "$M/full_so3_moments" ]; then
   "${EV[@]}" --model $M/full_so3_moments --experiment consistency --label "full, so3, moments" \
     --out "$OUT/full_so3_moments" > "$OUT/full_so3_moments_consistency.log" 2>&1 &
   if [ -d "$FIXTURES/acronym/grasps" ]; then
-    mkdir -p "$OUT/acronym_mug_moments"
-    cp "$OUT/acronym_mug/split.json" "$OUT/acronym_mug_moments/split.json"
-    "${EV[@]}" --model $M/full_so3_moments --experiment average --label "full, so3, moments" \
-      --out "$OUT/acronym_mug_moments" --set data.source=acronym "data.acronym.grasps_dir=$G" \
-      "data.acronym.split_file=$OUT/acronym_mug_moments/split.json" \
-      > "$OUT/acronym_mug_moments/average.log" 2>&1 &
+    acronym_mug $M/full_so3_moments acronym_mug_moments "full, so3, moments" &
   fi
 fi
 wait
