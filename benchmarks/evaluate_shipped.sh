@@ -26,7 +26,7 @@ wait
 "${EV[@]}" --model $M/full_none --experiment consistency --label "full, none" \
   --out "$OUT/full_none" > "$OUT/full_none_consistency.log" 2>&1 &
 if [ -d "$M/full_so3_moments" ]; then
-  "${EV[@]}" --model $M/full_so3_moments --experiment average --label "full, so3, moments" \
+  "${EV[@]}" --model $M/full_so3_moments --experiment average --references --label "full, so3, moments" \
     --out "$OUT/full_so3_moments" > "$OUT/full_so3_moments_average.log" 2>&1 &
 fi
 acronym_mug() {  # MODEL FOLDER LABEL: the real ACRONYM mug (not in training), 3 rotations

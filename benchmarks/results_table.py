@@ -17,7 +17,8 @@ from equigrasp.evaluate.experiments import PAPER, PAPER_TIMING_MS
 
 CATS = ("laptop", "mug", "bowl", "pencil")
 EXTRA_ROWS = (
-    ("full_so3_moments", "full cloud, so3 aug., moment channels (6650 steps)"),
+    ("full_so3_moments", "full cloud, so3 aug., moment channels (11150 steps)"),
+    ("full_so3_moments_stage3", "full cloud, so3 aug., moment channels, stage 3 (6650 steps)"),
     ("full_so3_moments_stage2", "full cloud, so3 aug., moment channels, stage 2 (2650 steps)"),
     ("full_none_moments", "full cloud, no aug., moment channels (2650 steps)"),
     ("partial_none_moments", "partial cloud, no aug., moment channels (2900 steps)"),
@@ -43,6 +44,7 @@ def main(root: str = "docs/results") -> int:
     r = Path(root)
     so3, none = _load(r / "full_so3" / "average.json"), _load(r / "full_none" / "average.json")
     part = _load(r / "partial_none" / "partial.json")
+    moments_path = r / "full_so3_moments" / "average.json"
     # not in the paper (no paper rows): moment channels, and earlier stages kept for A/Bs
     extra = [
         (label, res)
@@ -72,8 +74,9 @@ def main(root: str = "docs/results") -> int:
             lines.append(_row(f"paper: {label} (ACRONYM)", PAPER[paper][key], key, fmt))
         for label, res in extra:
             lines.append(_row(f"ours: {label}", res["summary"]["per_category"], key, fmt))
-        for name, summ in ((so3 or {}).get("references") or {}).items():
-            lines.append(_row(f"reference, full so3: {name}", summ["per_category"], key, fmt))
+        for tag, res in (("full so3", so3), ("full so3 moments", _load(moments_path))):
+            for name, summ in ((res or {}).get("references") or {}).items():
+                lines.append(_row(f"reference, {tag}: {name}", summ["per_category"], key, fmt))
         lines.append("")
     if so3:
         s = so3["settings"]
@@ -109,6 +112,7 @@ def main(root: str = "docs/results") -> int:
     for folder, model in (
         ("acronym_mug", "full_so3"),
         ("acronym_mug_moments_stage2", "full_so3_moments after stage 2"),
+        ("acronym_mug_moments_stage3", "full_so3_moments after stage 3"),
         ("acronym_mug_moments", "full_so3_moments"),
     ):
         a = _load(r / folder / "average.json")
