@@ -44,7 +44,7 @@ def main(root: str = "docs/results") -> int:
     r = Path(root)
     so3, none = _load(r / "full_so3" / "average.json"), _load(r / "full_none" / "average.json")
     part = _load(r / "partial_none" / "partial.json")
-    moments_path = r / "full_so3_moments" / "average.json"
+    moments = _load(r / "full_so3_moments" / "average.json")
     # not in the paper (no paper rows): moment channels, and earlier stages kept for A/Bs
     extra = [
         (label, res)
@@ -74,7 +74,7 @@ def main(root: str = "docs/results") -> int:
             lines.append(_row(f"paper: {label} (ACRONYM)", PAPER[paper][key], key, fmt))
         for label, res in extra:
             lines.append(_row(f"ours: {label}", res["summary"]["per_category"], key, fmt))
-        for tag, res in (("full so3", so3), ("full so3 moments", _load(moments_path))):
+        for tag, res in (("full so3", so3), ("full so3 moments", moments)):
             for name, summ in ((res or {}).get("references") or {}).items():
                 lines.append(_row(f"reference, {tag}: {name}", summ["per_category"], key, fmt))
         lines.append("")
