@@ -14,7 +14,12 @@ compared with the object's labelled successes:
 
 ``--tolerance`` also re-simulates 50 labelled successes per object with Gaussian noise on
 the position (5/10/20 mm per axis) or the orientation (5/10 degrees per axis): how precise a
-grasp must be on each category. Comparing ``--split train`` with ``--split val`` tells
+grasp must be on each category. ``--fine`` does the same at 80 labels per object for
+small changes: none (the labels' own reproducibility), a shift of exactly 1 mm along the
+closing axis (+-x of the hand, which a symmetric gripper closing on a floating object
+should not care about), 1 and 2 mm Gaussian noise per axis, and 1 and 2 degrees per axis.
+A category whose labels lose many points under 1 mm is limited by how chaotic the
+simulated outcome is there, not by the model. Comparing ``--split train`` with ``--split val`` tells
 under-fitting (both bad) from over-fitting (train good, val bad).
 """
 
@@ -42,9 +47,21 @@ def _near(query: np.ndarray, labels: np.ndarray) -> tuple[float, float]:
     return 100.0 * float(np.mean(d > FAR)), 1000.0 * float(np.median(d))
 
 
-def _perturbed(grasps: np.ndarray, dx: float, drot_deg: float, rng: np.random.Generator):
+def _perturbed(
+    grasps: np.ndarray,
+    dx: float,
+    drot_deg: float,
+    rng: np.random.Generator,
+    closing_shift: float = 0.0,
+) -> np.ndarray:
+    """Labelled grasps ``(n, 4, 4)`` with Gaussian position noise ``dx`` (m per axis),
+    rotation noise ``drot_deg`` (degrees per axis) and a shift of exactly
+    ``closing_shift`` (m, random sign) along each grasp's closing axis (its x column)."""
     out = grasps.copy()
     out[:, :3, 3] += dx * rng.standard_normal((len(out), 3))
+    if closing_shift:
+        sign = rng.choice([-1.0, 1.0], size=(len(out), 1))
+        out[:, :3, 3] += closing_shift * sign * out[:, :3, 0]
     if drot_deg:
         rv = np.radians(drot_deg) * rng.standard_normal((len(out), 3))
         out[:, :3, :3] = out[:, :3, :3] @ Rotation.from_rotvec(rv).as_matrix()
@@ -58,6 +75,7 @@ def main() -> None:
     ap.add_argument("--objects", type=int, default=3)
     ap.add_argument("--categories", default="laptop,mug,bowl,pencil")
     ap.add_argument("--tolerance", action="store_true")
+    ap.add_argument("--fine", action="store_true", help="1-2 mm / 1-2 degree tolerance")
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -99,6 +117,25 @@ def main() -> None:
                     succ.append(evaluate_grasps(obj, grasps, SimConfig()).success.mean())
                 cells.append(f"{1000 * dx:.0f} mm/{dr} deg: {100 * np.mean(succ):.0f}%")
             print(f"{cat} labelled successes under noise: " + ", ".join(cells), flush=True)
+        if args.fine:
+            cells = []
+            for name, dx, dr, cs in (
+                ("exact", 0.0, 0, 0.0),
+                ("closing axis 1 mm", 0.0, 0, 0.001),
+                ("1 mm", 0.001, 0, 0.0),
+                ("2 mm", 0.002, 0, 0.0),
+                ("1 deg", 0.0, 1, 0.0),
+                ("2 deg", 0.0, 2, 0.0),
+            ):
+                succ = []
+                for r in recs:
+                    labels = np.asarray(r.grasps)
+                    pick = labels[rng.choice(len(labels), 80, replace=False)]
+                    obj = as_sim_object(list(r.meta["parts"]))
+                    grasps = _perturbed(pick, dx, dr, rng, closing_shift=cs)
+                    succ.append(evaluate_grasps(obj, grasps, SimConfig()).success.mean())
+                cells.append(f"{name}: {100 * np.mean(succ):.0f}%")
+            print(f"{cat} labelled successes, small changes: " + ", ".join(cells), flush=True)
 
 
 if __name__ == "__main__":
