@@ -20,7 +20,8 @@ EXTRA_ROWS = (
     ("full_so3_moments", "full cloud, so3 aug., moment channels (11150 steps)"),
     ("full_so3_moments_stage3", "full cloud, so3 aug., moment channels, stage 3 (6650 steps)"),
     ("full_so3_moments_stage2", "full cloud, so3 aug., moment channels, stage 2 (2650 steps)"),
-    ("full_none_moments", "full cloud, no aug., moment channels (2650 steps)"),
+    ("full_none_moments", "full cloud, no aug., moment channels (6650 steps)"),
+    ("full_none_moments_stage2", "full cloud, no aug., moment channels, stage 2 (2650 steps)"),
     ("partial_none_moments", "partial cloud, no aug., moment channels (2900 steps)"),
 )
 
