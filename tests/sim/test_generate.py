@@ -136,3 +136,73 @@ def test_shards_partition_the_objects(tmp_path):
         )
         names.append(sorted(p.stem for p in (tmp_path / f"s{i}" / "stats").glob("*.json")))
     assert names == [["pencil_000000", "pencil_000002"], ["pencil_000001"]]
+
+
+def test_perturb_grasps_keeps_the_grasp_centre_under_rotation():
+    from scipy.spatial.transform import Rotation
+
+    from equigrasp.sim.generate import perturb_grasps
+    from equigrasp.sim.gripper import GRASP_CENTER_Z
+
+    T = np.tile(np.eye(4), (5, 1, 1))
+    T[:, :3, :3] = Rotation.random(5, random_state=1).as_matrix()
+    T[:, :3, 3] = np.random.default_rng(1).normal(size=(5, 3)) * 0.1
+    rng = np.random.default_rng(0)
+    out = perturb_grasps(T, 3, 0.0, 5.0, rng)
+    assert out.shape == (15, 4, 4)
+    c = np.array([0.0, 0.0, GRASP_CENTER_Z, 1.0])
+    # copy k of grasp g is row 3 g + k; the centre between the pads does not move
+    np.testing.assert_allclose(out @ c, np.repeat(T @ c, 3, axis=0), atol=1e-12)
+    ang = np.degrees(
+        Rotation.from_matrix(
+            np.repeat(T[:, :3, :3], 3, 0).transpose(0, 2, 1) @ out[:, :3, :3]
+        ).magnitude()
+    )
+    assert 1.0 < np.median(ang) < 15.0  # rotated, by about 5 deg per axis
+    shifted = perturb_grasps(T, 2, 0.001, 0.0, rng)
+    np.testing.assert_allclose(shifted[:, :3, :3], np.repeat(T[:, :3, :3], 2, 0), atol=1e-12)
+    d = np.linalg.norm(shifted[:, :3, 3] - np.repeat(T[:, :3, 3], 2, 0), axis=1)
+    assert 0.0 < d.max() < 0.006
+    np.testing.assert_allclose(perturb_grasps(T, 1, 0.0, 0.0, rng), T)
+
+
+def test_robust_labels_are_a_subset_of_exact_pose_successes(tmp_path):
+    import h5py
+    import pytest
+
+    from equigrasp.sim.generate import RobustConfig
+
+    counts = {"train": (1,), "val": (0,), "test": (0,)}
+    generate(tmp_path / "plain", counts, ("pencil",), 40, 1, progress=False)
+    robust = generate(
+        tmp_path / "robust",
+        counts,
+        ("pencil",),
+        40,
+        1,
+        progress=False,
+        robust=RobustConfig(trials=3, position_std=0.002, rotation_std_deg=2.0),
+    )
+    assert robust["settings"]["robust"]["trials"] == 3
+    with h5py.File(tmp_path / "plain" / "grasps" / "pencil_000000.h5") as f:
+        s_plain = f["grasps/qualities/flex/object_in_gripper"][()].astype(bool)
+        g_plain = f["grasps/transforms"][()]
+        assert "grasps/qualities/equigrasp/robustness" not in f
+    with h5py.File(tmp_path / "robust" / "grasps" / "pencil_000000.h5") as f:
+        s_rob = f["grasps/qualities/flex/object_in_gripper"][()].astype(bool)
+        g_rob = f["grasps/transforms"][()]
+        frac = f["grasps/qualities/equigrasp/robustness"][()]
+    np.testing.assert_array_equal(g_plain, g_rob)  # same candidates: noise drawn after them
+    assert s_plain.sum() >= 10
+    assert not (s_rob & ~s_plain).any()  # robust successes are exact-pose successes
+    assert s_rob.sum() < s_plain.sum()  # 2 mm / 2 deg of noise loses some pencil grasps
+    assert np.isnan(frac[~s_plain]).all() and np.isfinite(frac[s_plain]).all()
+    np.testing.assert_array_equal(s_rob, s_plain & (frac >= 1.0 - 1e-9))
+    stats = json.loads((tmp_path / "robust" / "stats" / "pencil_000000.json").read_text())
+    assert stats["successes"] == s_rob.sum() and stats["successes_exact_pose"] == s_plain.sum()
+    with pytest.raises(ValueError, match="robust trials"):
+        generate(tmp_path / "bad", counts, ("pencil",), 4, 1, robust=RobustConfig(trials=-1))
+    with pytest.raises(ValueError, match="min fraction"):
+        generate(
+            tmp_path / "bad", counts, ("pencil",), 4, 1, robust=RobustConfig(2, min_fraction=0)
+        )

@@ -13,6 +13,17 @@ simulated (:mod:`equigrasp.sim.mujoco_sim`), and written as::
     OUT/benchmark/                  (with --pack) the compact benchmark, see
                                     :mod:`equigrasp.sim.benchmark`
 
+Robust labels (``--robust-trials K``, off by default; the built-in benchmark v1 was made
+without them): a candidate that succeeds is simulated again ``K`` times, each copy moved by
+Gaussian noise (``--robust-position-mm`` per axis, ``--robust-rotation-deg`` per axis
+about the grasp centre between the pads), and is labelled a success only if at least
+``--robust-min`` of the copies succeed too. On thin objects the simulated outcome changes
+under 1 mm (labelled pencil successes: 98% exact, 88% with 1 mm of noise; laptops, mugs
+and bowls 95-97%), so a plain label marks grasps that only work at that exact pose. The
+fraction of copies that held is stored per grasp under
+``grasps/qualities/equigrasp/robustness`` (NaN where not tested: exact-pose failures);
+``grasps/qualities/equigrasp/reason`` stays the exact pose's outcome.
+
 Resumable: an object whose stats file exists is skipped; every file is written to a temp
 file and renamed. ``equigrasp data pack OUT DEST`` builds the compact benchmark later.
 Object seeds: ``seed * 100000 + i`` with ``i`` running over one category's objects, train
@@ -35,16 +46,19 @@ import numpy as np
 
 from equigrasp.sim.antipodal import AntipodalConfig, sample_antipodal
 from equigrasp.sim.benchmark import write_benchmark
+from equigrasp.sim.gripper import GRASP_CENTER_Z
 from equigrasp.sim.mujoco_sim import REASONS, GraspSimulator, SimConfig
 
 __all__ = [
     "DEFAULT_COUNTS",
     "Job",
+    "RobustConfig",
     "add_parser",
     "generate",
     "label_object",
     "make_jobs",
     "pack",
+    "perturb_grasps",
 ]
 
 CATEGORIES = ("laptop", "mug", "bowl", "pencil")
@@ -64,6 +78,62 @@ LABEL_CONE_DEG = 40.0
 
 
 @dataclasses.dataclass(frozen=True)
+class RobustConfig:
+    """Robust labels (module docstring): ``trials`` perturbed copies per exact-pose success.
+
+    Attributes:
+        trials: copies per successful candidate; 0 turns robust labelling off.
+        position_std: Gaussian position noise per axis (m).
+        rotation_std_deg: Gaussian rotation noise per axis (degrees), about the grasp centre.
+        min_fraction: share of the copies that must succeed for the label to stay a success.
+    """
+
+    trials: int = 0
+    position_std: float = 0.001
+    rotation_std_deg: float = 1.0
+    min_fraction: float = 1.0
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the first bad field."""
+        if self.trials < 0:
+            raise ValueError(f"robust trials must be >= 0, got {self.trials}")
+        if self.position_std < 0 or self.rotation_std_deg < 0:
+            raise ValueError("robust position and rotation noise must be >= 0")
+        if not 0.0 < self.min_fraction <= 1.0:
+            raise ValueError(f"robust min fraction must be in (0, 1], got {self.min_fraction}")
+
+
+def perturb_grasps(
+    grasps: np.ndarray,
+    copies: int,
+    position_std: float,
+    rotation_std_deg: float,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """``copies`` noisy copies of each grasp, ``(G, 4, 4)`` -> ``(G * copies, 4, 4)``.
+
+    Copy ``k`` of grasp ``g`` is row ``g * copies + k``. Each copy is rotated by a random
+    rotation vector (``rotation_std_deg`` per axis, in the hand frame) about the grasp
+    centre ``(0, 0, GRASP_CENTER_Z)`` and then translated by ``position_std`` per axis.
+    """
+    from scipy.spatial.transform import Rotation
+
+    base = np.repeat(np.asarray(grasps, dtype=np.float64), copies, axis=0)
+    n = len(base)
+    if n == 0:
+        return base
+    rot = Rotation.from_rotvec(np.radians(rotation_std_deg) * rng.standard_normal((n, 3)))
+    dR = rot.as_matrix()
+    c = np.array([0.0, 0.0, GRASP_CENTER_Z])
+    out = base.copy()
+    out[:, :3, :3] = base[:, :3, :3] @ dR
+    # keep the grasp centre fixed under the rotation: x' = x + R (c - dR c)
+    out[:, :3, 3] = base[:, :3, 3] + np.einsum("nij,nj->ni", base[:, :3, :3], c - dR @ c)
+    out[:, :3, 3] += position_std * rng.standard_normal((n, 3))
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
 class Job:
     """One object to label."""
 
@@ -75,6 +145,7 @@ class Job:
     out: str
     sim: SimConfig
     antipodal: AntipodalConfig
+    robust: RobustConfig = RobustConfig()
 
     @property
     def name(self) -> str:
@@ -90,6 +161,7 @@ def make_jobs(
     seed: int = 0,
     sim: SimConfig | None = None,
     antipodal: AntipodalConfig | None = None,
+    robust: RobustConfig | None = None,
 ) -> list[Job]:
     """All jobs: ``counts[split][k]`` objects of ``categories[k]`` per split."""
     jobs = []
@@ -110,6 +182,7 @@ def make_jobs(
                         str(out),
                         sim or SimConfig(),
                         antipodal or AntipodalConfig(),
+                        robust or RobustConfig(),
                     )
                 )
                 i += 1
@@ -144,7 +217,19 @@ def label_object(job: Job) -> dict[str, Any]:
     rng = np.random.default_rng([job.seed, 7])
     cs = sample_antipodal(obj.mesh, job.candidates, seed=rng, config=job.antipodal)
     cpu1 = time.process_time()
-    res = GraspSimulator(obj, job.sim).evaluate(cs.grasps)
+    sim = GraspSimulator(obj, job.sim)
+    res = sim.evaluate(cs.grasps)
+    success = np.asarray(res.success, dtype=bool).copy()
+    robustness = np.full(len(success), np.nan)
+    rb = job.robust
+    if rb.trials > 0 and success.any():
+        idx = np.flatnonzero(success)
+        copies = perturb_grasps(
+            cs.grasps[idx], rb.trials, rb.position_std, rb.rotation_std_deg, rng
+        )
+        held = np.asarray(sim.evaluate(copies).success, dtype=float)
+        robustness[idx] = held.reshape(len(idx), rb.trials).mean(1)
+        success[idx] = robustness[idx] >= rb.min_fraction - 1e-9
     cpu2 = time.process_time()
     mesh_rel = f"meshes/{job.category.capitalize()}/{obj.name}.obj"
     _atomic(out / mesh_rel, lambda p: obj.mesh.export(p, file_type="obj"))
@@ -163,12 +248,14 @@ def label_object(job: Job) -> dict[str, Any]:
             [REASONS.index(r) for r in res.reason], dtype=np.int64
         ),
     }
+    if rb.trials > 0:
+        extra["grasps/qualities/equigrasp/robustness"] = robustness
     _atomic(
         out / "grasps" / f"{obj.name}.h5",
         lambda p: write_acronym(
             p,
             cs.grasps,
-            res.success,
+            success,
             mesh_rel,
             1.0,
             mesh=obj.mesh,
@@ -184,7 +271,8 @@ def label_object(job: Job) -> dict[str, Any]:
         "seed": job.seed,
         "params": obj.params,
         "candidates": len(cs.grasps),
-        "successes": int(res.success.sum()),
+        "successes": int(success.sum()),
+        "successes_exact_pose": int(np.asarray(res.success).sum()),
         "reasons": res.counts(),
         "sampling": {
             "points_drawn": cs.n_drawn,
@@ -264,6 +352,7 @@ def generate(
     pack_to: str | Path | None = None,
     splits: Sequence[str] | None = None,
     shard: tuple[int, int] | None = None,
+    robust: RobustConfig | None = None,
 ) -> dict[str, Any]:
     """Label objects (see the module docstring); returns the manifest dict.
 
@@ -281,7 +370,9 @@ def generate(
             )
     if candidates < 1 or workers < 1:
         raise ValueError("candidates and workers must be >= 1")
-    jobs = make_jobs(out, counts, categories, candidates, seed, sim, antipodal)
+    robust = robust or RobustConfig()
+    robust.validate()
+    jobs = make_jobs(out, counts, categories, candidates, seed, sim, antipodal, robust)
     if splits is not None:
         unknown = set(splits) - set(SPLITS)
         if unknown:
@@ -339,6 +430,7 @@ def generate(
             "splits": list(splits) if splits is not None else list(SPLITS),
             "sim": dataclasses.asdict(sim or SimConfig()),
             "antipodal": dataclasses.asdict(antipodal or AntipodalConfig()),
+            "robust": dataclasses.asdict(robust),
         },
         "objects": len(jobs),
         "objects_labelled_now": len(todo),
@@ -435,6 +527,12 @@ def _cmd_generate(args: argparse.Namespace) -> int:
         pack_to=args.pack,
         splits=splits,
         shard=args.shard,
+        robust=RobustConfig(
+            trials=args.robust_trials,
+            position_std=args.robust_position_mm / 1000.0,
+            rotation_std_deg=args.robust_rotation_deg,
+            min_fraction=args.robust_min,
+        ),
     )
     print(
         f"{man['objects']} objects ({man['objects_labelled_now']} labelled now, "
@@ -527,6 +625,20 @@ def add_parser(subparsers: Any) -> None:
         default=None,
         help="only these splits (comma-separated); names/seeds stay those of "
         "the full counts, and packing keeps the other splits already there",
+    )
+    g.add_argument(
+        "--robust-trials",
+        type=int,
+        default=0,
+        help="robust labels: perturbed copies simulated per success (0: off)",
+    )
+    g.add_argument("--robust-position-mm", type=float, default=1.0, help="noise per axis")
+    g.add_argument("--robust-rotation-deg", type=float, default=1.0, help="noise per axis")
+    g.add_argument(
+        "--robust-min",
+        type=float,
+        default=1.0,
+        help="share of the copies that must succeed for a success label",
     )
     g.add_argument("--pack", default=None, help="also write the compact benchmark here")
     g.add_argument("--no-progress", action="store_true")
