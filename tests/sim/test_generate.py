@@ -7,7 +7,7 @@ import numpy as np
 
 from equigrasp.cli import main
 from equigrasp.sim.benchmark import grasps_to_quat_pos, load_benchmark, quat_pos_to_grasps
-from equigrasp.sim.generate import DEFAULT_COUNTS, add_parser, generate
+from equigrasp.sim.generate import DEFAULT_COUNTS, add_parser, generate, pack
 
 
 def test_quat_pos_roundtrip():
@@ -206,3 +206,62 @@ def test_robust_labels_are_a_subset_of_exact_pose_successes(tmp_path):
         generate(
             tmp_path / "bad", counts, ("pencil",), 4, 1, robust=RobustConfig(2, min_fraction=0)
         )
+
+
+def test_overlay_benchmark_replaces_one_category(tmp_path, capsys):
+    """An overlay packed with ``base`` loads as the base with its own categories swapped in:
+    the other categories' records are the base's, the replaced ones are the overlay's."""
+    counts = {"train": (1, 1), "val": (0, 0), "test": (1, 1)}
+    base = tmp_path / "v1"
+    generate(
+        tmp_path / "a",
+        counts,
+        ("pencil", "mug"),
+        candidates=16,
+        min_successes=1,
+        progress=False,
+        pack_to=base,
+    )
+    # relabel the pencils only (fewer candidates, so the grasps differ), as an overlay
+    generate(
+        tmp_path / "b",
+        {"train": (1,), "val": (0,), "test": (1,)},
+        ("pencil",),
+        candidates=10,
+        min_successes=1,
+        progress=False,
+    )
+    rc = main(["data", "pack", str(tmp_path / "b"), str(tmp_path / "v2"), "--base", str(base)])
+    assert rc == 0
+    index = json.loads((tmp_path / "v2" / "index.json").read_text())
+    assert index["version"] == 2
+    assert index["base"] == {"root": "../v1", "replace_categories": ["pencil"]}
+
+    v1, v2 = load_benchmark(base), load_benchmark(tmp_path / "v2")
+    for split in ("train", "test"):
+        assert sorted(r.name for r in v2[split]) == sorted(r.name for r in v1[split])
+        by1 = {r.name: r for r in v1[split]}
+        for r in v2[split]:
+            if r.category == "mug":
+                np.testing.assert_array_equal(r.grasps, by1[r.name].grasps)
+            else:  # pencils: the overlay's labels, from 10 candidates
+                assert r.meta["num_candidates"] == 10 != by1[r.name].meta["num_candidates"]
+    only_mugs = load_benchmark(tmp_path / "v2", categories=("mug",))
+    assert [r.category for r in only_mugs["train"]] == ["mug"]
+    only_pencils = load_benchmark(tmp_path / "v2", categories=("pencil",))
+    assert [r.meta["num_candidates"] for r in only_pencils["test"]] == [10]
+
+    # a missing base is a clear error, and packing onto a non-benchmark base is refused
+    import shutil
+
+    import pytest
+
+    moved = tmp_path / "moved"
+    shutil.copytree(tmp_path / "v2", moved / "v2")
+    with pytest.raises(FileNotFoundError, match="base benchmark"):
+        load_benchmark(moved / "v2")
+    with pytest.raises(ValueError, match="no benchmark index"):
+        pack(tmp_path / "b", tmp_path / "v3", base=moved)
+    rc = main(["data", "pack", str(tmp_path / "b"), str(tmp_path / "v3"), "--base", str(moved)])
+    assert rc != 0 and "no benchmark index.json" in capsys.readouterr().err
+    assert not (tmp_path / "v3" / "index.json").exists()

@@ -2,7 +2,7 @@
 
 Layout of a benchmark folder (small enough for git)::
 
-    index.json        {"format": "equigrasp-benchmark", "version": 1, "splits": {...},
+    index.json        {"format": "equigrasp-benchmark", "version": 2, "splits": {...},
                        "categories": [...], "counts": {...}, "labelling": {...}}
     <split>.npz       one compressed file per split (train, val, test) with
         category   (O,)    str     object category
@@ -16,6 +16,13 @@ Layout of a benchmark folder (small enough for git)::
 Meshes are not stored: :func:`load_benchmark` rebuilds every object with
 ``make_object(category, seed, params)`` (exact), so it needs no extra step. Float32
 quaternion + position costs 28 bytes per grasp (rotation error ~1e-7 rad, position ~1e-8 m).
+
+Overlays (format version 2): an index may name a ``"base"``,
+``{"root": "<path relative to this folder>", "replace_categories": [...]}``. Loading it
+gives the base benchmark's objects, except that the listed categories come from this folder
+instead (base objects of the other categories first, in the base's order, then this
+folder's objects). That is how a category is relabelled (e.g. pencils with robust labels)
+without a second copy of the others. Version-1 folders (no ``base``) still load.
 """
 
 from __future__ import annotations
@@ -40,7 +47,8 @@ __all__ = [
 ]
 
 BENCHMARK_FORMAT = "equigrasp-benchmark"
-BENCHMARK_VERSION = 1
+BENCHMARK_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 SPLITS = ("train", "val", "test")
 
 
@@ -81,6 +89,7 @@ def write_benchmark(
     root: str | Path,
     objects: dict[str, list[dict[str, Any]] | None],
     info: dict[str, Any] | None = None,
+    base: str | Path | None = None,
 ) -> dict[str, int]:
     """Write a compact benchmark.
 
@@ -91,11 +100,18 @@ def write_benchmark(
             ``None`` keeps the file (and its index entries) already in ``root``, so a
             benchmark can be built split by split.
         info: extra JSON merged into ``labelling`` in ``index.json``.
+        base: make this an overlay on the benchmark folder ``base`` (a path, stored
+            relative to ``root``): the categories written here replace the base's.
 
     Returns:
         ``{file name: size in bytes}``.
+
+    Raises:
+        ValueError: ``base`` is not a benchmark folder, or a kept split is missing.
     """
     root = Path(root)
+    if base is not None and not (Path(base) / "index.json").is_file():
+        raise ValueError(f"overlay base {base}: no benchmark index.json there")
     old: dict[str, Any] = {}
     if (root / "index.json").is_file():
         old = json.loads((root / "index.json").read_text())
@@ -148,6 +164,12 @@ def write_benchmark(
         "grasp_encoding": "float32 quaternion (w, x, y, z) + float32 position (m)",
         "labelling": {**old.get("labelling", {}), **(info or {})},
     }
+    if base is not None:
+        root.mkdir(parents=True, exist_ok=True)
+        rel = os.path.relpath(Path(base).resolve(), root.resolve())
+        index["base"] = {"root": Path(rel).as_posix(), "replace_categories": sorted(cats)}
+    elif "base" in old:
+        index["base"] = old["base"]
     _atomic_write(root / "index.json", lambda fh: fh.write(json.dumps(index, indent=2)), "w")
     sizes["index.json"] = (root / "index.json").stat().st_size
     return sizes
@@ -176,7 +198,7 @@ def load_benchmark(
     if not index_path.is_file():
         raise FileNotFoundError(f"no benchmark index at {index_path}")
     index = json.loads(index_path.read_text())
-    if index.get("format") != BENCHMARK_FORMAT or index.get("version") != BENCHMARK_VERSION:
+    if index.get("format") != BENCHMARK_FORMAT or index.get("version") not in READABLE_VERSIONS:
         raise ValueError(
             f"{index_path}: unsupported benchmark format {index.get('format')!r} "
             f"version {index.get('version')!r}"
@@ -216,4 +238,16 @@ def load_benchmark(
                 )
             )
         out[split] = records
+    if "base" in index:
+        b = index["base"]
+        replaced = set(b.get("replace_categories", []))
+        keep = None if categories is None else tuple(c for c in categories if c not in replaced)
+        base_root = root / b["root"]
+        if not (base_root / "index.json").is_file():
+            raise FileNotFoundError(f"{index_path}: its base benchmark {base_root} is missing")
+        if keep != ():
+            below = load_benchmark(base_root, splits=splits, categories=keep)
+            for split in splits:
+                kept = [r for r in below[split] if r.category not in replaced]
+                out[split] = kept + out[split]
     return out

@@ -445,11 +445,17 @@ def generate(
     return manifest
 
 
-def pack(src: str | Path, dest: str | Path, min_successes: int | None = None) -> dict[str, int]:
+def pack(
+    src: str | Path,
+    dest: str | Path,
+    min_successes: int | None = None,
+    base: str | Path | None = None,
+) -> dict[str, int]:
     """Build the compact benchmark (:mod:`equigrasp.sim.benchmark`) from a generated folder.
 
     Objects in the folder's split files are packed; ``min_successes`` can filter further.
-    Returns ``{file: bytes}``.
+    With ``base`` (a compact benchmark folder) ``dest`` becomes an overlay: loading it gives
+    ``base`` with the categories generated in ``src`` replaced. Returns ``{file: bytes}``.
     """
     from equigrasp.data.acronym import read_acronym_grasps, read_split
 
@@ -478,7 +484,9 @@ def pack(src: str | Path, dest: str | Path, min_successes: int | None = None) ->
                 }
             )
     info = {"settings": manifest["settings"], "per_category": manifest["per_category"]}
-    return write_benchmark(dest, objects, {s: info for s in SPLITS if objects[s] is not None})
+    return write_benchmark(
+        dest, objects, {s: info for s in SPLITS if objects[s] is not None}, base=base
+    )
 
 
 def _counts(text: str) -> tuple[int, ...]:
@@ -558,7 +566,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 
 
 def _cmd_pack(args: argparse.Namespace) -> int:
-    sizes = pack(args.src, args.dest, args.min_successes)
+    sizes = pack(args.src, args.dest, args.min_successes, base=args.base)
     print(f"wrote {args.dest}: " + ", ".join(f"{k} {v / 1e6:.2f} MB" for k, v in sizes.items()))
     return 0
 
@@ -648,4 +656,10 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("src")
     p.add_argument("dest")
     p.add_argument("--min-successes", type=int, default=None)
+    p.add_argument(
+        "--base",
+        default=None,
+        help="an existing compact benchmark: write DEST as an overlay on it, in which the "
+        "categories of SRC replace the base's (e.g. relabelled pencils)",
+    )
     p.set_defaults(func=_cmd_pack)
