@@ -18,6 +18,16 @@ def test_synthetic_records_have_sim_parts() -> None:
     assert all(r.meta["parts"] and r.num_grasps > 0 for r in recs["test"])
 
 
+def test_benchmark_root_names() -> None:
+    from equigrasp.train.sources import BUILTIN_BENCHMARKS, DEFAULT_BENCHMARK_ROOT, benchmark_root
+
+    assert benchmark_root(None) == DEFAULT_BENCHMARK_ROOT == BUILTIN_BENCHMARKS["v1"]
+    assert benchmark_root("v2") == BUILTIN_BENCHMARKS["v2"]
+    assert benchmark_root("some/dir") == Path("some/dir")
+    with pytest.raises(FileNotFoundError, match="no built-in benchmark at some/dir"):
+        load_records({"source": "benchmark", "root": "some/dir"}, ["train"])
+
+
 def test_unknown_source_and_missing_folders(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match=r"unknown data\.source"):
         load_records({"source": "nope"}, ["train"])

@@ -1,7 +1,10 @@
 """Where training and evaluation data come from: ``data.source`` of a config.
 
 - ``benchmark`` (default): the built-in procedural benchmark, a compact folder read by
-  :func:`equigrasp.sim.benchmark.load_benchmark` (default ``src/equigrasp/assets/benchmark_v1``).
+  :func:`equigrasp.sim.benchmark.load_benchmark`. ``data.root`` is a folder, or the name of a
+  shipped one (``BUILTIN_BENCHMARKS``: ``v1``, the default, or ``v2``: v1 with the pencils
+  relabelled with robust labels, an overlay on v1), so configs do not depend on the
+  working directory.
 - ``acronym``: a folder of ACRONYM h5 files (``data.acronym.grasps_dir``), their meshes
   (``data.acronym.mesh_root``) and a split file (``data.acronym.split_file``).
 - ``synthetic``: procedural objects with analytic antipodal grasps
@@ -17,10 +20,30 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["DEFAULT_BENCHMARK_ROOT", "SOURCES", "load_records"]
+__all__ = [
+    "BUILTIN_BENCHMARKS",
+    "DEFAULT_BENCHMARK_ROOT",
+    "SOURCES",
+    "benchmark_root",
+    "load_records",
+]
 
 SOURCES: tuple[str, ...] = ("benchmark", "acronym", "synthetic")
-DEFAULT_BENCHMARK_ROOT = Path(__file__).resolve().parents[1] / "assets" / "benchmark_v1"
+_ASSETS = Path(__file__).resolve().parents[1] / "assets"
+#: Names ``data.root`` may use for the benchmarks shipped in the package.
+BUILTIN_BENCHMARKS: dict[str, Path] = {
+    "v1": _ASSETS / "benchmark_v1",
+    "v2": _ASSETS / "benchmark_v2",
+}
+DEFAULT_BENCHMARK_ROOT = BUILTIN_BENCHMARKS["v1"]
+
+
+def benchmark_root(root: str | Path | None) -> Path:
+    """The benchmark folder of ``data.root``: ``None`` is v1, a name of
+    ``BUILTIN_BENCHMARKS`` is that shipped folder, anything else a path."""
+    if root is None:
+        return DEFAULT_BENCHMARK_ROOT
+    return BUILTIN_BENCHMARKS.get(str(root), Path(root))
 
 
 @functools.lru_cache(maxsize=64)
@@ -55,7 +78,7 @@ def load_records(data: dict[str, Any], splits: Sequence[str]) -> dict[str, list[
     if source == "benchmark":
         from equigrasp.sim.benchmark import load_benchmark
 
-        root = Path(data.get("root") or DEFAULT_BENCHMARK_ROOT)
+        root = benchmark_root(data.get("root") or None)
         if not (root / "index.json").is_file():
             raise FileNotFoundError(
                 f"no built-in benchmark at {root} (missing index.json). Generate it with "
