@@ -17,7 +17,8 @@ from equigrasp.evaluate.experiments import PAPER, PAPER_TIMING_MS
 
 CATS = ("laptop", "mug", "bowl", "pencil")
 EXTRA_ROWS = (
-    ("full_so3_moments", "full cloud, so3 aug., moment channels (11150 steps)"),
+    ("full_so3_moments", "full cloud, so3 aug., moment channels (15650 steps)"),
+    ("full_so3_moments_stage4", "full cloud, so3 aug., moment channels, stage 4 (11150 steps)"),
     ("full_so3_moments_stage3", "full cloud, so3 aug., moment channels, stage 3 (6650 steps)"),
     ("full_so3_moments_stage2", "full cloud, so3 aug., moment channels, stage 2 (2650 steps)"),
     ("full_none_moments", "full cloud, no aug., moment channels (6650 steps)"),
@@ -114,6 +115,7 @@ def main(root: str = "docs/results") -> int:
         ("acronym_mug", "full_so3"),
         ("acronym_mug_moments_stage2", "full_so3_moments after stage 2"),
         ("acronym_mug_moments_stage3", "full_so3_moments after stage 3"),
+        ("acronym_mug_moments_stage4", "full_so3_moments after stage 4"),
         ("acronym_mug_moments", "full_so3_moments"),
     ):
         a = _load(r / folder / "average.json")
