@@ -82,3 +82,30 @@ def test_names_resolve_to_shipped_folders(tmp_path) -> None:
     with pytest.raises(ValueError, match=r"unknown pretrained model 'mugs'.*full_so3"):
         equigrasp.load_pretrained("mugs")
     assert isinstance(equigrasp.load_pretrained("partial_none"), EquiGraspFlow)
+
+
+def test_shipped_benchmark_v2_relabels_only_the_pencils() -> None:
+    """Benchmark v2 is v1 with robust pencil labels: the same objects, the other categories
+    untouched, and every robust pencil success one of v1's (its exact pose succeeds too)."""
+    import numpy as np
+
+    from equigrasp.sim.benchmark import load_benchmark
+    from equigrasp.train.sources import BUILTIN_BENCHMARKS
+
+    root = BUILTIN_BENCHMARKS["v2"]
+    index = json.loads((root / "index.json").read_text())
+    assert index["base"] == {"root": "../benchmark_v1", "replace_categories": ["pencil"]}
+    assert index["labelling"]["test"]["settings"]["robust"]["trials"] == 4
+    v1 = {r.name: r for r in load_benchmark(BUILTIN_BENCHMARKS["v1"], splits=("test",))["test"]}
+    v2 = load_benchmark(root, splits=("test",))["test"]
+    assert sorted(r.name for r in v2) == sorted(v1)
+    kept = []
+    for r in v2:
+        old = v1[r.name].grasps
+        if r.category != "pencil":
+            np.testing.assert_array_equal(r.grasps, old)
+            continue
+        gap = np.abs(r.grasps[:, None] - old[None]).reshape(len(r.grasps), len(old), 16)
+        assert (gap.max(-1).min(1) < 1e-6).all(), r.name
+        kept.append(len(r.grasps) / len(old))
+    assert len(kept) == 16 and 0.4 < float(np.mean(kept)) < 0.95
