@@ -165,7 +165,6 @@ def write_benchmark(
         "labelling": {**old.get("labelling", {}), **(info or {})},
     }
     if base is not None:
-        root.mkdir(parents=True, exist_ok=True)
         rel = os.path.relpath(Path(base).resolve(), root.resolve())
         index["base"] = {"root": Path(rel).as_posix(), "replace_categories": sorted(cats)}
     elif "base" in old:
@@ -241,13 +240,13 @@ def load_benchmark(
     if "base" in index:
         b = index["base"]
         replaced = set(b.get("replace_categories", []))
-        keep = None if categories is None else tuple(c for c in categories if c not in replaced)
         base_root = root / b["root"]
         if not (base_root / "index.json").is_file():
             raise FileNotFoundError(f"{index_path}: its base benchmark {base_root} is missing")
-        if keep != ():
+        wanted = categories or json.loads((base_root / "index.json").read_text())["categories"]
+        keep = tuple(c for c in wanted if c not in replaced)  # never rebuild replaced objects
+        if keep:
             below = load_benchmark(base_root, splits=splits, categories=keep)
             for split in splits:
-                kept = [r for r in below[split] if r.category not in replaced]
-                out[split] = kept + out[split]
+                out[split] = below[split] + out[split]
     return out

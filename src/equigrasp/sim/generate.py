@@ -625,8 +625,9 @@ def add_parser(subparsers: Any) -> None:
         "--shard",
         type=_shard,
         default=None,
-        help="i/n: only every n-th object starting at i (parallel runs into "
-        "separate folders, merged afterwards)",
+        help="i/n: only every n-th object starting at i (parallel runs may share --out; "
+        "each writes the splits and manifest of its own objects, so finish with one run "
+        "without --shard, which labels nothing new and writes them for all)",
     )
     g.add_argument(
         "--splits",
