@@ -16,14 +16,16 @@ from typing import Any
 from equigrasp.evaluate.experiments import PAPER, PAPER_TIMING_MS
 
 CATS = ("laptop", "mug", "bowl", "pencil")
-EXTRA_ROWS = (
-    ("full_so3_moments", "full cloud, so3 aug., moment channels (15650 steps)"),
-    ("full_so3_moments_stage4", "full cloud, so3 aug., moment channels, stage 4 (11150 steps)"),
-    ("full_so3_moments_stage3", "full cloud, so3 aug., moment channels, stage 3 (6650 steps)"),
-    ("full_so3_moments_stage2", "full cloud, so3 aug., moment channels, stage 2 (2650 steps)"),
-    ("full_none_moments", "full cloud, no aug., moment channels (6650 steps)"),
-    ("full_none_moments_stage2", "full cloud, no aug., moment channels, stage 2 (2650 steps)"),
-    ("partial_none_moments", "partial cloud, no aug., moment channels (2900 steps)"),
+#: (folder, label, training steps): the steps are read from the results' ``provenance``
+#: (written by ``equigrasp evaluate``); the number here is used for results that predate it.
+EXTRA_ROWS: tuple[tuple[str, str, int], ...] = (
+    ("full_so3_moments", "full cloud, so3 aug., moment channels", 15650),
+    ("full_so3_moments_stage4", "full cloud, so3 aug., moment channels, stage 4", 11150),
+    ("full_so3_moments_stage3", "full cloud, so3 aug., moment channels, stage 3", 6650),
+    ("full_so3_moments_stage2", "full cloud, so3 aug., moment channels, stage 2", 2650),
+    ("full_none_moments", "full cloud, no aug., moment channels", 6650),
+    ("full_none_moments_stage2", "full cloud, no aug., moment channels, stage 2", 2650),
+    ("partial_none_moments", "partial cloud, no aug., moment channels", 2900),
 )
 
 
@@ -49,8 +51,8 @@ def main(root: str = "docs/results") -> int:
     moments = _load(r / "full_so3_moments" / "average.json")
     # not in the paper (no paper rows): moment channels, and earlier stages kept for A/Bs
     extra = [
-        (label, res)
-        for folder, label in EXTRA_ROWS
+        (f"{label} ({(res.get('provenance') or {}).get('model_steps') or steps} steps)", res)
+        for folder, label, steps in EXTRA_ROWS
         if (res := _load(r / folder / "average.json") or _load(r / folder / "partial.json"))
         is not None
     ]

@@ -58,6 +58,10 @@ def test_average_with_simulation(model_dir: Path, tmp_path: Path) -> None:
             ref_cat["emd"] < 0.7 * refs["untrained (same architecture)"]["per_category"][cat]["emd"]
         )
     assert (tmp_path / "average.png").is_file()
+    prov = res["provenance"]  # what was measured: the model's steps and the test objects' source
+    assert prov["model_steps"] == 2 and prov["model_dir"] == str(model_dir)
+    assert prov["data_source"] == "synthetic" and prov["data_root"] is None
+    assert "(2 training steps); test objects from synthetic." in md
 
 
 def test_held_out_grasps_avoid_the_emd_subset() -> None:
@@ -145,3 +149,16 @@ def test_sim_gravity_modes_are_consistent_under_rotation() -> None:
         )
     with pytest.raises(ValueError, match="sim gravity"):
         _sim_success(rec, pose, gt, "sideways")
+
+
+def test_provenance_names_the_benchmark_and_all_stages(tmp_path: Path) -> None:
+    from equigrasp.evaluate.cli import _provenance
+
+    meta = {"metadata": {"step": 4500, "total_steps": 20150, "train_config": {}}}
+    (tmp_path / "config.json").write_text(json.dumps(meta))
+    p = _provenance(tmp_path, {"source": "benchmark", "root": None})
+    assert p["model_steps"] == 20150 and p["data_root"] == "v1"  # the default benchmark
+    assert _provenance(tmp_path, {"source": "benchmark", "root": "v2"})["data_root"] == "v2"
+    (tmp_path / "config.json").write_text(json.dumps({"metadata": {"step": 7}}))
+    p = _provenance(tmp_path, {"source": "acronym", "root": "v2"})
+    assert p["model_steps"] == 7 and p["data_source"] == "acronym" and p["data_root"] is None

@@ -28,15 +28,32 @@ __all__ = ["add_parser"]
 EXPERIMENTS = ("average", "consistency", "partial", "timing")
 
 
-def _model_train_config(model_dir: Path) -> dict[str, Any] | None:
+def _model_metadata(model_dir: Path) -> dict[str, Any]:
     path = model_dir / "config.json"
     if not path.is_file():
         raise FileNotFoundError(f"model file not found: {path}")
     try:
-        meta = json.loads(path.read_text()).get("metadata") or {}
+        return json.loads(path.read_text()).get("metadata") or {}
     except json.JSONDecodeError as exc:
         raise ValueError(f"corrupt model config {path}: {exc}") from exc
-    return meta.get("train_config")
+
+
+def _model_train_config(model_dir: Path) -> dict[str, Any] | None:
+    return _model_metadata(model_dir).get("train_config")
+
+
+def _provenance(model_dir: Path, data: dict[str, Any]) -> dict[str, Any]:
+    """What the results were measured with: the model's training steps (all stages) and the
+    test objects' source (``data.source``, and ``data.root`` for the built-in benchmark)."""
+    meta = _model_metadata(model_dir)
+    steps = meta.get("total_steps", meta.get("step"))
+    src = str(data.get("source", "benchmark"))
+    return {
+        "model_dir": str(model_dir),
+        "model_steps": None if steps is None else int(steps),
+        "data_source": src,
+        "data_root": str(data.get("root") or "v1") if src == "benchmark" else None,
+    }
 
 
 def _pick(records: list[Any], per_category: int | None) -> list[Any]:
@@ -184,6 +201,7 @@ def _run(args: argparse.Namespace) -> int:
         if args.references and exp in ("average", "partial"):
             res["references"] = _references(model, records, settings, res["settings"], progress)
     res["split"] = args.split
+    res["provenance"] = _provenance(model_dir, d)
     out = Path(args.out) if args.out else Path("eval") / model_dir.parent.name / model_dir.name
     paths = write_report(res, out, label, paper_key)
     print(paths["md"].read_text())

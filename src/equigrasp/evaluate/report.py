@@ -207,6 +207,15 @@ def write_report(
         md = _consistency_md(res, label)
     else:
         md = _timing_md(res, label)
+    prov = res.get("provenance")
+    if prov:
+        data = prov["data_source"] + (f" {prov['data_root']}" if prov.get("data_root") else "")
+        steps = prov.get("model_steps")
+        md += (
+            f"\nModel `{prov['model_dir']}`"
+            + (f" ({steps} training steps)" if steps is not None else "")
+            + f"; test objects from {data}.\n"
+        )
     paths["md"].write_text(md)
     _png(res, paths["png"], label, paper_key)
     return paths
