@@ -32,7 +32,6 @@ import torch
 
 PACKAGE = Path(__file__).resolve().parent
 DEFAULT_MODEL = PACKAGE / "assets" / "models" / "full_so3"
-DEFAULT_BENCHMARK = PACKAGE / "assets" / "benchmark_v1"
 
 
 def _fixtures(path: str | None) -> Path | None:
@@ -254,7 +253,9 @@ def run(args: argparse.Namespace) -> int:
             "model folder (e.g. RUN/best of equigrasp train) or a shipped model's name: "
             + ", ".join(PRETRAINED)
         )
-    bench = Path(args.benchmark)
+    from equigrasp.train.sources import benchmark_root
+
+    bench = benchmark_root(args.benchmark)
     if not (bench / "index.json").is_file():
         raise FileNotFoundError(
             f"no built-in benchmark at {bench} (equigrasp data generate ... --pack DIR builds one)"
@@ -321,7 +322,11 @@ def main(argv: list[str] | None = None) -> int:
         default=str(DEFAULT_MODEL),
         help="model folder or a shipped model's name (default: full_so3)",
     )
-    ap.add_argument("--benchmark", default=str(DEFAULT_BENCHMARK), help="benchmark folder")
+    ap.add_argument(
+        "--benchmark",
+        default="v1",
+        help="benchmark: a built-in name (v1, v2) or a folder (default v1)",
+    )
     ap.add_argument("--out", default="demo_out")
     ap.add_argument("--objects", type=int, default=2, help="test objects per category")
     ap.add_argument("--rotations", type=int, default=3)
