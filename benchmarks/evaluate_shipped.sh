@@ -10,7 +10,9 @@ OUT=${1:-docs/results}
 N=${OBJECTS:-5}
 M=${MODELS:-src/equigrasp/assets/models}
 FIXTURES=${FIXTURES:-../shared/fixtures}
-EV=("$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N")
+# Every model on benchmark v1's test split, also those trained on v2 (whose config says
+# data.root: v2), so that all rows are scored against the same labels.
+EV=("$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N" --set data.root=v1)
 mkdir -p "$OUT"
 
 "${EV[@]}" --model $M/full_so3 --experiment average --references --label "full, so3" \
