@@ -16,9 +16,9 @@ import argparse
 
 import numpy as np
 
-from equigrasp.demo import DEFAULT_BENCHMARK
 from equigrasp.sim.benchmark import load_benchmark
 from equigrasp.sim.mujoco_sim import SimConfig, as_sim_object, evaluate_grasps
+from equigrasp.train.sources import DEFAULT_BENCHMARK_ROOT as DEFAULT_BENCHMARK
 
 VARIANTS: dict[str, SimConfig] = {
     "default": SimConfig(),

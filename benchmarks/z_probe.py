@@ -17,9 +17,9 @@ import torch
 
 from equigrasp.core.model import EquiGraspFlow
 from equigrasp.data.pointcloud import sample_surface
-from equigrasp.demo import DEFAULT_BENCHMARK
 from equigrasp.pretrained import resolve_model
 from equigrasp.sim.benchmark import load_benchmark
+from equigrasp.train.sources import DEFAULT_BENCHMARK_ROOT as DEFAULT_BENCHMARK
 
 
 def main() -> None:

@@ -14,8 +14,9 @@ import pytest
 import torch
 
 from equigrasp import EquiGraspFlow
-from equigrasp.demo import DEFAULT_BENCHMARK, DEFAULT_MODEL
+from equigrasp.demo import DEFAULT_MODEL
 from equigrasp.evaluate.metrics import emd
+from equigrasp.train.sources import DEFAULT_BENCHMARK_ROOT as DEFAULT_BENCHMARK
 
 MODELS = DEFAULT_MODEL.parent
 SHIPPED = {
