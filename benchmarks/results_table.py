@@ -19,7 +19,8 @@ CATS = ("laptop", "mug", "bowl", "pencil")
 #: (folder, label, training steps): the steps are read from the results' ``provenance``
 #: (written by ``equigrasp evaluate``); the number here is used for results that predate it.
 EXTRA_ROWS: tuple[tuple[str, str, int], ...] = (
-    ("full_so3_moments", "full cloud, so3 aug., moment channels", 15650),
+    ("full_so3_moments", "full cloud, so3 aug., moment channels", 20150),
+    ("full_so3_moments_stage5", "full cloud, so3 aug., moment channels, stage 5", 15650),
     ("full_so3_moments_stage4", "full cloud, so3 aug., moment channels, stage 4", 11150),
     ("full_so3_moments_stage3", "full cloud, so3 aug., moment channels, stage 3", 6650),
     ("full_so3_moments_stage2", "full cloud, so3 aug., moment channels, stage 2", 2650),
@@ -118,6 +119,7 @@ def main(root: str = "docs/results") -> int:
         ("acronym_mug_moments_stage2", "full_so3_moments after stage 2"),
         ("acronym_mug_moments_stage3", "full_so3_moments after stage 3"),
         ("acronym_mug_moments_stage4", "full_so3_moments after stage 4"),
+        ("acronym_mug_moments_stage5", "full_so3_moments after stage 5"),
         ("acronym_mug_moments", "full_so3_moments"),
     ):
         a = _load(r / folder / "average.json")
