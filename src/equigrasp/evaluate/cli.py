@@ -201,7 +201,7 @@ def _run(args: argparse.Namespace) -> int:
         if args.references and exp in ("average", "partial"):
             res["references"] = _references(model, records, settings, res["settings"], progress)
     res["split"] = args.split
-    res["provenance"] = _provenance(model_dir, d)
+    res["provenance"] = {**_provenance(model_dir, d), "model_dir": str(args.model)}  # as given
     out = Path(args.out) if args.out else Path("eval") / model_dir.parent.name / model_dir.name
     paths = write_report(res, out, label, paper_key)
     print(paths["md"].read_text())
