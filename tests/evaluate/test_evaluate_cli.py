@@ -162,3 +162,4 @@ def test_provenance_names_the_benchmark_and_all_stages(tmp_path: Path) -> None:
     (tmp_path / "config.json").write_text(json.dumps({"metadata": {"step": 7}}))
     p = _provenance(tmp_path, {"source": "acronym", "root": "v2"})
     assert p["model_steps"] == 7 and p["data_source"] == "acronym" and p["data_root"] is None
+    assert _provenance(tmp_path, {"source": "synthetic"}, "full_so3")["model_dir"] == "full_so3"

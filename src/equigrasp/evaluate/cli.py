@@ -42,14 +42,15 @@ def _model_train_config(model_dir: Path) -> dict[str, Any] | None:
     return _model_metadata(model_dir).get("train_config")
 
 
-def _provenance(model_dir: Path, data: dict[str, Any]) -> dict[str, Any]:
-    """What the results were measured with: the model's training steps (all stages) and the
-    test objects' source (``data.source``, and ``data.root`` for the built-in benchmark)."""
+def _provenance(model_dir: Path, data: dict[str, Any], name: str | None = None) -> dict[str, Any]:
+    """What the results were measured with: the model (``name`` as the user gave it, else its
+    folder), its training steps (all stages) and the test objects' source (``data.source``, and
+    ``data.root`` for the built-in benchmark)."""
     meta = _model_metadata(model_dir)
     steps = meta.get("total_steps", meta.get("step"))
     src = str(data.get("source", "benchmark"))
     return {
-        "model_dir": str(model_dir),
+        "model_dir": name or str(model_dir),
         "model_steps": None if steps is None else int(steps),
         "data_source": src,
         "data_root": str(data.get("root") or "v1") if src == "benchmark" else None,
@@ -201,7 +202,7 @@ def _run(args: argparse.Namespace) -> int:
         if args.references and exp in ("average", "partial"):
             res["references"] = _references(model, records, settings, res["settings"], progress)
     res["split"] = args.split
-    res["provenance"] = {**_provenance(model_dir, d), "model_dir": str(args.model)}  # as given
+    res["provenance"] = _provenance(model_dir, d, str(args.model))
     out = Path(args.out) if args.out else Path("eval") / model_dir.parent.name / model_dir.name
     paths = write_report(res, out, label, paper_key)
     print(paths["md"].read_text())
