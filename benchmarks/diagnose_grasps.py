@@ -36,7 +36,7 @@ from equigrasp.data.pointcloud import sample_surface
 from equigrasp.pretrained import resolve_model
 from equigrasp.sim.benchmark import load_benchmark
 from equigrasp.sim.mujoco_sim import SimConfig, as_sim_object, evaluate_grasps
-from equigrasp.train.sources import DEFAULT_BENCHMARK_ROOT as DEFAULT_BENCHMARK
+from equigrasp.train.sources import DEFAULT_BENCHMARK_ROOT
 
 FAR = 0.015  # metres
 
@@ -80,7 +80,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     model = EquiGraspFlow.from_pretrained(resolve_model(args.model)).eval()
-    records = load_benchmark(DEFAULT_BENCHMARK)[args.split]
+    records = load_benchmark(DEFAULT_BENCHMARK_ROOT)[args.split]
     rng = np.random.default_rng(0)
     for cat in args.categories.split(","):
         recs = [r for r in records if r.category == cat][: args.objects]

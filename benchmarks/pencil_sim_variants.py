@@ -18,7 +18,7 @@ import numpy as np
 
 from equigrasp.sim.benchmark import load_benchmark
 from equigrasp.sim.mujoco_sim import SimConfig, as_sim_object, evaluate_grasps
-from equigrasp.train.sources import DEFAULT_BENCHMARK_ROOT as DEFAULT_BENCHMARK
+from equigrasp.train.sources import DEFAULT_BENCHMARK_ROOT
 
 VARIANTS: dict[str, SimConfig] = {
     "default": SimConfig(),
@@ -34,7 +34,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--objects", type=int, default=3)
     args = ap.parse_args()
-    records = load_benchmark(DEFAULT_BENCHMARK)["val"]
+    records = load_benchmark(DEFAULT_BENCHMARK_ROOT)["val"]
     recs = [r for r in records if r.category == "pencil"][: args.objects]
     for name, cfg in VARIANTS.items():
         exact, shifted = [], []

@@ -19,7 +19,7 @@ from equigrasp.core.model import EquiGraspFlow
 from equigrasp.data.pointcloud import sample_surface
 from equigrasp.pretrained import resolve_model
 from equigrasp.sim.benchmark import load_benchmark
-from equigrasp.train.sources import DEFAULT_BENCHMARK_ROOT as DEFAULT_BENCHMARK
+from equigrasp.train.sources import DEFAULT_BENCHMARK_ROOT
 
 
 def main() -> None:
@@ -30,7 +30,7 @@ def main() -> None:
     args = ap.parse_args()
     model = EquiGraspFlow.from_pretrained(resolve_model(args.model), dtype=torch.float64).eval()
     by_cat: dict[str, list] = {}
-    for r in load_benchmark(DEFAULT_BENCHMARK)["test"]:
+    for r in load_benchmark(DEFAULT_BENCHMARK_ROOT)["test"]:
         by_cat.setdefault(r.category, []).append(r)
     for cat, recs in by_cat.items():
         cells = []

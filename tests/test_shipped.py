@@ -16,7 +16,7 @@ import torch
 from equigrasp import EquiGraspFlow
 from equigrasp.demo import DEFAULT_MODEL
 from equigrasp.evaluate.metrics import emd
-from equigrasp.train.sources import DEFAULT_BENCHMARK_ROOT as DEFAULT_BENCHMARK
+from equigrasp.train.sources import DEFAULT_BENCHMARK_ROOT
 
 MODELS = DEFAULT_MODEL.parent
 SHIPPED = {
@@ -59,7 +59,7 @@ def test_shipped_full_model_beats_an_untrained_one() -> None:
     from equigrasp.data.dataset import GraspDataset
     from equigrasp.sim.benchmark import load_benchmark
 
-    test = load_benchmark(DEFAULT_BENCHMARK)["test"]
+    test = load_benchmark(DEFAULT_BENCHMARK_ROOT)["test"]
     rec = next(r for r in test if r.category == "mug")
     item = GraspDataset([rec], "test", cloud="full", num_rotations=2, seed=0)[1]  # rotated
     trained = EquiGraspFlow.from_pretrained(DEFAULT_MODEL).eval()

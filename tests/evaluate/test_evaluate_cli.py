@@ -151,15 +151,13 @@ def test_sim_gravity_modes_are_consistent_under_rotation() -> None:
         _sim_success(rec, pose, gt, "sideways")
 
 
-def test_provenance_names_the_benchmark_and_all_stages(tmp_path: Path) -> None:
+def test_provenance_names_the_benchmark_and_all_stages() -> None:
     from equigrasp.evaluate.cli import _provenance
 
-    meta = {"metadata": {"step": 4500, "total_steps": 20150, "train_config": {}}}
-    (tmp_path / "config.json").write_text(json.dumps(meta))
-    p = _provenance(tmp_path, {"source": "benchmark", "root": None})
+    meta = {"step": 4500, "total_steps": 20150, "train_config": {}}
+    p = _provenance(meta, {"source": "benchmark", "root": None}, "m")
     assert p["model_steps"] == 20150 and p["data_root"] == "v1"  # the default benchmark
-    assert _provenance(tmp_path, {"source": "benchmark", "root": "v2"})["data_root"] == "v2"
-    (tmp_path / "config.json").write_text(json.dumps({"metadata": {"step": 7}}))
-    p = _provenance(tmp_path, {"source": "acronym", "root": "v2"})
+    assert _provenance(meta, {"source": "benchmark", "root": "v2"}, "m")["data_root"] == "v2"
+    p = _provenance({"step": 7}, {"source": "acronym", "root": "v2"}, "m")
     assert p["model_steps"] == 7 and p["data_source"] == "acronym" and p["data_root"] is None
-    assert _provenance(tmp_path, {"source": "synthetic"}, "full_so3")["model_dir"] == "full_so3"
+    assert _provenance(meta, {"source": "synthetic"}, "full_so3")["model_dir"] == "full_so3"

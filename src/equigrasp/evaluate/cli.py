@@ -38,19 +38,14 @@ def _model_metadata(model_dir: Path) -> dict[str, Any]:
         raise ValueError(f"corrupt model config {path}: {exc}") from exc
 
 
-def _model_train_config(model_dir: Path) -> dict[str, Any] | None:
-    return _model_metadata(model_dir).get("train_config")
-
-
-def _provenance(model_dir: Path, data: dict[str, Any], name: str | None = None) -> dict[str, Any]:
-    """What the results were measured with: the model (``name`` as the user gave it, else its
-    folder), its training steps (all stages) and the test objects' source (``data.source``, and
-    ``data.root`` for the built-in benchmark)."""
-    meta = _model_metadata(model_dir)
+def _provenance(meta: dict[str, Any], data: dict[str, Any], model: str) -> dict[str, Any]:
+    """What the results were measured with: the model (``model``, as the user named it), its
+    training steps over all stages (from its metadata ``meta``) and the test objects' source
+    (``data.source``, and ``data.root`` for the built-in benchmark)."""
     steps = meta.get("total_steps", meta.get("step"))
     src = str(data.get("source", "benchmark"))
     return {
-        "model_dir": name or str(model_dir),
+        "model_dir": model,
         "model_steps": None if steps is None else int(steps),
         "data_source": src,
         "data_root": str(data.get("root") or "v1") if src == "benchmark" else None,
@@ -118,7 +113,8 @@ def _run(args: argparse.Namespace) -> int:
         raise ValueError(f"--objects must be positive, got {args.objects}")
     if args.grasps is not None and args.grasps < 1:
         raise ValueError(f"--grasps must be positive, got {args.grasps}")
-    saved = _model_train_config(model_dir)
+    meta = _model_metadata(model_dir)
+    saved = meta.get("train_config")
     if args.experiment == "all":
         partial = bool(saved) and saved.get("data", {}).get("cloud") == "partial"
         for exp in ("partial" if partial else "average", "consistency", "timing"):
@@ -202,7 +198,7 @@ def _run(args: argparse.Namespace) -> int:
         if args.references and exp in ("average", "partial"):
             res["references"] = _references(model, records, settings, res["settings"], progress)
     res["split"] = args.split
-    res["provenance"] = _provenance(model_dir, d, str(args.model))
+    res["provenance"] = _provenance(meta, d, str(args.model))
     out = Path(args.out) if args.out else Path("eval") / model_dir.parent.name / model_dir.name
     paths = write_report(res, out, label, paper_key)
     print(paths["md"].read_text())
