@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from equigrasp.cli import main
+from equigrasp.sim.mujoco_sim import SimConfig
 from tests.train.helpers import tiny_model_dir
 
 
@@ -62,6 +63,16 @@ def test_average_with_simulation(model_dir: Path, tmp_path: Path) -> None:
     assert prov["model_steps"] == 2 and prov["model_dir"] == str(model_dir)
     assert prov["data_source"] == "synthetic" and prov["data_root"] is None
     assert "(2 training steps); test objects from synthetic." in md
+    assert res["settings"]["sim_overrides"] == {}
+    assert res["settings"]["sim_timestep"] == SimConfig().timestep == 0.001
+    assert "Simulator timestep 1 ms." in md
+
+
+def test_sim_set_reaches_the_settings(model_dir: Path, tmp_path: Path) -> None:
+    res = _run(model_dir, tmp_path, "--sim-grasps", "1", "--sim-set", "timestep=0.002")
+    assert res["settings"]["sim_overrides"] == {"timestep": 0.002}
+    assert res["settings"]["sim_timestep"] == 0.002
+    assert "Simulator timestep 2 ms." in (tmp_path / "average.md").read_text()
 
 
 def test_held_out_grasps_avoid_the_emd_subset() -> None:
@@ -129,6 +140,12 @@ def test_evaluate_errors(model_dir: Path, tmp_path: Path, capsys) -> None:
         == 2
     )
     assert "equigrasp data generate" in capsys.readouterr().err
+    assert main(["evaluate", "--model", str(model_dir), "--sim-set", "timestep=fast"]) == 2
+    assert "timestep='fast'" in capsys.readouterr().err
+    assert main(["evaluate", "--model", str(model_dir), "--sim-set", "dt=0.001"]) == 2
+    assert "unknown simulator setting 'dt'" in capsys.readouterr().err
+    assert main(["evaluate", "--model", str(model_dir), "--sim-set", "gravity=off"]) == 2
+    assert "--sim-gravity" in capsys.readouterr().err
 
 
 def test_sim_gravity_modes_are_consistent_under_rotation() -> None:
@@ -149,6 +166,9 @@ def test_sim_gravity_modes_are_consistent_under_rotation() -> None:
         )
     with pytest.raises(ValueError, match="sim gravity"):
         _sim_success(rec, pose, gt, "sideways")
+    # Overrides reach the simulator: fingers too weak to close in time hold nothing.
+    assert _sim_success(rec, np.eye(4), gt, "object") > 0
+    assert _sim_success(rec, np.eye(4), gt, "object", {"finger_force": 1e-3}) == 0.0
 
 
 def test_provenance_names_the_benchmark_and_all_stages() -> None:

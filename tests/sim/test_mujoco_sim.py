@@ -220,3 +220,58 @@ def test_multi_axis_shake():
     assert r.success
     with pytest.raises(ValueError):
         SimConfig(shake_axes="zq").validate()
+
+
+def test_parse_sim_overrides():
+    from equigrasp.sim.mujoco_sim import parse_sim_overrides
+
+    got = parse_sim_overrides(
+        ["timestep=0.002", "friction=0.5,0.005,1e-4", "object_mass=none", "condim=3"]
+    )
+    assert got == {
+        "timestep": 0.002,
+        "friction": (0.5, 0.005, 1e-4),
+        "object_mass": None,
+        "condim": 3,
+    }
+    assert parse_sim_overrides(["pad_geometry=false", "shake_axes=zyx"]) == {
+        "pad_geometry": False,
+        "shake_axes": "zyx",
+    }
+    for bad, msg in [
+        ("dt=0.001", "unknown simulator setting 'dt'"),
+        ("timestep", "not KEY=VALUE"),
+        ("timestep=abc", "timestep='abc'"),
+        ("friction=1,2", "expected 3 comma-separated numbers"),
+        ("timestep=-1", "timestep and close_time must be > 0"),
+        ("gravity=maybe", "expected true or false"),
+        ("finger_force=0", "finger_force must be > 0"),
+    ]:
+        with pytest.raises(ValueError, match=msg):
+            parse_sim_overrides([bad])
+
+
+def _shifted_pencil_success(config: SimConfig, n: int = 80) -> float:
+    """Labelled successes of the first val pencil of benchmark v1 (1 g at ACRONYM's density)
+    that still hold when moved by 1 mm along their closing axis."""
+    from equigrasp.sim.benchmark import load_benchmark
+    from equigrasp.sim.mujoco_sim import as_sim_object
+    from equigrasp.train.sources import DEFAULT_BENCHMARK_ROOT
+
+    val = load_benchmark(DEFAULT_BENCHMARK_ROOT)["val"]
+    rec = next(r for r in val if r.category == "pencil")
+    rng = np.random.default_rng(0)
+    labels = np.asarray(rec.grasps)
+    sim = GraspSimulator(as_sim_object(list(rec.meta["parts"])), config)
+    pick = labels[rng.choice(len(labels), n, replace=False)]
+    ok = pick[sim.evaluate(pick).success]
+    moved = ok.copy()
+    moved[:, :3, 3] += 0.001 * rng.choice([-1.0, 1.0], size=(len(ok), 1)) * ok[:, :3, 0]
+    return float(sim.evaluate(moved).success.mean())
+
+
+def test_light_pencil_is_converged_in_the_timestep():
+    # A symmetric gripper closing on a floating pencil should not notice 1 mm along its
+    # closing axis. At the default timestep (1 ms) all 80 hold; at 2 ms, the step benchmark
+    # v1 was labelled with, 84% did (benchmarks/sim_timestep_convergence.py).
+    assert _shifted_pencil_success(SimConfig()) >= 0.95

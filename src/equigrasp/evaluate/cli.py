@@ -105,6 +105,7 @@ def _run(args: argparse.Namespace) -> int:
     )
     from equigrasp.evaluate.report import write_report
     from equigrasp.pretrained import resolve_model
+    from equigrasp.sim.mujoco_sim import parse_sim_overrides
     from equigrasp.train.config import DEFAULTS, apply_overrides, load_config, merge
     from equigrasp.train.sources import load_records
 
@@ -113,6 +114,9 @@ def _run(args: argparse.Namespace) -> int:
         raise ValueError(f"--objects must be positive, got {args.objects}")
     if args.grasps is not None and args.grasps < 1:
         raise ValueError(f"--grasps must be positive, got {args.grasps}")
+    sim_overrides = parse_sim_overrides(args.sim_set or [])
+    if "gravity" in sim_overrides:
+        raise ValueError("--sim-set gravity=...: set gravity with --sim-gravity instead")
     meta = _model_metadata(model_dir)
     saved = meta.get("train_config")
     if args.experiment == "all":
@@ -149,6 +153,7 @@ def _run(args: argparse.Namespace) -> int:
         sim=args.sim and exp != "timing",
         seed=args.seed,
         sim_gravity=args.sim_gravity,
+        sim_overrides=sim_overrides,
     )
     progress = not args.no_progress
     num_points = d.get("num_points")
@@ -252,6 +257,14 @@ def add_parser(subparsers: Any) -> None:
         choices=("object", "world", "off"),
         help="object: gravity turns with the object (as when the benchmark was labelled); "
         "world: world -z at the rotated pose; off: no gravity (SE(3)-invariant test)",
+    )
+    p.add_argument(
+        "--sim-set",
+        nargs="+",
+        action="extend",
+        metavar="KEY=VALUE",
+        help="simulator settings other than SimConfig's defaults, e.g. --sim-set timestep=0.002 "
+        "(the timestep benchmarks v1 and v2 were labelled with)",
     )
     p.add_argument(
         "--rotations",

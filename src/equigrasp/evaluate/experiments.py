@@ -18,7 +18,7 @@ from __future__ import annotations
 import platform
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -68,6 +68,9 @@ class EvalSettings:
         seed: base seed of the sampling.
         sim_gravity: ``object`` (gravity turns with the object, as when labelled),
             ``world`` (world -z at the rotated pose) or ``off`` (see ``_sim_success``).
+        sim_overrides: :class:`~equigrasp.sim.mujoco_sim.SimConfig` fields that differ
+            from its defaults (e.g. ``{"timestep": 0.002}``); not ``gravity``, which
+            ``sim_gravity`` sets.
     """
 
     grasps: int = 100
@@ -78,6 +81,11 @@ class EvalSettings:
     sim: bool = True
     seed: int = 0
     sim_gravity: str = "object"
+    sim_overrides: dict[str, Any] = field(default_factory=dict)
+
+    def sim_config(self) -> Any:
+        """The simulator's :class:`~equigrasp.sim.mujoco_sim.SimConfig` for these settings."""
+        return _sim_config(self.sim_gravity, self.sim_overrides)
 
 
 def _ordered(cats: Sequence[str]) -> list[str]:
@@ -95,26 +103,45 @@ def _generator(model: Any, *key: int) -> torch.Generator:
 SIM_GRAVITY = ("object", "world", "off")
 
 
+def _sim_config(gravity: str = "object", overrides: dict[str, Any] | None = None) -> Any:
+    """The :class:`~equigrasp.sim.mujoco_sim.SimConfig` of a gravity mode and overrides."""
+    import dataclasses
+
+    from equigrasp.sim.mujoco_sim import SimConfig
+
+    if gravity not in SIM_GRAVITY:
+        raise ValueError(f"unknown sim gravity mode {gravity!r}; expected one of {SIM_GRAVITY}")
+    overrides = dict(overrides or {})
+    if "gravity" in overrides:
+        raise ValueError("set gravity with the sim gravity mode (--sim-gravity), not an override")
+    cfg = dataclasses.replace(SimConfig(gravity=gravity != "off"), **overrides)
+    cfg.validate()
+    return cfg
+
+
 def _sim_success(
-    record: Any, pose: np.ndarray, grasps: np.ndarray, gravity: str = "object"
+    record: Any,
+    pose: np.ndarray,
+    grasps: np.ndarray,
+    gravity: str = "object",
+    overrides: dict[str, Any] | None = None,
 ) -> float:
     """Fraction of ``grasps (n, 4, 4)`` (item frame) that hold ``record`` moved by ``pose``.
 
     ``gravity``: ``"object"`` = gravity turns with the object (the labelling conditions:
     simulated in the object's own frame, grasps mapped back by ``pose^-1``); ``"world"`` =
     the object at the rotated pose under world -z gravity; ``"off"`` = no gravity (the
-    SE(3)-invariant test).
+    SE(3)-invariant test). ``overrides``: other simulator settings (``EvalSettings``).
     """
-    from equigrasp.sim.mujoco_sim import SimConfig, as_sim_object, evaluate_grasps
+    from equigrasp.sim.mujoco_sim import as_sim_object, evaluate_grasps
 
-    if gravity not in SIM_GRAVITY:
-        raise ValueError(f"unknown sim gravity mode {gravity!r}; expected one of {SIM_GRAVITY}")
+    cfg = _sim_config(gravity, overrides)
     parts = record.meta.get("parts")
     obj = as_sim_object(list(parts) if parts is not None else record.mesh)
     if gravity == "object":
-        res = evaluate_grasps(obj, np.linalg.inv(pose)[None] @ grasps, SimConfig())
+        res = evaluate_grasps(obj, np.linalg.inv(pose)[None] @ grasps, cfg)
     else:
-        res = evaluate_grasps(obj.transformed(pose), grasps, SimConfig(gravity=gravity == "world"))
+        res = evaluate_grasps(obj.transformed(pose), grasps, cfg)
     return float(np.mean(res.success))
 
 
@@ -228,13 +255,18 @@ def run_average(
         }
         if settings.sim:
             row["success"] = 100.0 * _sim_success(
-                rec, item["pose"].double().numpy(), gen[: settings.sim_grasps], settings.sim_gravity
+                rec,
+                item["pose"].double().numpy(),
+                gen[: settings.sim_grasps],
+                settings.sim_gravity,
+                settings.sim_overrides,
             )
         rows.append(row)
     return {
         "experiment": "partial" if cloud == "partial" else "average",
         "settings": {
             **asdict(settings),
+            "sim_timestep": settings.sim_config().timestep,
             "cloud": cloud,
             "rotations": rotations,
             "views": views if cloud == "partial" else 1,
@@ -310,7 +342,11 @@ def _rotated_runs(
         }
         if sim:
             row["success"] = 100.0 * _sim_success(
-                record, pose, gen[: settings.sim_grasps], settings.sim_gravity
+                record,
+                pose,
+                gen[: settings.sim_grasps],
+                settings.sim_gravity,
+                settings.sim_overrides,
             )
         out.append(row)
     return out
@@ -368,6 +404,7 @@ def run_consistency(
         "experiment": "consistency",
         "settings": {
             **asdict(settings),
+            "sim_timestep": settings.sim_config().timestep,
             "rotations": rotations,
             "study": list(study_rows),
             "shared_knn_graph": True,

@@ -70,9 +70,20 @@ def _average_md(res: dict[str, Any], label: str, paper_key: str | None) -> str:
         f"Objects per category: {n_obj}. Grasps per object-rotation: "
         f"{res['settings']['grasps']} (EMD), {res['settings']['sim_grasps']} simulated; "
         f"guidance {res['settings']['guidance']}, {res['settings']['steps']} "
-        f"{res['settings']['solver']} steps."
+        f"{res['settings']['solver']} steps.{_sim_note(res['settings'])}"
     )
     return "\n".join(lines) + "\n"
+
+
+def _sim_note(settings: dict[str, Any]) -> str:
+    """`` Simulator: ...`` for the Markdown: the timestep and any other overridden settings
+    (empty for results written before the timestep was recorded)."""
+    dt = settings.get("sim_timestep")
+    if dt is None:
+        return ""
+    other = {k: v for k, v in (settings.get("sim_overrides") or {}).items() if k != "timestep"}
+    extra = "".join(f", {k}={v}" for k, v in other.items())
+    return f" Simulator timestep {1000 * float(dt):g} ms{extra}."
 
 
 def _consistency_md(res: dict[str, Any], label: str) -> str:
@@ -98,7 +109,7 @@ def _consistency_md(res: dict[str, Any], label: str) -> str:
     lines += [
         "",
         f"Largest per-object EMD std over rotations: {res['max_emd_std']:.3e} "
-        "(target <= 1e-4; exactly equivariant: 0 up to rounding).",
+        "(target <= 1e-4; exactly equivariant: 0 up to rounding)." + _sim_note(res["settings"]),
         "",
         "## EMD std over n rotations (averaged over objects)",
         "",

@@ -35,6 +35,7 @@ Deterministic: each grasp starts from a fresh state, so results do not depend on
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -59,6 +60,7 @@ __all__ = [
     "as_sim_object",
     "build_scene_xml",
     "evaluate_grasps",
+    "parse_sim_overrides",
     "validate_grasps",
 ]
 
@@ -74,7 +76,14 @@ class SimConfig:
     pad geometry. ``SimConfig(gravity=False)`` gives the SE(3)-invariant test.
 
     Attributes:
-        timestep: integration step (s).
+        timestep: integration step (s). 1 ms, not DESIGN.md's 2 ms: at 2 ms the simulation
+            of light objects has not converged in the timestep. A benchmark pencil weighs
+            about 1 g at ACRONYM's density, and 16% of its labelled successes fail when moved
+            by 1 mm along the closing axis, which a symmetric gripper closing on a floating
+            object should not notice; at 1 ms 1% do, at 0.5 ms none. Laptops, mugs and bowls
+            (19-240 g) stay at 98-100% at every step
+            (``docs/results/sim_timestep_convergence.txt``). Benchmarks v1 and v2 were
+            labelled at 2 ms (their manifests record it); ``timestep=0.002`` reproduces that.
         close_time: closing phase (s).
         shake_time: shaking phase (s).
         shake_translation: amplitude of the translation along the approach axis (m).
@@ -126,7 +135,7 @@ class SimConfig:
             that hand axis (ACRONYM-style shake along and about several axes).
     """
 
-    timestep: float = 0.002
+    timestep: float = 0.001
     close_time: float = 0.5
     shake_time: float = 1.0
     shake_translation: float = 0.02
@@ -187,6 +196,8 @@ class SimConfig:
             raise ValueError("shake_axes must be letters from 'xyz'")
         if self.batch_size < 1:
             raise ValueError("batch_size must be >= 1")
+        if self.finger_force <= 0:
+            raise ValueError("finger_force must be > 0")
         if np.linalg.norm(self.shake_rotation_axis) == 0:
             raise ValueError("shake_rotation_axis must be non-zero")
 
@@ -703,3 +714,56 @@ def evaluate_grasps(obj: Any, grasps: Any, config: SimConfig | None = None) -> G
 def config_to_dict(config: SimConfig) -> dict[str, Any]:
     """JSON-serialisable form of a :class:`SimConfig` (for manifests)."""
     return asdict(config)
+
+
+_TRUE = ("1", "true", "yes", "on")
+_FALSE = ("0", "false", "no", "off")
+
+
+def _parse_field(name: str, kind: str, text: str) -> Any:
+    """``text`` as a value of the :class:`SimConfig` field ``name`` whose annotation is
+    ``kind`` (a string, as written in the class)."""
+    s = text.strip()
+    if "None" in kind and s.lower() in ("none", "null"):
+        return None
+    try:
+        if kind.startswith("tuple"):
+            vals = tuple(float(v) for v in s.strip("()[] ").split(","))
+            n = kind.split("|")[0].count("float")
+            if len(vals) != n:
+                raise ValueError(f"expected {n} comma-separated numbers")
+            return vals
+        if kind.startswith("bool"):
+            if s.lower() not in _TRUE + _FALSE:
+                raise ValueError("expected true or false")
+            return s.lower() in _TRUE
+        if kind.startswith("int"):
+            return int(s)
+        if kind.startswith("float"):
+            return float(s)
+    except ValueError as exc:
+        raise ValueError(f"simulator setting {name}={text!r}: {exc}") from None
+    return s
+
+
+def parse_sim_overrides(items: Sequence[str]) -> dict[str, Any]:
+    """``KEY=VALUE`` strings -> a dict of :class:`SimConfig` fields with typed values.
+
+    Tuples are comma-separated (``friction=0.5,0.005,1e-4``); ``none`` clears an optional
+    field (``object_mass=none``). The result is checked by building the config, so a bad
+    key or value raises ``ValueError`` naming it.
+    """
+    kinds = {f.name: str(f.type) for f in dataclasses.fields(SimConfig)}
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = str(item).partition("=")
+        key = key.strip()
+        if not sep:
+            raise ValueError(f"simulator setting {item!r} is not KEY=VALUE")
+        if key not in kinds:
+            raise ValueError(
+                f"unknown simulator setting {key!r}; known: {', '.join(sorted(kinds))}"
+            )
+        out[key] = _parse_field(key, kinds[key], value)
+    dataclasses.replace(SimConfig(), **out).validate()
+    return out
