@@ -4,10 +4,12 @@ import argparse
 import json
 
 import numpy as np
+import pytest
 
 from equigrasp.cli import main
 from equigrasp.sim.benchmark import grasps_to_quat_pos, load_benchmark, quat_pos_to_grasps
 from equigrasp.sim.generate import DEFAULT_COUNTS, add_parser, generate, pack
+from equigrasp.sim.mujoco_sim import SimConfig
 
 
 def test_quat_pos_roundtrip():
@@ -26,6 +28,9 @@ def test_parser_defaults():
     add_parser(ap.add_subparsers())
     args = ap.parse_args(["data", "generate", "--out", "x"])
     assert args.candidates == 2000 and args.workers == 1 and callable(args.func)
+    assert args.sim_set is None
+    args = ap.parse_args(["data", "generate", "--out", "x", "--sim-set", "timestep=0.002"])
+    assert args.sim_set == ["timestep=0.002"]
     assert DEFAULT_COUNTS["test"] == (35, 22, 10, 16)
 
 
@@ -74,6 +79,18 @@ def test_generate_end_to_end_with_resume(tmp_path, capsys):
     assert man3["objects_labelled_now"] == 1
     assert not list(out.rglob(".*.tmp")) and not list(out.rglob(".*h5"))
     assert json.loads((out / "manifest.json").read_text())["objects"] == 3
+    # resuming with other simulator settings would mix labels: refused, naming the setting
+    with pytest.raises(ValueError, match=r"timestep 0.001 \(now 0.002\)"):
+        generate(
+            out,
+            counts,
+            ("pencil", "mug"),
+            candidates=24,
+            min_successes=5,
+            progress=False,
+            sim=SimConfig(timestep=0.002),
+        )
+    assert man3["settings"]["sim"]["timestep"] == 0.001
 
     # the CLI reaches the same code
     rc = main(

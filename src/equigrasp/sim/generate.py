@@ -47,7 +47,7 @@ import numpy as np
 from equigrasp.sim.antipodal import AntipodalConfig, sample_antipodal
 from equigrasp.sim.benchmark import write_benchmark
 from equigrasp.sim.gripper import GRASP_CENTER_Z
-from equigrasp.sim.mujoco_sim import REASONS, GraspSimulator, SimConfig
+from equigrasp.sim.mujoco_sim import REASONS, GraspSimulator, SimConfig, parse_sim_overrides
 
 __all__ = [
     "DEFAULT_COUNTS",
@@ -338,6 +338,26 @@ def _done(out: Path, job: Job) -> bool:
     return _stats_path(out, job.name).is_file() and (out / "grasps" / f"{job.name}.h5").is_file()
 
 
+def _check_sim_settings(out: Path, sim: SimConfig) -> None:
+    """Record the simulator settings in ``OUT/sim.json``, or, when resuming, refuse to mix
+    labels from other settings (e.g. a folder labelled at the 2 ms timestep of old)."""
+    path = out / "sim.json"
+    mine = json.loads(json.dumps(dataclasses.asdict(sim)))  # tuples -> lists, as stored
+    if path.is_file():
+        theirs = json.loads(path.read_text())
+        keys = (set(mine) | set(theirs)) - {"batch_size"}  # batching does not change labels
+        diff = sorted(k for k in keys if mine.get(k) != theirs.get(k))
+        if diff:
+            shown = ", ".join(f"{k} {theirs.get(k)} (now {mine.get(k)})" for k in diff)
+            raise ValueError(
+                f"{out} was labelled with other simulator settings: {shown}; resume with "
+                "the same settings (--sim-set KEY=VALUE) or use a new --out"
+            )
+        return
+    out.mkdir(parents=True, exist_ok=True)
+    _atomic(path, lambda p: p.write_text(json.dumps(mine, indent=2)))
+
+
 def generate(
     out: str | Path,
     counts: dict[str, Sequence[int]] | None = None,
@@ -383,6 +403,7 @@ def generate(
         if not 0 <= i < n:
             raise ValueError(f"shard must be i/n with 0 <= i < n, got {i}/{n}")
         jobs = jobs[i::n]
+    _check_sim_settings(out, sim or SimConfig())
     todo = [j for j in jobs if not _done(out, j)]
     skipped = len(jobs) - len(todo)
     t0 = time.perf_counter()
@@ -518,7 +539,9 @@ def _cmd_generate(args: argparse.Namespace) -> int:
         else:
             full = dict(zip(CATEGORIES, DEFAULT_COUNTS[split], strict=True))
             counts[split] = tuple(full.get(c, 0) for c in cats)
-    sim = SimConfig() if args.gravity is None else SimConfig(gravity=args.gravity)
+    sim = dataclasses.replace(SimConfig(), **parse_sim_overrides(args.sim_set or []))
+    if args.gravity is not None:
+        sim = dataclasses.replace(sim, gravity=args.gravity)
     antipodal = AntipodalConfig(cone_deg=args.cone_deg)
     splits = None if args.splits is None else tuple(x.strip() for x in args.splits.split(","))
     man = generate(
@@ -613,6 +636,14 @@ def add_parser(subparsers: Any) -> None:
         action=argparse.BooleanOptionalAction,
         default=None,
         help="simulate with gravity (default: SimConfig's, on)",
+    )
+    g.add_argument(
+        "--sim-set",
+        nargs="+",
+        action="extend",
+        metavar="KEY=VALUE",
+        help="simulator settings other than SimConfig's defaults, e.g. timestep=0.002 (the "
+        "step benchmarks v1 and v2 were labelled with)",
     )
     g.add_argument(
         "--cone-deg",
