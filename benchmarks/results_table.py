@@ -24,6 +24,7 @@ EXTRA_ROWS: tuple[tuple[str, str, int], ...] = (
     ("sim_2ms/full_so3_moments", "full cloud, so3 aug., moment channels", 20150),
     ("full_so3_moments_stage5", "full cloud, so3 aug., moment channels, stage 5", 15650),
     ("full_so3_moments_stage4", "full cloud, so3 aug., moment channels, stage 4", 11150),
+    ("full_so3_moments_stage3_1ms", "full cloud, so3 aug., moment channels, stage 3", 6650),
     ("full_so3_moments_stage3", "full cloud, so3 aug., moment channels, stage 3", 6650),
     ("full_so3_moments_stage2", "full cloud, so3 aug., moment channels, stage 2", 2650),
     ("full_none_moments", "full cloud, no aug., moment channels", 6650),
@@ -96,8 +97,8 @@ def main(root: str = "docs/results") -> int:
             lines.append(_row(f"ours: {label}{tag(res)}", res["summary"]["per_category"], key, fmt))
             lines.append(_row(f"paper: {label} (ACRONYM)", PAPER[paper][key], key, fmt))
         for label, res, folder in extra:
-            if key == "emd" and folder.startswith("sim_2ms/"):
-                continue
+            if key == "emd" and (folder.startswith("sim_2ms/") or folder.endswith("_1ms")):
+                continue  # the same model and draws as another row: the same EMD
             lines.append(_row(f"ours: {label}{tag(res)}", res["summary"]["per_category"], key, fmt))
         for model, res in (("full so3", so3), ("full so3 moments", moments)):
             for name, summ in ((res or {}).get("references") or {}).items():
