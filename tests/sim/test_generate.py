@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 
 import numpy as np
@@ -71,25 +72,20 @@ def test_generate_end_to_end_with_resume(tmp_path, capsys):
     # resume: nothing is recomputed, files untouched; a removed object is redone
     h5 = out / "grasps" / "mug_000000.h5"
     mtime = h5.stat().st_mtime_ns
-    man2 = generate(out, counts, ("pencil", "mug"), candidates=24, min_successes=5, progress=False)
+    again = functools.partial(
+        generate, out, counts, ("pencil", "mug"), candidates=24, min_successes=5, progress=False
+    )
+    man2 = again()
     assert man2["objects_labelled_now"] == 0 and man2["objects_skipped_as_done"] == 3
     assert h5.stat().st_mtime_ns == mtime
     (out / "stats" / "pencil_000001.json").unlink()
-    man3 = generate(out, counts, ("pencil", "mug"), candidates=24, min_successes=5, progress=False)
+    man3 = again()
     assert man3["objects_labelled_now"] == 1
     assert not list(out.rglob(".*.tmp")) and not list(out.rglob(".*h5"))
     assert json.loads((out / "manifest.json").read_text())["objects"] == 3
     # resuming with other simulator settings would mix labels: refused, naming the setting
     with pytest.raises(ValueError, match=r"timestep 0.001 \(now 0.002\)"):
-        generate(
-            out,
-            counts,
-            ("pencil", "mug"),
-            candidates=24,
-            min_successes=5,
-            progress=False,
-            sim=SimConfig(timestep=0.002),
-        )
+        again(sim=SimConfig(timestep=0.002))
     assert man3["settings"]["sim"]["timestep"] == 0.001
 
     # the CLI reaches the same code

@@ -99,6 +99,7 @@ def _run(args: argparse.Namespace) -> int:
     from equigrasp.core.model import EquiGraspFlow
     from equigrasp.evaluate.experiments import (
         EvalSettings,
+        _sim_config,
         run_average,
         run_consistency,
         run_timing,
@@ -115,8 +116,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.grasps is not None and args.grasps < 1:
         raise ValueError(f"--grasps must be positive, got {args.grasps}")
     sim_overrides = parse_sim_overrides(args.sim_set or [])
-    if "gravity" in sim_overrides:
-        raise ValueError("--sim-set gravity=...: set gravity with --sim-gravity instead")
+    _sim_config(args.sim_gravity, sim_overrides)  # bad settings fail before the model loads
     meta = _model_metadata(model_dir)
     saved = meta.get("train_config")
     if args.experiment == "all":

@@ -35,9 +35,8 @@ Deterministic: each grasp starts from a fresh state, so results do not depend on
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
 import mujoco
@@ -81,7 +80,7 @@ class SimConfig:
             about 1 g at ACRONYM's density, and 16% of its labelled successes fail when moved
             by 1 mm along the closing axis, which a symmetric gripper closing on a floating
             object should not notice; at 1 ms 1% do, at 0.5 ms none. Laptops, mugs and bowls
-            (19-240 g) stay at 98-100% at every step
+            (24-237 g on average) stay at 98-100% at every step
             (``docs/results/sim_timestep_convergence.txt``). Benchmarks v1 and v2 were
             labelled at 2 ms (their manifests record it); ``timestep=0.002`` reproduces that.
         close_time: closing phase (s).
@@ -753,7 +752,7 @@ def parse_sim_overrides(items: Sequence[str]) -> dict[str, Any]:
     field (``object_mass=none``). The result is checked by building the config, so a bad
     key or value raises ``ValueError`` naming it.
     """
-    kinds = {f.name: str(f.type) for f in dataclasses.fields(SimConfig)}
+    kinds = {f.name: str(f.type) for f in fields(SimConfig)}
     out: dict[str, Any] = {}
     for item in items:
         key, sep, value = str(item).partition("=")
@@ -765,5 +764,5 @@ def parse_sim_overrides(items: Sequence[str]) -> dict[str, Any]:
                 f"unknown simulator setting {key!r}; known: {', '.join(sorted(kinds))}"
             )
         out[key] = _parse_field(key, kinds[key], value)
-    dataclasses.replace(SimConfig(), **out).validate()
+    replace(SimConfig(), **out).validate()
     return out
