@@ -181,3 +181,75 @@ def test_provenance_names_the_benchmark_and_all_stages() -> None:
     p = _provenance({"step": 7}, {"source": "acronym", "root": "v2"}, "m")
     assert p["model_steps"] == 7 and p["data_source"] == "acronym" and p["data_root"] is None
     assert _provenance(meta, {"source": "synthetic"}, "full_so3")["model_dir"] == "full_so3"
+
+
+def test_seeds_repeat_the_single_seed_runs_and_average_them(
+    model_dir: Path, tmp_path: Path
+) -> None:
+    alone = _run(model_dir, tmp_path / "alone", "--sim-grasps", "1", "--seed", "1")
+    comb = _run(model_dir, tmp_path / "s", "--sim-grasps", "1", "--seeds", "0,1", "--references")
+    per_seed = {
+        s: json.loads((tmp_path / "s" / f"seed{s}" / "average.json").read_text()) for s in (0, 1)
+    }
+    assert per_seed[1]["rows"] == alone["rows"]  # seed 1 of --seeds is exactly --seed 1
+    assert per_seed[0]["rows"] != per_seed[1]["rows"]  # other draws
+    assert comb["seeds"] == [0, 1] and "seed" not in comb["settings"]
+    for cat in ("mug", "bowl"):
+        for key in ("emd", "success"):
+            vals = [per_seed[s]["summary"]["per_category"][cat][key] for s in (0, 1)]
+            e = comb["summary"]["per_category"][cat][key]
+            assert e["per_seed"] == vals
+            assert e["mean"] == pytest.approx(sum(vals) / 2)
+            assert e["std"] == pytest.approx(abs(vals[0] - vals[1]) / 2**0.5)
+    ref = "no guidance (beta = 1)"
+    assert comb["references"][ref]["mean"]["emd"]["per_seed"] == [
+        per_seed[s]["references"][ref]["mean"]["emd"] for s in (0, 1)
+    ]
+    md = (tmp_path / "s" / "average_seeds.md").read_text()
+    assert "# average over seeds 0, 1" in md and "| ours (" in md and ref in md
+
+
+def test_combine_seeds_refuses_unlike_results() -> None:
+    from equigrasp.evaluate.report import combine_seeds
+
+    def res(exp: str, cats: dict[str, float]) -> dict:
+        per = {c: {"emd": v, "success": 10 * v} for c, v in cats.items()}
+        mean = {k: sum(p[k] for p in per.values()) / len(per) for k in ("emd", "success")}
+        return {
+            "experiment": exp,
+            "settings": {"seed": 0},
+            "summary": {"per_category": per, "mean": mean},
+        }
+
+    one = combine_seeds({3: res("average", {"mug": 0.5})})
+    assert one["summary"]["per_category"]["mug"]["emd"] == {
+        "per_seed": [0.5],
+        "mean": 0.5,
+        "std": 0.0,
+    }
+    three = combine_seeds(
+        {s: res("average", {"mug": v}) for s, v in ((0, 1.0), (1, 2.0), (2, 3.0))}
+    )
+    assert three["summary"]["mean"]["success"] == {
+        "per_seed": [10.0, 20.0, 30.0],
+        "mean": 20.0,
+        "std": 10.0,
+    }
+    with pytest.raises(ValueError, match="'partial' result"):
+        combine_seeds({0: res("average", {"mug": 1}), 1: res("partial", {"mug": 1})})
+    with pytest.raises(ValueError, match="other categories"):
+        combine_seeds({0: res("average", {"mug": 1}), 1: res("average", {"bowl": 1})})
+    with pytest.raises(ValueError, match="no results"):
+        combine_seeds({})
+
+
+def test_seeds_errors(model_dir: Path, capsys) -> None:
+    base = ["evaluate", "--model", str(model_dir), "--no-progress", "--seeds"]
+    assert main([*base, "0,x"]) == 2
+    assert "comma-separated integers" in capsys.readouterr().err
+    assert main([*base, "1,1"]) == 2
+    assert "repeats a seed" in capsys.readouterr().err
+    assert main([*base, ","]) == 2
+    assert "at least one seed" in capsys.readouterr().err
+    assert main([*base, "0,1", "--experiment", "consistency"]) == 2
+    assert "not 'consistency'" in capsys.readouterr().err

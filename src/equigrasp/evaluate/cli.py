@@ -6,11 +6,17 @@ Examples::
     equigrasp evaluate --model runs/full_so3/best --experiment consistency   # Fig. 5 / 9
     equigrasp evaluate --model runs/partial_none/best --experiment partial   # Table 5
     equigrasp evaluate --model runs/full_so3/best --experiment timing        # Table 4
+    equigrasp evaluate --model full_so3_moments --seeds 0,1,2                # mean of 3 draws
 
 The test objects come from the data section of the model's training config (saved in its
 ``config.json``), or from ``--config FILE`` / ``--set data.KEY=VALUE``. Each experiment
 writes ``<experiment>.json``, ``.md`` (the paper's table layout, with the paper's numbers
 next to ours) and ``.png`` into ``--out`` (default ``eval/<model folder>``).
+
+``--seeds 0,1,2`` (average and partial) repeats the experiment with each seed, into
+``OUT/seed<S>/``, and writes ``OUT/<experiment>_seeds.json`` / ``.md``: per category the
+value of every seed and their mean and standard deviation. A seed fixes the rotations, the
+clouds and the prior samples, so two models evaluated with the same seeds see the same draws.
 """
 
 from __future__ import annotations
@@ -93,6 +99,41 @@ def _references(
     return {k: v["summary"] for k, v in out.items()}
 
 
+def _parse_seeds(text: str) -> list[int]:
+    """``"0,1,2"`` -> ``[0, 1, 2]``; a clear error for anything else."""
+    try:
+        seeds = [int(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise ValueError(f"--seeds takes comma-separated integers, got {text!r}") from None
+    if not seeds:
+        raise ValueError("--seeds needs at least one seed")
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"--seeds repeats a seed: {text!r}")
+    return seeds
+
+
+def _run_seeds(args: argparse.Namespace, model_dir: Path) -> int:
+    """``--seeds``: the experiment once per seed into ``OUT/seed<S>``, then the summary."""
+    from equigrasp.evaluate.report import combine_seeds, write_seeds_report
+
+    if args.experiment not in ("average", "partial"):
+        raise ValueError(
+            f"--seeds is for the average and partial experiments, not {args.experiment!r}"
+        )
+    seeds = _parse_seeds(args.seeds)
+    out = Path(args.out) if args.out else Path("eval") / model_dir.parent.name / model_dir.name
+    results = {}
+    for seed in seeds:
+        sub = out / f"seed{seed}"
+        _run(argparse.Namespace(**{**vars(args), "seeds": None, "seed": seed, "out": str(sub)}))
+        results[seed] = json.loads((sub / f"{args.experiment}.json").read_text())
+    label = args.label or f"ours ({model_dir.parent.name}/{model_dir.name})"
+    paths = write_seeds_report(combine_seeds(results), out, label)
+    print(paths["md"].read_text())
+    print("wrote " + ", ".join(str(p) for p in paths.values()))
+    return 0
+
+
 def _run(args: argparse.Namespace) -> int:
     import torch
 
@@ -119,6 +160,8 @@ def _run(args: argparse.Namespace) -> int:
     _sim_config(args.sim_gravity, sim_overrides)  # bad settings fail before the model loads
     meta = _model_metadata(model_dir)
     saved = meta.get("train_config")
+    if getattr(args, "seeds", None):
+        return _run_seeds(args, model_dir)
     if args.experiment == "all":
         partial = bool(saved) and saved.get("data", {}).get("cloud") == "partial"
         for exp in ("partial" if partial else "average", "consistency", "timing"):
@@ -283,6 +326,12 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--solver", default="rkmk4", choices=("rkmk4", "euler"))
     p.add_argument("--repeats", type=int, default=5, help="timing repeats")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--seeds",
+        default=None,
+        metavar="S,S,...",
+        help="average/partial: one run per seed (into OUT/seed<S>) and their mean and std",
+    )
     p.add_argument("--config", default=None, help="training config to take the data from")
     p.add_argument(
         "--set",

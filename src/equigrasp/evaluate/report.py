@@ -9,7 +9,7 @@ from typing import Any
 
 from equigrasp.evaluate.experiments import PAPER
 
-__all__ = ["write_report"]
+__all__ = ["combine_seeds", "write_report", "write_seeds_report"]
 
 
 def _fmt(x: Any, digits: int = 4) -> str:
@@ -229,4 +229,116 @@ def write_report(
         )
     paths["md"].write_text(md)
     _png(res, paths["png"], label, paper_key)
+    return paths
+
+
+def _over_seeds(values: list[float | None]) -> dict[str, Any]:
+    """``{"per_seed", "mean", "std"}`` of one number over seeds (sample std, 0 for one seed;
+    ``None`` where a seed has no value)."""
+    known = [float(v) for v in values if v is not None]
+    if len(known) < len(values):
+        return {"per_seed": values, "mean": None, "std": None}
+    mean = sum(known) / len(known)
+    var = sum((v - mean) ** 2 for v in known) / (len(known) - 1) if len(known) > 1 else 0.0
+    return {"per_seed": known, "mean": mean, "std": math.sqrt(var)}
+
+
+def _combine_summaries(summaries: list[dict[str, Any]], keys: tuple[str, ...]) -> dict[str, Any]:
+    cats = _cats(summaries[0]["per_category"])
+    return {
+        "per_category": {
+            c: {k: _over_seeds([s["per_category"][c].get(k) for s in summaries]) for k in keys}
+            for c in cats
+        },
+        "mean": {k: _over_seeds([s["mean"].get(k) for s in summaries]) for k in keys},
+    }
+
+
+def combine_seeds(results: dict[int, dict[str, Any]]) -> dict[str, Any]:
+    """One experiment's results at several seeds (``{seed: result JSON}``, as
+    :func:`write_report` writes them) -> per category and key (``emd``, ``success``) the
+    per-seed values with their mean and std, for the model and for each reference row.
+
+    Raises ``ValueError`` when the results are not the same experiment on the same
+    categories, so that nothing unlike is averaged."""
+    if not results:
+        raise ValueError("no results to combine")
+    seeds = list(results)
+    first = results[seeds[0]]
+    for seed, res in results.items():
+        if res["experiment"] != first["experiment"]:
+            raise ValueError(
+                f"seed {seed} is a {res['experiment']!r} result, seed {seeds[0]} "
+                f"{first['experiment']!r}"
+            )
+        if list(res["summary"]["per_category"]) != list(first["summary"]["per_category"]):
+            raise ValueError(f"seed {seed} has other categories than seed {seeds[0]}")
+    keys = ("emd", "success")
+    out: dict[str, Any] = {
+        "experiment": first["experiment"],
+        "seeds": seeds,
+        "settings": {k: v for k, v in first["settings"].items() if k != "seed"},
+        "summary": _combine_summaries([r["summary"] for r in results.values()], keys),
+        "provenance": first.get("provenance"),
+    }
+    names = [set(r.get("references") or {}) for r in results.values()]
+    common = [n for n in (first.get("references") or {}) if all(n in s for s in names)]
+    if common:
+        out["references"] = {
+            n: _combine_summaries([r["references"][n] for r in results.values()], keys)
+            for n in common
+        }
+    return out
+
+
+def _seeds_md(comb: dict[str, Any], label: str) -> str:
+    summ = comb["summary"]
+    cats = _cats(summ["per_category"])
+    seeds = ", ".join(str(s) for s in comb["seeds"])
+    lines = [
+        f"# {comb['experiment']} over seeds {seeds}",
+        "",
+        "Each cell: the seeds' values in order, then mean ± sample std over seeds.",
+        "",
+    ]
+
+    def cell(e: dict[str, Any], digits: int) -> str:
+        vals = " / ".join(_fmt(v, digits) for v in e["per_seed"])
+        if e["mean"] is None:
+            return vals
+        return f"{vals} (**{_fmt(e['mean'], digits)}** ± {_fmt(e['std'], digits)})"
+
+    rows = [(label, summ)] + [
+        (f"{label}: {n}", r) for n, r in (comb.get("references") or {}).items()
+    ]
+    for key, title, digits in (
+        ("emd", "EMD (lower is better)", 4),
+        ("success", "Simulated success rate (%)", 2),
+    ):
+        if all(v is None for c in cats for v in summ["per_category"][c][key]["per_seed"]):
+            continue  # e.g. success with --no-sim
+        lines += [
+            f"## {title}",
+            "",
+            "| model | " + " | ".join(c.capitalize() for c in cats) + " | mean |",
+            "|" + "---|" * (len(cats) + 2),
+        ]
+        for name, s in rows:
+            per = s["per_category"]
+            cells = [cell(per[c][key], digits) if c in per else "-" for c in cats]
+            lines.append(
+                f"| {name} | " + " | ".join(cells) + f" | {cell(s['mean'][key], digits)} |"
+            )
+        lines.append("")
+    lines.append(f"Per-seed results in seed<S>/.{_sim_note(comb['settings'])}")
+    return "\n".join(lines) + "\n"
+
+
+def write_seeds_report(comb: dict[str, Any], out_dir: str | Path, label: str) -> dict[str, Path]:
+    """Write :func:`combine_seeds`' result as ``<experiment>_seeds.json`` and ``.md``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {k: out / f"{comb['experiment']}_seeds.{k}" for k in ("json", "md")}
+    paths["json"].write_text(json.dumps({"model": label, **comb}, indent=1))
+    paths["md"].write_text(_seeds_md(comb, label))
     return paths
