@@ -110,3 +110,30 @@ def test_shipped_benchmark_v2_relabels_only_the_pencils() -> None:
         assert (gap.max(-1).min(1) < 1e-6).all(), r.name
         kept.append(len(r.grasps) / len(old))
     assert len(kept) == 16 and 0.4 < float(np.mean(kept)) < 0.95
+
+
+def test_shipped_benchmark_v3_relabels_the_pencils_at_1_ms() -> None:
+    """Benchmark v3 is v2's recipe (robust pencil labels) simulated at the 1 ms default step:
+    the same objects as v1, the other categories untouched, and the labels made with the
+    simulator that ``equigrasp evaluate`` uses."""
+    import numpy as np
+
+    from equigrasp.sim.benchmark import load_benchmark
+    from equigrasp.sim.mujoco_sim import SimConfig
+    from equigrasp.train.sources import BUILTIN_BENCHMARKS
+
+    root = BUILTIN_BENCHMARKS["v3"]
+    index = json.loads((root / "index.json").read_text())
+    assert index["base"] == {"root": "../benchmark_v1", "replace_categories": ["pencil"]}
+    for split in ("train", "val", "test"):
+        settings = index["labelling"][split]["settings"]
+        assert settings["robust"]["trials"] == 4
+        assert settings["sim"]["timestep"] == SimConfig().timestep == 0.001
+    v1 = {r.name: r for r in load_benchmark(BUILTIN_BENCHMARKS["v1"], splits=("test",))["test"]}
+    v3 = load_benchmark(root, splits=("test",))["test"]
+    assert sorted(r.name for r in v3) == sorted(v1)
+    for r in v3:
+        if r.category != "pencil":
+            np.testing.assert_array_equal(r.grasps, v1[r.name].grasps)
+        else:
+            assert r.meta.get("params") == v1[r.name].meta.get("params"), r.name

@@ -325,7 +325,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--benchmark",
         default="v1",
-        help="benchmark: a built-in name (v1, v2) or a folder (default v1)",
+        help="benchmark: a built-in name (v1, v2, v3) or a folder (default v1)",
     )
     ap.add_argument("--out", default="demo_out")
     ap.add_argument("--objects", type=int, default=2, help="test objects per category")

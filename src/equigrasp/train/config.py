@@ -22,7 +22,7 @@ DEFAULTS: dict[str, Any] = {
     "model": {},  # EquiGraspFlowConfig fields; empty = the paper's architecture
     "data": {
         "source": "benchmark",  # benchmark | acronym | synthetic
-        "root": None,  # benchmark folder, or a shipped one by name: v1 (None) | v2
+        "root": None,  # benchmark folder, or a shipped one by name: v1 (None) | v2 | v3
         "categories": None,  # None = all
         "cloud": "full",  # full | partial
         "num_points": None,  # None = 1024 full, 512 partial

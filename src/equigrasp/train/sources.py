@@ -34,6 +34,7 @@ _ASSETS = Path(__file__).resolve().parents[1] / "assets"
 BUILTIN_BENCHMARKS: dict[str, Path] = {
     "v1": _ASSETS / "benchmark_v1",
     "v2": _ASSETS / "benchmark_v2",
+    "v3": _ASSETS / "benchmark_v3",
 }
 DEFAULT_BENCHMARK_ROOT = BUILTIN_BENCHMARKS["v1"]
 
