@@ -253,3 +253,6 @@ def test_seeds_errors(model_dir: Path, capsys) -> None:
     assert "at least one seed" in capsys.readouterr().err
     assert main([*base, "0,1", "--experiment", "consistency"]) == 2
     assert "not 'consistency'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # one or the other
+        main([*base, "0,1", "--seed", "3"])
+    assert "not allowed with argument" in capsys.readouterr().err

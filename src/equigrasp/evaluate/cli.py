@@ -99,6 +99,16 @@ def _references(
     return {k: v["summary"] for k, v in out.items()}
 
 
+def _out_dir(args: argparse.Namespace, model_dir: Path) -> Path:
+    """``--out``, or ``eval/<model folder's parent>/<model folder>``."""
+    return Path(args.out) if args.out else Path("eval") / model_dir.parent.name / model_dir.name
+
+
+def _label(args: argparse.Namespace, model_dir: Path) -> str:
+    """``--label``, or ``ours (<parent>/<model folder>)``: the model's name in the tables."""
+    return args.label or f"ours ({model_dir.parent.name}/{model_dir.name})"
+
+
 def _parse_seeds(text: str) -> list[int]:
     """``"0,1,2"`` -> ``[0, 1, 2]``; a clear error for anything else."""
     try:
@@ -121,14 +131,13 @@ def _run_seeds(args: argparse.Namespace, model_dir: Path) -> int:
             f"--seeds is for the average and partial experiments, not {args.experiment!r}"
         )
     seeds = _parse_seeds(args.seeds)
-    out = Path(args.out) if args.out else Path("eval") / model_dir.parent.name / model_dir.name
+    out = _out_dir(args, model_dir)
     results = {}
     for seed in seeds:
         sub = out / f"seed{seed}"
         _run(argparse.Namespace(**{**vars(args), "seeds": None, "seed": seed, "out": str(sub)}))
         results[seed] = json.loads((sub / f"{args.experiment}.json").read_text())
-    label = args.label or f"ours ({model_dir.parent.name}/{model_dir.name})"
-    paths = write_seeds_report(combine_seeds(results), out, label)
+    paths = write_seeds_report(combine_seeds(results), out, _label(args, model_dir))
     print(paths["md"].read_text())
     print("wrote " + ", ".join(str(p) for p in paths.values()))
     return 0
@@ -180,7 +189,7 @@ def _run(args: argparse.Namespace) -> int:
     d = cfg["data"]
     aug = d["augmentation"] if saved else "so3"
     paper_key = f"{'partial' if exp == 'partial' else 'full'}_{aug}"
-    label = args.label or f"ours ({model_dir.parent.name}/{model_dir.name})"
+    label = _label(args, model_dir)
     defaults = {
         "average": (100, 100, 2.0),
         "partial": (100, 100, 2.0),
@@ -247,8 +256,7 @@ def _run(args: argparse.Namespace) -> int:
             res["references"] = _references(model, records, settings, res["settings"], progress)
     res["split"] = args.split
     res["provenance"] = _provenance(meta, d, str(args.model))
-    out = Path(args.out) if args.out else Path("eval") / model_dir.parent.name / model_dir.name
-    paths = write_report(res, out, label, paper_key)
+    paths = write_report(res, _out_dir(args, model_dir), label, paper_key)
     print(paths["md"].read_text())
     print("wrote " + ", ".join(str(p) for p in paths.values()))
     return 0
@@ -325,8 +333,9 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--steps", type=int, default=20, help="ODE steps")
     p.add_argument("--solver", default="rkmk4", choices=("rkmk4", "euler"))
     p.add_argument("--repeats", type=int, default=5, help="timing repeats")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument(
+    seed = p.add_mutually_exclusive_group()
+    seed.add_argument("--seed", type=int, default=0)
+    seed.add_argument(
         "--seeds",
         default=None,
         metavar="S,S,...",
