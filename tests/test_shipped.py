@@ -137,3 +137,21 @@ def test_shipped_benchmark_v3_relabels_the_pencils_at_1_ms() -> None:
             np.testing.assert_array_equal(r.grasps, v1[r.name].grasps)
         else:
             assert r.meta.get("params") == v1[r.name].meta.get("params"), r.name
+
+
+def test_shipped_benchmark_v3_labels_hold_in_the_default_simulator() -> None:
+    """v3's pencil labels were made with ``SimConfig()``: re-simulated exactly, nearly all hold
+    (60 of the first test pencil's: all hold at 1 ms, 85% at the old 2 ms, so a change of the
+    simulator's defaults that the labels no longer match fails here)."""
+    import numpy as np
+
+    from equigrasp.sim.benchmark import load_benchmark
+    from equigrasp.sim.mujoco_sim import GraspSimulator, SimConfig, as_sim_object
+    from equigrasp.train.sources import BUILTIN_BENCHMARKS
+
+    test = load_benchmark(BUILTIN_BENCHMARKS["v3"], splits=("test",), categories=("pencil",))
+    rec = test["test"][0]
+    labels = np.asarray(rec.grasps)
+    pick = labels[np.random.default_rng(0).choice(len(labels), 60, replace=False)]
+    sim = GraspSimulator(as_sim_object(list(rec.meta["parts"])), SimConfig())
+    assert float(sim.evaluate(pick).success.mean()) >= 0.95
