@@ -121,7 +121,8 @@ def test_voxel_downsample() -> None:
         voxel_downsample(np.zeros((10, 2)), 4)
 
 
-@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # the fixture is an old pickle
+# the fixture is a NumPy 1.x pickle (it names numpy.core); loading it must not warn
+@pytest.mark.filterwarnings("error::DeprecationWarning")
 def test_voxel_downsample_real_capture(fixtures: Path) -> None:
     path = fixtures / "realsense" / "blue_mug.npy"
     pts = load_point_cloud(path, allow_pickle=True, key="smoothed_object_pc")

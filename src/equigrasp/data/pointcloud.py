@@ -8,6 +8,7 @@ clouds use ray casting (trimesh, with Embree when available), no window or displ
 from __future__ import annotations
 
 import re
+import warnings
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -315,7 +316,11 @@ def _choose_key(path: Path, keys: list[str], key: str | None, what: str) -> str:
 
 def _array_from_npy(path: Path, key: str | None, allow_pickle: bool) -> np.ndarray:
     try:
-        arr = np.load(path, allow_pickle=allow_pickle, encoding="latin1")
+        with warnings.catch_warnings():
+            # pickles written by NumPy 1.x name ``numpy.core``, which NumPy 2 still reads but
+            # warns about on every load (the RealSense capture in ../shared/fixtures is one)
+            warnings.filterwarnings("ignore", "numpy.core", DeprecationWarning)
+            arr = np.load(path, allow_pickle=allow_pickle, encoding="latin1")
     except ValueError as exc:
         if "allow_pickle" in str(exc):
             raise ValueError(
