@@ -32,14 +32,7 @@ if [ -d "$M/full_so3_moments" ]; then
     --out "$OUT/full_so3_moments" > "$OUT/full_so3_moments_average.log" 2>&1 &
 fi
 acronym_mug() {  # MODEL FOLDER LABEL: the real ACRONYM mug (not in training), 3 rotations
-  local G STEM
-  G=$(cd "$FIXTURES/acronym/grasps" && pwd)
-  STEM=$(basename "$(ls "$G"/*.h5 | head -n 1)" .h5)
-  mkdir -p "$OUT/$2"
-  printf '{"train": [], "val": [], "test": ["%s"]}\n' "$STEM" > "$OUT/$2/split.json"
-  "${EV[@]}" --model "$1" --experiment average --label "$3" --out "$OUT/$2" \
-    --set data.source=acronym "data.acronym.grasps_dir=$G" \
-    "data.acronym.split_file=$OUT/$2/split.json" > "$OUT/$2/average.log" 2>&1
+  PY="$PY" FIXTURES="$FIXTURES" benchmarks/evaluate_acronym_mug.sh "$1" "$OUT/$2" "$3"
 }
 if [ -d "$FIXTURES/acronym/grasps" ]; then
   acronym_mug $M/full_so3 acronym_mug "full, so3" &

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# As run in sessions 9-10, before stage 7 was shipped (it starts from / compares with stage 6).
+# As run in sessions 9-10, before stage 7 was shipped (it starts from / compares with stage 6);
+# the ACRONYM mug step has since moved into benchmarks/evaluate_acronym_mug.sh (same command).
 # Evaluate stage 7 as the shipped models are (v1 test split), seeds 0, 1, 2, + ACRONYM mug.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -7,7 +8,6 @@ PY=.venv/bin/python
 M=src/equigrasp/assets/models
 S7=runs/s7_model
 OUT=runs/eval_s7
-FIXTURES=../shared/fixtures
 $PY scripts/ship_model.py runs/s7 $M/full_so3_moments $S7
 EV=("$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects 5 --set data.root=v1)
 mkdir -p $OUT
@@ -25,13 +25,7 @@ done
 "${EV[@]}" --model $S7 --experiment average --label "stage 7, seed 1" --seed 1 \
   --out $OUT/seed1 > $OUT/seed1.log 2>&1 &
 wait; date
-G=$(cd "$FIXTURES/acronym/grasps" && pwd)
-STEM=$(basename "$(ls "$G"/*.h5 | head -n 1)" .h5)
-mkdir -p $OUT/acronym_mug_moments
-printf '{"train": [], "val": [], "test": ["%s"]}\n' "$STEM" > $OUT/acronym_mug_moments/split.json
-"${EV[@]}" --model $S7 --experiment average --label "full, so3, moments" --out $OUT/acronym_mug_moments \
-  --set data.source=acronym "data.acronym.grasps_dir=$G" \
-  "data.acronym.split_file=$OUT/acronym_mug_moments/split.json" > $OUT/acronym_mug_moments/average.log 2>&1 &
+benchmarks/evaluate_acronym_mug.sh $S7 $OUT/acronym_mug_moments "full, so3, moments" &
 "${EV[@]}" --model $S7 --experiment consistency --label "full, so3, moments" \
   --out $OUT/full_so3_moments > $OUT/full_so3_moments_consistency.log 2>&1 &
 wait; date

@@ -8,7 +8,6 @@ PY=.venv/bin/python
 M=src/equigrasp/assets/models
 S8=runs/s8_model
 OUT=runs/eval_s8
-FIXTURES=../shared/fixtures
 $PY scripts/ship_model.py runs/s8 $M/full_so3_moments $S8
 EV=("$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects 5 --set data.root=v1)
 mkdir -p $OUT
@@ -23,13 +22,7 @@ wait; date
 "${EV[@]}" --model $S8 --experiment average --label "stage 8" --seeds 1,2 \
   --out $OUT/seeds > $OUT/seeds.log 2>&1 &
 wait; date
-G=$(cd "$FIXTURES/acronym/grasps" && pwd)
-STEM=$(basename "$(ls "$G"/*.h5 | head -n 1)" .h5)
-mkdir -p $OUT/acronym_mug_moments
-printf '{"train": [], "val": [], "test": ["%s"]}\n' "$STEM" > $OUT/acronym_mug_moments/split.json
-"${EV[@]}" --model $S8 --experiment average --label "full, so3, moments" --out $OUT/acronym_mug_moments \
-  --set data.source=acronym "data.acronym.grasps_dir=$G" \
-  "data.acronym.split_file=$OUT/acronym_mug_moments/split.json" > $OUT/acronym_mug_moments/average.log 2>&1 &
+benchmarks/evaluate_acronym_mug.sh $S8 $OUT/acronym_mug_moments "full, so3, moments" &
 "${EV[@]}" --model $S8 --experiment consistency --label "full, so3, moments" \
   --out $OUT/full_so3_moments > $OUT/full_so3_moments_consistency.log 2>&1 &
 wait; date

@@ -169,7 +169,7 @@ def _run(args: argparse.Namespace) -> int:
     _sim_config(args.sim_gravity, sim_overrides)  # bad settings fail before the model loads
     meta = _model_metadata(model_dir)
     saved = meta.get("train_config")
-    if getattr(args, "seeds", None):
+    if args.seeds:
         return _run_seeds(args, model_dir)
     if args.experiment == "all":
         partial = bool(saved) and saved.get("data", {}).get("cloud") == "partial"

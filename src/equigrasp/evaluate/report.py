@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import statistics
 from pathlib import Path
 from typing import Any
 
@@ -238,9 +239,8 @@ def _over_seeds(values: list[float | None]) -> dict[str, Any]:
     known = [float(v) for v in values if v is not None]
     if len(known) < len(values):
         return {"per_seed": values, "mean": None, "std": None}
-    mean = sum(known) / len(known)
-    var = sum((v - mean) ** 2 for v in known) / (len(known) - 1) if len(known) > 1 else 0.0
-    return {"per_seed": known, "mean": mean, "std": math.sqrt(var)}
+    std = statistics.stdev(known) if len(known) > 1 else 0.0
+    return {"per_seed": known, "mean": statistics.fmean(known), "std": std}
 
 
 def _combine_summaries(summaries: list[dict[str, Any]], keys: tuple[str, ...]) -> dict[str, Any]:
