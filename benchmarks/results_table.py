@@ -20,7 +20,8 @@ CATS = ("laptop", "mug", "bowl", "pencil")
 #: (folder, label, training steps): the steps are read from the results' ``provenance``
 #: (written by ``equigrasp evaluate``); the number here is used for results that predate it.
 EXTRA_ROWS: tuple[tuple[str, str, int], ...] = (
-    ("full_so3_moments", "full cloud, so3 aug., moment channels", 24650),
+    ("full_so3_moments", "full cloud, so3 aug., moment channels", 29150),
+    ("full_so3_moments_stage7", "full cloud, so3 aug., moment channels, stage 7", 24650),
     ("full_so3_moments_stage6", "full cloud, so3 aug., moment channels, stage 6", 20150),
     ("sim_2ms/full_so3_moments", "full cloud, so3 aug., moment channels, stage 6", 20150),
     ("full_so3_moments_stage5", "full cloud, so3 aug., moment channels, stage 5", 15650),
@@ -148,6 +149,7 @@ def main(root: str = "docs/results") -> int:
         ("acronym_mug_moments_stage5", "full_so3_moments after stage 5"),
         ("sim_2ms/acronym_mug_moments", "full_so3_moments after stage 6"),
         ("acronym_mug_moments_stage6", "full_so3_moments after stage 6"),
+        ("acronym_mug_moments_stage7", "full_so3_moments after stage 7"),
         ("acronym_mug_moments", "full_so3_moments"),
     ):
         a = _load(r / folder / "average.json")

@@ -1,4 +1,5 @@
 #!/usr/bin/env bash
+# As run in session 11, before stage 8 was shipped ($M/full_so3_moments was stage 7 then).
 # Evaluate stage 8 as the shipped models are (v1 test split): a paired laptop+pencil check
 # against stage 7 first, then seed 0 with references, seeds 1 and 2, ACRONYM mug, consistency,
 # and v3's test pencils. Does not ship: copy runs/s8_model by hand if it is better.

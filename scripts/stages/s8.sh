@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Stage 8: full_so3_moments on benchmark v3 (pencils relabelled at 1 ms), recipe R4, from the
-# shipped stage 7. Rerun to resume from the last checkpoint.
+# shipped stage 7 (as run in sessions 10-11; the shipped model is stage 8 now). Rerun to resume
+# from the last checkpoint.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 R4="train.lr=5e-4 train.warmup_steps=50 train.lr_schedule=cosine train.lr_min=2e-5 \
