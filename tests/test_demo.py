@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from equigrasp import EquiGraspFlow, EquiGraspFlowConfig
-from equigrasp.demo import main
+from equigrasp.demo import _pick, equivariance_check, main
+from equigrasp.sim.benchmark import load_benchmark
 from equigrasp.sim.generate import generate
 
 
@@ -60,6 +61,18 @@ def test_demo_writes_report(tiny, capsys) -> None:
     for p in res["pictures"]:
         assert (out / p).is_file()
     assert "EquiGrasp demo" in capsys.readouterr().out
+
+
+def test_equivariance_check_float64_is_exact(tiny) -> None:
+    """The demo's check, on a float64 copy of the model: the same draws, exact rotations."""
+    model = EquiGraspFlow.from_pretrained(tiny / "model").eval()
+    recs = _pick(load_benchmark(tiny / "bench", splits=("test",))["test"], 1)[:2]
+    f32 = equivariance_check(model, recs, 6, 0)
+    f64 = equivariance_check(model.double(), recs, 6, 0)
+    assert [e["name"] for e in f32] == [e["name"] for e in f64]
+    for a, b in zip(f32, f64, strict=True):
+        assert 0 <= a["median_grasp_deviation"] <= a["max_abs_deviation"] < 1e-4
+        assert b["max_abs_deviation"] < 1e-10
 
 
 def test_demo_without_model_says_so(tmp_path, capsys) -> None:

@@ -53,13 +53,28 @@ def _pick(records: list[Any], per_category: int) -> list[Any]:
 
 
 def equivariance_check(model: Any, records: list[Any], grasps: int, seed: int) -> list[dict]:
-    """Max deviation between ``sample(T'P, T'T0)`` and ``T' sample(P, T0)`` per object.
+    """Max and median deviation between ``sample(T'P, T'T0)`` and ``T' sample(P, T0)`` per object.
 
-    Float32, with the kNN graph of the unrotated cloud shared (see the model docstring).
+    In the model's precision (float32 for the demo), with the kNN graph of the unrotated cloud
+    shared (see the model docstring). The draws (cloud, prior poses ``T0``, three motions
+    ``T'``) are float32 whatever the precision, so a float64 copy of the model sees the same
+    ones; in float64 their rotations are projected onto SO(3) (polar decomposition) so that
+    they are rotations to float64 rounding. ``max_abs_deviation`` is over all 4x4 entries of
+    the ``grasps`` poses; ``median_grasp_deviation`` is the median over grasps of each
+    grasp's largest entry deviation (worst of the three motions).
     """
     from equigrasp.core.flow import sample_prior
     from equigrasp.core.lie import random_rotations, to_homogeneous
     from equigrasp.data.pointcloud import sample_surface
+
+    dtype = next(model.parameters()).dtype
+
+    def exact(R: torch.Tensor) -> torch.Tensor:
+        R = R.to(dtype)
+        if dtype == torch.float32:
+            return R
+        U, _, Vh = torch.linalg.svd(R)
+        return U @ Vh
 
     out = []
     g = torch.Generator().manual_seed(seed)
@@ -67,17 +82,26 @@ def equivariance_check(model: Any, records: list[Any], grasps: int, seed: int) -
         P = torch.as_tensor(sample_surface(rec.mesh, 1024, rng=seed), dtype=torch.float32)
         s = model.config.position_scale
         R0, x0 = sample_prior((grasps,), generator=g)
-        T0 = to_homogeneous(R0, x0 / s + P.mean(0))
+        T0 = to_homogeneous(exact(R0), (x0 / s + P.mean(0)).to(dtype))
+        P = P.to(dtype)
         _, graphs = model.encode(P[None], return_graphs=True)
         base = model.sample(P, grasps, initial=T0, graphs=graphs)
-        worst = 0.0
+        per_grasp = torch.zeros(grasps, dtype=dtype)
         for _ in range(3):
-            R = random_rotations(generator=g)
-            t = 0.3 * torch.randn(3, generator=g)
+            R = exact(random_rotations(generator=g))
+            t = (0.3 * torch.randn(3, generator=g)).to(dtype)
             Tp = to_homogeneous(R, t)
             moved = model.sample(P @ R.T + t, grasps, initial=Tp @ T0, graphs=graphs)
-            worst = max(worst, float((moved - Tp @ base).abs().max()))
-        out.append({"name": rec.name, "category": rec.category, "max_abs_deviation": worst})
+            dev = (moved - Tp @ base).abs().flatten(1).amax(1)
+            per_grasp = torch.maximum(per_grasp, dev)
+        out.append(
+            {
+                "name": rec.name,
+                "category": rec.category,
+                "max_abs_deviation": float(per_grasp.max()),
+                "median_grasp_deviation": float(per_grasp.median()),
+            }
+        )
     return out
 
 
@@ -177,13 +201,21 @@ def write_report(res: dict[str, Any], out: Path) -> str:
     md.append(
         "Three random rigid motions T' per object (rotation + up to ~0.3 m translation); the "
         "deviation is over all 4x4 pose entries (metres for positions), float32 rounding "
-        "carried through 20 RKMK4 steps. In float64 the same check gives about 1e-9 "
-        "(tests/core).\n\n"
+        "carried through 20 RKMK4 steps; a trained model can amplify it along single "
+        "trajectories. `python benchmarks/equivariance_precision.py MODEL` runs the same "
+        "check in float64, where it gives about 1e-12 or less.\n\n"
     )
     md.append(
         _table(
-            [[e["name"], f"{e['max_abs_deviation']:.2e}"] for e in res["equivariance"]],
-            ["object", "max abs. deviation of sample(T'P, T'T0) from T' sample(P, T0)"],
+            [
+                [e["name"], f"{e['max_abs_deviation']:.2e}", f"{e['median_grasp_deviation']:.2e}"]
+                for e in res["equivariance"]
+            ],
+            [
+                "object",
+                "max abs. deviation of sample(T'P, T'T0) from T' sample(P, T0)",
+                "median over grasps",
+            ],
         )
     )
     if res.get("acronym_mug"):
