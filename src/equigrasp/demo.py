@@ -58,11 +58,13 @@ def equivariance_check(model: Any, records: list[Any], grasps: int, seed: int) -
     In the model's precision (float32 for the demo), with the kNN graph of the unrotated cloud
     shared (see the model docstring). The draws (cloud, prior poses ``T0``, three motions
     ``T'``) are float32 whatever the precision, so a float64 copy of the model sees the same
-    ones; in float64 their rotations are projected onto SO(3) (polar decomposition) so that
-    they are rotations to float64 rounding. ``max_abs_deviation`` is over all 4x4 entries of
+    ones; in float64 their rotations are projected onto SO(3) (``roma.special_procrustes``)
+    so that they are rotations to float64 rounding. ``max_abs_deviation`` is over all 4x4 entries of
     the ``grasps`` poses; ``median_grasp_deviation`` is the median over grasps of each
     grasp's largest entry deviation (worst of the three motions).
     """
+    import roma
+
     from equigrasp.core.flow import sample_prior
     from equigrasp.core.lie import random_rotations, to_homogeneous
     from equigrasp.data.pointcloud import sample_surface
@@ -71,10 +73,7 @@ def equivariance_check(model: Any, records: list[Any], grasps: int, seed: int) -
 
     def exact(R: torch.Tensor) -> torch.Tensor:
         R = R.to(dtype)
-        if dtype == torch.float32:
-            return R
-        U, _, Vh = torch.linalg.svd(R)
-        return U @ Vh
+        return R if dtype == torch.float32 else roma.special_procrustes(R)
 
     out = []
     g = torch.Generator().manual_seed(seed)
