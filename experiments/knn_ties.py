@@ -5,7 +5,7 @@ copies (float32 and float64, random weights). Reports the fraction of (cloud, ro
 pairs where any block's neighbour sets differ, the fraction of points affected, and the
 resulting equivariance error of ``z`` (relative max). Prints JSON.
 
-Usage: ``python benchmarks/knn_ties.py [--rotations 8] [--fixtures ../shared/fixtures]``
+Usage: ``python experiments/knn_ties.py [--rotations 8] [--fixtures ../shared/fixtures]``
 """
 
 from __future__ import annotations

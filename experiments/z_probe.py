@@ -1,10 +1,11 @@
 """How much the cloud code ``z`` says about each test object, and how much is sampling noise.
 
-Usage: ``python benchmarks/z_probe.py [MODEL] [--objects 4] [--samplings 4]``. For the first
+Usage: ``python experiments/z_probe.py [MODEL] [--objects 4] [--samplings 4]``. For the first
 ``--objects`` test objects of each category it encodes ``--samplings`` independent surface
 samplings (1024 points, float64) and prints ``|z|`` per channel (RMS over the flattened code)
 and ``noise/signal``: the mean distance of the codes from their mean over the mean's norm.
-The README's "Moment channels" numbers come from this script on the stage-1 ``full_so3``.
+The numbers in docs/notes/moment_channels.md come from this script on the paper-architecture
+model after its first 1450 training steps (``git show b867f7c``: the weights shipped then).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from equigrasp.train.sources import DEFAULT_BENCHMARK_ROOT
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("model", nargs="?", default="full_so3")
+    ap.add_argument("model", nargs="?", default="paper_so3")
     ap.add_argument("--objects", type=int, default=4)
     ap.add_argument("--samplings", type=int, default=4)
     args = ap.parse_args()

@@ -1,6 +1,6 @@
 """Do robust labels survive small changes better? Plain versus ``--robust-trials`` pencil labels.
 
-Usage: ``python benchmarks/robust_labels_check.py [--objects 3] [--candidates 400]
+Usage: ``python experiments/robust_labels_check.py [--objects 3] [--candidates 400]
 [--trials 4] [--out runs/robust_check]``
 
 Labels ``--objects`` new pencils (train seeds 0..) with robust labelling on (``--trials``
@@ -8,7 +8,7 @@ copies at 1 mm / 1 degree of noise, all must hold), then moves every exact-pose 
 every robust success once more by fresh 1 mm / 1 degree noise and re-simulates: the share
 that still succeeds is how forgiving each label set is, which bounds the success rate of a
 model that reproduces its labels to about a millimetre. Output in
-``docs/results/robust_labels_check.txt``.
+``experiments/results/robust_labels_check.txt``.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Has the simulator converged in its timestep? Labelled successes re-simulated at 2, 1 and
 0.5 ms, exactly and moved by 1 mm along the closing axis.
 
-Usage: ``python benchmarks/sim_timestep_convergence.py [--objects 3] [--labels 100]``
+Usage: ``python experiments/sim_timestep_convergence.py [--objects 3] [--labels 100]``
 
 For the first ``--objects`` val objects of each category of benchmark v1 (labelled at 2 ms),
 ``--labels`` labelled successes per object are simulated at each timestep with every other
@@ -11,7 +11,7 @@ gripper closing on a floating object should not notice. Printed per category and
 the exact labels' success rate, the shifted ones' success rate among the exact successes,
 and the share of successes that end with the fingers fully closed (pad-to-pad width < 1 mm),
 which for a 7 mm pencil means it is held only through contact penetration.
-Output: ``docs/results/sim_timestep_convergence.txt``.
+Output: ``experiments/results/sim_timestep_convergence.txt``.
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ def main() -> None:
     args = ap.parse_args()
     records = load_benchmark(DEFAULT_BENCHMARK_ROOT)["val"]
     print(
-        f"# python benchmarks/sim_timestep_convergence.py --objects {args.objects} "
+        f"# python experiments/sim_timestep_convergence.py --objects {args.objects} "
         f"--labels {args.labels}   (val split of benchmark v1, labelled at 2 ms)"
     )
     print(

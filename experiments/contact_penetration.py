@@ -1,6 +1,6 @@
 """How deep do the finger contacts sink into the object at the end of closing?
 
-Usage: ``python benchmarks/contact_penetration.py [--grasps 12]``
+Usage: ``python experiments/contact_penetration.py [--grasps 12]``
 
 MuJoCo's soft contacts let bodies overlap by an amount that grows with the force over the
 object's mass. For the first val object of each category of benchmark v1 (and the pencil
@@ -9,7 +9,7 @@ again at other masses), the first ``--grasps`` labelled successes are closed for
 is the median over grasps of the deepest contact at the last step. A 7.4 mm pencil is held
 between the receded finger bodies (4.8 mm apart when the fingers are closed) only if each
 side sinks in by about 1.3 mm.
-Output: ``docs/results/contact_penetration.txt``.
+Output: ``experiments/results/contact_penetration.txt``.
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ def main() -> None:
     for r in val:
         first.setdefault(r.category, r)
     base = SimConfig()
-    print(f"# python benchmarks/contact_penetration.py --grasps {args.grasps}")
+    print(f"# python experiments/contact_penetration.py --grasps {args.grasps}")
     print("| object | mass (g) | deepest contact at the end of closing (mm) |")
     print("|---|---|---|")
     rows = [(c, first[c], base) for c in ("laptop", "mug", "bowl", "pencil")]

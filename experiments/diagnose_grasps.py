@@ -1,6 +1,6 @@
 """Why grasps fail, per category: failure reasons, distance to the labels, label tolerance.
 
-Usage: ``python benchmarks/diagnose_grasps.py [MODEL] [--split val] [--objects 3]
+Usage: ``python experiments/diagnose_grasps.py [MODEL] [--split val] [--objects 3]
 [--categories laptop,mug,bowl,pencil] [--tolerance]``
 
 For the first ``--objects`` objects of each category of ``--split`` (canonical pose, one
@@ -70,7 +70,7 @@ def _perturbed(
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("model", nargs="?", default="full_so3")
+    ap.add_argument("model", nargs="?", default="full")
     ap.add_argument("--split", default="val", choices=("train", "val", "test"))
     ap.add_argument("--objects", type=int, default=3)
     ap.add_argument("--categories", default="laptop,mug,bowl,pencil")

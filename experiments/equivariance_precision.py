@@ -6,8 +6,8 @@ motions), once with the model in float32 as the demo runs it and once with a flo
 A float32 deviation far above float64's is rounding amplified along a trajectory, not a
 loss of equivariance.
 
-Usage: ``python benchmarks/equivariance_precision.py [MODEL] [--grasps 32] [--seed 0]``
-(``MODEL``: a shipped name such as ``full_so3_moments`` or a model folder).
+Usage: ``python experiments/equivariance_precision.py [MODEL] [--grasps 32] [--seed 0]``
+(``MODEL``: a shipped name such as ``full`` or a model folder).
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from equigrasp.train.sources import benchmark_root
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("model", nargs="?", default="full_so3")
+    ap.add_argument("model", nargs="?", default="full")
     ap.add_argument("--grasps", type=int, default=32)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)

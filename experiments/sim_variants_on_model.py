@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/sim_variants_on_model.py MODEL [--categories pencil] [--objects 5]
+    python experiments/sim_variants_on_model.py MODEL [--categories pencil] [--objects 5]
         [--variant NAME KEY=VALUE ...]...
 
 Runs ``equigrasp evaluate --experiment average`` on the test split of benchmark v1 (so the
@@ -11,7 +11,8 @@ every object-rotation's grasps once more under each variant: :class:`SimConfig`'
 changed by the variant's ``KEY=VALUE`` settings. Prints the mean success per category for
 the default and each variant. Default variants: the old 2 ms timestep, 0.5 ms, and the
 pencil's mass raised from about 1 g to 6 g and 60 g (the contacts sink in less).
-Output for ``full_so3_moments``: ``docs/results/sim_variants_on_model.txt``.
+Output for ``full`` after 20150 of its 29150 training steps (the weights of commit 60334c1):
+``experiments/results/sim_variants_on_model.txt``.
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ def main() -> None:
         argv += ["--objects", str(args.objects), "--threads", "1", "--no-progress"]
         argv += ["--set", "data.root=v1", f"data.categories=[{cats}]", "--out", out]
         cli_main(argv)
-    print(f"\n# python benchmarks/sim_variants_on_model.py {args.model} --categories {cats}")
+    print(f"\n# python experiments/sim_variants_on_model.py {args.model} --categories {cats}")
     names = ["default", *configs]
     print("| category | object-rotations | " + " | ".join(names) + " |")
     print("|---|---|" + "---|" * len(names))
