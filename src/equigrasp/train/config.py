@@ -7,13 +7,15 @@ section is passed to :class:`equigrasp.core.model.EquiGraspFlowConfig` (paper de
 from __future__ import annotations
 
 import copy
+import math
+import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-__all__ = ["DEFAULTS", "apply_overrides", "load_config", "merge", "validate"]
+__all__ = ["DEFAULTS", "apply_overrides", "check_device", "load_config", "merge", "validate"]
 
 #: Every key a config may set, with its default (the paper's hyper-parameters, DESIGN.md §1).
 DEFAULTS: dict[str, Any] = {
@@ -118,40 +120,226 @@ def apply_overrides(cfg: dict[str, Any], overrides: Sequence[str]) -> dict[str, 
     return cfg
 
 
-def validate(cfg: dict[str, Any]) -> dict[str, Any]:
-    """Check values (types/ranges) and return ``cfg``; raises ``ValueError`` with the key."""
+_E_NOTATION = re.compile(r"([+-]?\d+(?:\.\d*)?)[eE]([+-]?)(\d+)")
+
+
+def _bad(key: str, allowed: str, value: Any) -> ValueError:
+    """``ValueError("<key> must be <allowed>, got <value>")``; e-notation text gets a hint."""
+    hint = ""
+    m = _E_NOTATION.fullmatch(value) if isinstance(value, str) else None
+    if m:  # YAML 1.1 reads 1e-4 as a string: it wants a dot and a signed exponent
+        mant = m[1] if "." in m[1] else m[1] + ".0"
+        hint = f" (write {mant}e{m[2] or '+'}{m[3]}: YAML reads {value!r} as text)"
+    return ValueError(f"{key} must be {allowed}, got {value!r}{hint}")
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _int(key: str, value: Any, lo: int, optional: bool = False) -> None:
+    if optional and value is None:
+        return
+    if not _is_int(value) or value < lo:
+        raise _bad(key, f"{'null or ' if optional else ''}an integer >= {lo}", value)
+
+
+def _number(
+    key: str, value: Any, lo: float | None = None, positive: bool = False, null: str = ""
+) -> None:
+    """A finite number (``>= lo``, or ``> lo`` if ``positive``); ``null`` allows ``None``
+    and says what it means."""
+    if null and value is None:
+        return
+    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    if ok and lo is not None:
+        ok = value > lo if positive else value >= lo
+    if not ok:
+        bound = "" if lo is None else f" {'>' if positive else '>='} {lo:g}"
+        prefix = f"null ({null}) or " if null else ""
+        raise _bad(key, f"{prefix}a finite number{bound}", value)
+
+
+def _choice(key: str, value: Any, choices: Sequence[str]) -> None:
+    if not isinstance(value, str) or value not in choices:
+        raise _bad(key, f"one of {', '.join(choices)}", value)
+
+
+def _bool(key: str, value: Any) -> None:
+    if not isinstance(value, bool):
+        raise _bad(key, "true or false", value)
+
+
+def _optional_str(key: str, value: Any) -> None:
+    if value is not None and (not isinstance(value, str) or not value):
+        raise _bad(key, "null or a string", value)
+
+
+def _names(
+    key: str, value: Any, known: Sequence[str] | None = None, optional: bool = False
+) -> None:
+    """A non-empty list of distinct names (of ``known`` when given), or ``None``."""
+    if optional and value is None:
+        return
+    null = "null or " if optional else ""
+    if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
+        allowed = f"a list of {', '.join(known)}" if known else "a list of names"
+        raise _bad(key, f"{null}{allowed} (e.g. [{(known or ['mug'])[0]}, ...])", value)
+    if not value:
+        raise _bad(key, f"{null}a non-empty list", value)
+    if known and not set(value) <= set(known):
+        raise _bad(key, f"a list of {', '.join(known)}", value)
+    if len(set(value)) != len(value):
+        raise _bad(key, "a list without repeats", value)
+
+
+def _seeds(key: str, value: Any) -> None:
+    if not isinstance(value, list) or not all(_is_int(v) and v >= 0 for v in value):
+        raise _bad(key, "a list of integers >= 0 (e.g. [0, 1])", value)
+
+
+_DEVICES = "auto, cpu, cuda, cuda:N or mps"
+
+
+def _check_device_name(key: str, value: Any) -> None:
+    """The syntax of a device name only: a config may be read where its device is absent."""
+    import torch
+
+    if not isinstance(value, str):
+        raise _bad(key, _DEVICES, value)
+    if value == "auto":
+        return
+    try:
+        dev = torch.device(value)
+    except (RuntimeError, ValueError):
+        raise _bad(key, _DEVICES, value) from None
+    if dev.type not in ("cpu", "cuda", "mps"):
+        raise _bad(key, _DEVICES, value)
+
+
+def check_device(name: Any, option: str) -> None:
+    """Refuse a device name torch does not know or a device this machine lacks.
+
+    ``option`` names the setting in the message (``train.device``, ``--device``).
+    """
+    import torch
+
+    _check_device_name(option, name)
+    if name == "auto":
+        return
+    dev = torch.device(name)
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"{option}={name!r} but CUDA is not available on this machine")
+        n = torch.cuda.device_count()
+        if dev.index is not None and dev.index >= n:
+            raise ValueError(f"{option}={name!r} but only {n} CUDA device(s) are visible")
+    if dev.type == "mps" and not torch.backends.mps.is_available():
+        raise ValueError(f"{option}={name!r} but MPS is not available on this machine")
+
+
+def _check_model(m: dict[str, Any]) -> None:
+    """Types of the ``model`` section by :class:`EquiGraspFlowConfig`'s fields, then its
+    own range checks (their messages prefixed with ``model.``)."""
+    import dataclasses
+
     from equigrasp.core.model import EquiGraspFlowConfig
 
-    EquiGraspFlowConfig.from_dict(dict(cfg["model"]))  # unknown/bad model keys
-    d, t, v = cfg["data"], cfg["train"], cfg["val"]
-    if d["source"] not in ("benchmark", "acronym", "synthetic"):
+    fields = {f.name: f for f in dataclasses.fields(EquiGraspFlowConfig)}
+    unknown = sorted(set(m) - set(fields))
+    if unknown:
         raise ValueError(
-            f"data.source must be benchmark, acronym or synthetic, got {d['source']!r}"
+            f"unknown EquiGraspFlow config keys {['model.' + k for k in unknown]}; "
+            f"known: {sorted(fields)}"
         )
-    if d["cloud"] not in ("full", "partial"):
-        raise ValueError(f"data.cloud must be full or partial, got {d['cloud']!r}")
-    if d["augmentation"] not in ("none", "so3"):
-        raise ValueError(f"data.augmentation must be none or so3, got {d['augmentation']!r}")
-    ints = ("steps", "batch_clouds", "grasps_per_cloud", "log_every", "checkpoint_every")
-    for key in (*ints, "warmup_steps"):
-        val, lo = t[key], 0 if key in ("steps", "warmup_steps") else 1
-        if isinstance(val, bool) or not isinstance(val, int) or val < lo:
-            raise ValueError(f"train.{key} must be an integer >= {lo}, got {val!r}")
-    if t["lr_schedule"] not in ("constant", "cosine"):
-        raise ValueError(f"train.lr_schedule must be constant or cosine, got {t['lr_schedule']!r}")
+    for name, value in m.items():
+        key, default = f"model.{name}", fields[name].default
+        if isinstance(default, bool):
+            _bool(key, value)
+        elif isinstance(default, tuple):
+            if not isinstance(value, list | tuple) or not all(_is_int(v) for v in value):
+                raise _bad(key, "a list of integers", value)
+        elif isinstance(default, int):
+            if not _is_int(value):
+                raise _bad(key, "an integer", value)
+        elif isinstance(default, float) and (
+            not isinstance(value, int | float) or isinstance(value, bool)
+        ):
+            raise _bad(key, "a number", value)
+    try:
+        EquiGraspFlowConfig.from_dict(dict(m))
+    except ValueError as exc:
+        raise ValueError(f"model.{exc}") from None
+
+
+def _check_data(d: dict[str, Any]) -> None:
+    from equigrasp.data.objects import CATEGORIES
+    from equigrasp.train.sources import SOURCES
+
+    _choice("data.source", d["source"], SOURCES)
+    _optional_str("data.root", d["root"])
+    _names("data.categories", d["categories"], optional=True)
+    _choice("data.cloud", d["cloud"], ("full", "partial"))
+    _int("data.num_points", d["num_points"], 1, optional=True)
+    _choice("data.augmentation", d["augmentation"], ("none", "so3"))
+    a = d["acronym"]
+    for key in ("grasps_dir", "mesh_root", "split_file"):
+        _optional_str(f"data.acronym.{key}", a[key])
+    _int("data.acronym.min_success", a["min_success"], 0)
+    s = d["synthetic"]
+    _names("data.synthetic.categories", s["categories"], CATEGORIES)
+    for split in ("train", "val", "test"):
+        _seeds(f"data.synthetic.{split}_seeds", s[f"{split}_seeds"])
+    _int("data.synthetic.n_grasps", s["n_grasps"], 1)
+
+
+def _check_train(t: dict[str, Any]) -> None:
+    for key in ("steps", "warmup_steps"):
+        _int(f"train.{key}", t[key], 0)
+    for key in ("batch_clouds", "grasps_per_cloud", "log_every", "checkpoint_every"):
+        _int(f"train.{key}", t[key], 1)
     for key in ("lr", "weight_decay", "lr_min"):
-        if not isinstance(t[key], int | float) or t[key] < 0:
-            raise ValueError(f"train.{key} must be a non-negative number, got {t[key]!r}")
-    if t["dtype"] not in ("float32", "float64"):
-        raise ValueError(f"train.dtype must be float32 or float64, got {t['dtype']!r}")
-    for key in ("every", "objects", "rotations", "grasps", "loss_grasps", "ode_steps"):
-        val = v[key]
-        lo = 0 if key in ("every", "objects", "rotations") else 1
-        if isinstance(val, bool) or not isinstance(val, int) or val < lo:
-            raise ValueError(f"val.{key} must be an integer >= {lo}, got {val!r}")
-    if not isinstance(cfg["seed"], int):
-        raise ValueError(f"seed must be an integer, got {cfg['seed']!r}")
+        _number(f"train.{key}", t[key], lo=0)
+    _number("train.grad_clip", t["grad_clip"], lo=0, positive=True, null="off")
+    _choice("train.lr_schedule", t["lr_schedule"], ("constant", "cosine"))
+    _check_device_name("train.device", t["device"])
+    _choice("train.dtype", t["dtype"], ("float32", "float64"))
+    _bool("train.tensorboard", t["tensorboard"])
+    _int("train.threads", t["threads"], 1, optional=True)
+    _optional_str("train.init_from", t["init_from"])
+
+
+def _check_val(v: dict[str, Any]) -> None:
+    from equigrasp.core.flow import SOLVERS
+
+    for key in ("every", "objects", "rotations"):
+        _int(f"val.{key}", v[key], 0)
+    for key in ("grasps", "loss_grasps", "ode_steps"):
+        _int(f"val.{key}", v[key], 1)
+    _number("val.guidance", v["guidance"])
+    _choice("val.solver", v["solver"], SOLVERS)
+
+
+def validate(cfg: dict[str, Any], sections: Sequence[str] | None = None) -> dict[str, Any]:
+    """Check every key's type and value and return ``cfg``; a bad one raises a one-line
+    ``ValueError`` naming the key, the value and what is allowed.
+
+    ``sections`` limits the check (e.g. ``["data"]`` where only the data is used). Device
+    availability is not checked here (a config may be read on another machine): see
+    :func:`check_device`.
+    """
+    todo = set(sections) if sections is not None else {"name", "seed", *_SECTIONS}
+    if "name" in todo and (not isinstance(cfg["name"], str) or not cfg["name"]):
+        raise _bad("name", "a non-empty string", cfg["name"])
+    if "seed" in todo:
+        _int("seed", cfg["seed"], 0)
+    for section, check in _SECTIONS.items():
+        if section in todo:
+            check(cfg[section])
     return cfg
+
+
+_SECTIONS = {"model": _check_model, "data": _check_data, "train": _check_train, "val": _check_val}
 
 
 def load_config(path: str | Path | None, overrides: Sequence[str] = ()) -> dict[str, Any]:
