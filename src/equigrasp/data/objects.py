@@ -453,22 +453,42 @@ def _union_mesh(parts: list[np.ndarray], what: str) -> trimesh.Trimesh:
 
 
 def make_object(
-    category: str, seed: int | None = None, params: dict[str, Any] | None = None
+    category: str,
+    seed: int | None = None,
+    params: dict[str, Any] | None = None,
+    generator: int = 1,
 ) -> ProceduralObject:
-    """Build a procedural object from a seed (parameters via :func:`sample_params`) or from
-    explicit ``params`` (which take precedence; ``seed`` is then only recorded).
+    """Build a procedural object from a seed (parameters via :func:`sample_params`, or
+    :func:`equigrasp.data.objects_v2.sample_params_v2` with ``generator=2``) or from
+    explicit ``params`` (which take precedence; ``seed`` is then only recorded; parameters
+    with ``"generator": 2`` are generator v2's, whatever ``generator`` says).
 
-    With neither, ``seed = 0``. Raises ``ValueError`` for an unknown category or bad params.
+    With neither, ``seed = 0``. Raises ``ValueError`` for an unknown category, an unknown
+    generator or bad params.
     """
+    from equigrasp.data import objects_v2
+
     _check_category(category)
+    if generator not in (1, objects_v2.GENERATOR_VERSION):
+        raise ValueError(f"unknown object generator {generator!r}; expected 1 or 2")
     if params is None:
         seed = 0 if seed is None else seed
-        params = sample_params(category, seed)
+        if generator == objects_v2.GENERATOR_VERSION:
+            sample_params(category, seed)  # the same seed checks as generator v1
+            params = objects_v2.sample_params_v2(category, int(seed))
+        else:
+            params = sample_params(category, seed)
+    else:
+        if not isinstance(params, dict):
+            raise ValueError(f"{category} params must be a dict, got {type(params).__name__}")
+        seed = -1 if seed is None else int(seed)
+    if params.get("generator", 1) == objects_v2.GENERATOR_VERSION:
+        params = objects_v2.validate_params_v2(category, params)
+        raw_parts = objects_v2.build_parts_v2(category, params)
     else:
         params = _validate_params(category, params)
-        seed = -1 if seed is None else int(seed)
-    params = _validate_params(category, params)
-    parts = [_hull_vertices(pt) for pt in _BUILDERS[category](params)]
+        raw_parts = _BUILDERS[category](params)
+    parts = [_hull_vertices(pt) for pt in raw_parts]
     what = f"{category} object (seed {seed})"
     mesh = _union_mesh(parts, what)
     return ProceduralObject(
@@ -476,6 +496,8 @@ def make_object(
     )
 
 
-def make_objects(category: str, seeds: list[int] | range) -> list[ProceduralObject]:
-    """``[make_object(category, seed) for seed in seeds]``."""
-    return [make_object(category, int(s)) for s in seeds]
+def make_objects(
+    category: str, seeds: list[int] | range, generator: int = 1
+) -> list[ProceduralObject]:
+    """``[make_object(category, seed, generator=generator) for seed in seeds]``."""
+    return [make_object(category, int(s), generator=generator) for s in seeds]

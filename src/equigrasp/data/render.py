@@ -57,8 +57,11 @@ def draw_mesh(ax: object, mesh: trimesh.Trimesh, color: tuple[float, float, floa
     ax.set_axis_off()  # type: ignore[attr-defined]
 
 
-def render_objects(path: str | Path, seeds: tuple[int, ...] = (0, 1, 2), dpi: int = 110) -> Path:
-    """Write a PNG grid: one row per category, one column per seed. Returns the path."""
+def render_objects(
+    path: str | Path, seeds: tuple[int, ...] = (0, 1, 2), dpi: int = 110, generator: int = 1
+) -> Path:
+    """Write a PNG grid: one row per category, one column per seed (objects of the given
+    generator, 1 or 2), and a close-up of the first. Returns the path."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -75,14 +78,14 @@ def render_objects(path: str | Path, seeds: tuple[int, ...] = (0, 1, 2), dpi: in
     fig = plt.figure(figsize=(3.0 * cols, 3.0 * len(CATEGORIES)))
     for row, cat in enumerate(CATEGORIES):
         for col, seed in enumerate(seeds):
-            obj = make_object(cat, seed)
+            obj = make_object(cat, seed, generator=generator)
             ax = fig.add_subplot(len(CATEGORIES), cols, row * cols + col + 1, projection="3d")
             draw_mesh(ax, obj.mesh, palette[cat])
             ax.view_init(*views[cat])
             ext = obj.mesh.extents * 1000.0
             ax.set_title(f"{obj.name}\n{ext[0]:.0f} x {ext[1]:.0f} x {ext[2]:.0f} mm", fontsize=8)
         # last column: a close-up of the first object (cut in half for mug and bowl)
-        obj = make_object(cat, seeds[0])
+        obj = make_object(cat, seeds[0], generator=generator)
         ax = fig.add_subplot(len(CATEGORIES), cols, row * cols + cols, projection="3d")
         if cat in ("mug", "bowl"):
             part = _cut(obj.mesh, (0.0, 1.0, 0.0), 0.0)
@@ -109,12 +112,13 @@ def render_objects(path: str | Path, seeds: tuple[int, ...] = (0, 1, 2), dpi: in
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Command line: ``python -m equigrasp.data.render OUT.png [--seeds 0 1 2]``."""
+    """Command line: ``python -m equigrasp.data.render OUT.png [--seeds 0 1 2] [--generator 2]``."""
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("out", nargs="?", default="docs/objects.png")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--generator", type=int, choices=(1, 2), default=1)
     args = parser.parse_args(argv)
-    print(render_objects(args.out, tuple(args.seeds)))
+    print(render_objects(args.out, tuple(args.seeds), generator=args.generator))
 
 
 if __name__ == "__main__":

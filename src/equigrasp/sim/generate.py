@@ -146,6 +146,7 @@ class Job:
     sim: SimConfig
     antipodal: AntipodalConfig
     robust: RobustConfig = RobustConfig()
+    generator: int = 1
 
     @property
     def name(self) -> str:
@@ -162,8 +163,10 @@ def make_jobs(
     sim: SimConfig | None = None,
     antipodal: AntipodalConfig | None = None,
     robust: RobustConfig | None = None,
+    generator: int = 1,
 ) -> list[Job]:
-    """All jobs: ``counts[split][k]`` objects of ``categories[k]`` per split."""
+    """All jobs: ``counts[split][k]`` objects of ``categories[k]`` per split, built by
+    object generator ``generator`` (1 or 2, :func:`equigrasp.data.objects.make_object`)."""
     jobs = []
     for k, cat in enumerate(categories):
         i = 0
@@ -183,6 +186,7 @@ def make_jobs(
                         sim or SimConfig(),
                         antipodal or AntipodalConfig(),
                         robust or RobustConfig(),
+                        generator,
                     )
                 )
                 i += 1
@@ -213,7 +217,7 @@ def label_object(job: Job) -> dict[str, Any]:
 
     out = Path(job.out)
     cpu0, wall0 = time.process_time(), time.perf_counter()
-    obj = make_object(job.category, seed=job.seed)
+    obj = make_object(job.category, seed=job.seed, generator=job.generator)
     rng = np.random.default_rng([job.seed, 7])
     cs = sample_antipodal(obj.mesh, job.candidates, seed=rng, config=job.antipodal)
     cpu1 = time.process_time()
@@ -338,6 +342,39 @@ def _done(out: Path, job: Job) -> bool:
     return _stats_path(out, job.name).is_file() and (out / "grasps" / f"{job.name}.h5").is_file()
 
 
+def interleave(jobs: Sequence[Job]) -> list[Job]:
+    """The jobs in an order that mixes categories and splits in proportion to their counts,
+    so that an interrupted run has labelled a representative share of every (category,
+    split) stream. Each stream keeps its own order."""
+    streams: dict[tuple[str, str], list[Job]] = {}
+    for j in jobs:
+        streams.setdefault((j.category, j.split), []).append(j)
+    keyed = [
+        ((k + 0.5) / len(stream), n, k, j)
+        for n, stream in enumerate(streams.values())
+        for k, j in enumerate(stream)
+    ]
+    return [j for *_, j in sorted(keyed, key=lambda t: t[:3])]
+
+
+def _check_generator(out: Path, generator: int) -> None:
+    """Record the object generator in ``OUT/generator.json``, or refuse to resume a folder
+    made by another generator (its objects of the same names would differ)."""
+    path = out / "generator.json"
+    if path.is_file():
+        theirs = int(json.loads(path.read_text())["generator"])
+        if theirs != generator:
+            raise ValueError(
+                f"{out} holds objects of generator {theirs}; resume with --generator "
+                f"{theirs} or use a new --out"
+            )
+        return
+    if generator != 1 and (out / "stats").is_dir() and any((out / "stats").iterdir()):
+        raise ValueError(f"{out} holds objects of generator 1; use a new --out")
+    out.mkdir(parents=True, exist_ok=True)
+    _atomic(path, lambda p: p.write_text(json.dumps({"generator": generator})))
+
+
 def _check_sim_settings(out: Path, sim: SimConfig) -> None:
     """Record the simulator settings in ``OUT/sim.json``, or, when resuming, refuse to mix
     labels from other settings (e.g. a folder labelled at the 2 ms timestep of old)."""
@@ -373,6 +410,7 @@ def generate(
     splits: Sequence[str] | None = None,
     shard: tuple[int, int] | None = None,
     robust: RobustConfig | None = None,
+    generator: int = 1,
 ) -> dict[str, Any]:
     """Label objects (see the module docstring); returns the manifest dict.
 
@@ -392,7 +430,9 @@ def generate(
         raise ValueError("candidates and workers must be >= 1")
     robust = robust or RobustConfig()
     robust.validate()
-    jobs = make_jobs(out, counts, categories, candidates, seed, sim, antipodal, robust)
+    if generator not in (1, 2):
+        raise ValueError(f"unknown object generator {generator!r}; expected 1 or 2")
+    jobs = make_jobs(out, counts, categories, candidates, seed, sim, antipodal, robust, generator)
     if splits is not None:
         unknown = set(splits) - set(SPLITS)
         if unknown:
@@ -404,7 +444,8 @@ def generate(
             raise ValueError(f"shard must be i/n with 0 <= i < n, got {i}/{n}")
         jobs = jobs[i::n]
     _check_sim_settings(out, sim or SimConfig())
-    todo = [j for j in jobs if not _done(out, j)]
+    _check_generator(out, generator)
+    todo = interleave([j for j in jobs if not _done(out, j)])
     skipped = len(jobs) - len(todo)
     t0 = time.perf_counter()
     from tqdm import tqdm
@@ -452,6 +493,7 @@ def generate(
             "sim": dataclasses.asdict(sim or SimConfig()),
             "antipodal": dataclasses.asdict(antipodal or AntipodalConfig()),
             "robust": dataclasses.asdict(robust),
+            "generator": generator,
         },
         "objects": len(jobs),
         "objects_labelled_now": len(todo),
@@ -564,6 +606,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
             rotation_std_deg=args.robust_rotation_deg,
             min_fraction=args.robust_min,
         ),
+        generator=args.generator,
     )
     print(
         f"{man['objects']} objects ({man['objects_labelled_now']} labelled now, "
@@ -631,6 +674,14 @@ def add_parser(subparsers: Any) -> None:
     )
     g.add_argument("--workers", type=int, default=1, help="processes (one per core)")
     g.add_argument("--seed", type=int, default=0)
+    g.add_argument(
+        "--generator",
+        type=int,
+        choices=(1, 2),
+        default=1,
+        help="object generator: 1 (the built-in benchmarks v1-v3) or 2 (wider shape "
+        "ranges, equigrasp.data.objects_v2)",
+    )
     g.add_argument(
         "--gravity",
         action=argparse.BooleanOptionalAction,
