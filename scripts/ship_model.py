@@ -4,7 +4,7 @@ Usage: ``python scripts/ship_model.py RUN START DEST``
 
 - ``RUN``: the run folder (``equigrasp train --out``), trained with ``train.init_from=START``;
 - ``START``: the model folder the run started from (itself possibly trained in stages);
-- ``DEST``: e.g. ``src/equigrasp/assets/models/full_so3_moments`` (replaced atomically).
+- ``DEST``: e.g. ``src/equigrasp/assets/models/full`` (replaced atomically).
 
 The copied ``config.json`` keeps the run's own metadata (config, step, best EMD) and adds
 ``continued_from`` (START's step, training config, ``total_steps`` and, nested, its own

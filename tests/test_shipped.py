@@ -20,12 +20,11 @@ from equigrasp.train.sources import DEFAULT_BENCHMARK_ROOT
 
 MODELS = DEFAULT_MODEL.parent
 SHIPPED = {
-    "full_so3": ("full", "so3"),
-    "full_none": ("full", "none"),
-    "partial_none": ("partial", "none"),
-    "full_so3_moments": ("full", "so3"),
-    "full_none_moments": ("full", "none"),
-    "partial_none_moments": ("partial", "none"),
+    "full": ("full", "so3"),
+    "full_noaug": ("full", "none"),
+    "partial": ("partial", "none"),
+    "paper_so3": ("full", "so3"),
+    "paper_noaug": ("full", "none"),
 }
 
 
@@ -44,7 +43,7 @@ def test_shipped_model_loads_with_its_training_record(name: str) -> None:
         assert stage["total_steps"] == prev.get("total_steps", prev["step"]) + stage["step"]
         assert prev["train_config"]["data"]["augmentation"] == aug
         stage = prev
-    assert model.config.moment_channels == name.endswith("_moments")
+    assert model.config.moment_channels == (not name.startswith("paper_"))
     assert sum(p.numel() for p in model.parameters()) > 500_000  # the paper's architecture
 
 
@@ -77,12 +76,35 @@ def test_names_resolve_to_shipped_folders(tmp_path) -> None:
     import equigrasp
     from equigrasp.pretrained import MODELS_DIR, resolve_model
 
-    assert resolve_model("full_none") == MODELS_DIR / "full_none"
+    assert resolve_model("paper_noaug") == MODELS_DIR / "paper_noaug"
     assert resolve_model(tmp_path) == tmp_path  # an existing folder wins
     assert resolve_model("elsewhere/model") == Path("elsewhere/model")
-    with pytest.raises(ValueError, match=r"unknown pretrained model 'mugs'.*full_so3"):
+    with pytest.raises(ValueError, match=r"unknown pretrained model 'mugs'.*full, full_noaug"):
         equigrasp.load_pretrained("mugs")
-    assert isinstance(equigrasp.load_pretrained("partial_none"), EquiGraspFlow)
+    with pytest.raises(ValueError, match=r"unknown pretrained model 'mugs'.*paper_noaug"):
+        resolve_model("mugs")
+    assert isinstance(equigrasp.load_pretrained("partial"), EquiGraspFlow)
+    assert equigrasp.load_pretrained().config.moment_channels  # the default is `full`
+
+
+@pytest.mark.parametrize(
+    ("old", "new"),
+    [
+        ("full_so3_moments", "'full'"),
+        ("full_none_moments", "'full_noaug'"),
+        ("partial_none_moments", "'partial'"),
+        ("full_so3", "'paper_so3'"),
+        ("full_none", "'paper_noaug'"),
+        ("partial_none", "no longer shipped.*'partial'"),
+    ],
+)
+def test_earlier_names_say_what_they_are_called_now(old: str, new: str) -> None:
+    import equigrasp
+    from equigrasp.pretrained import resolve_model
+
+    for load in (resolve_model, equigrasp.load_pretrained):
+        with pytest.raises(ValueError, match=rf"{old}' was renamed.*{new}.*shipped: full,"):
+            load(old)
 
 
 def test_shipped_benchmark_v2_relabels_only_the_pencils() -> None:

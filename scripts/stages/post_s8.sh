@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# As run in session 11, before stage 8 was shipped ($M/full_so3_moments was stage 7 then).
+# As run in session 11, before stage 8 was shipped ($M/full, then called full_so3_moments, was stage 7 then).
 # Evaluate stage 8 as the shipped models are (v1 test split): a paired laptop+pencil check
 # against stage 7 first, then seed 0 with references, seeds 1 and 2, ACRONYM mug, consistency,
 # and v3's test pencils. Does not ship: copy runs/s8_model by hand if it is better.
@@ -9,13 +9,13 @@ PY=.venv/bin/python
 M=src/equigrasp/assets/models
 S8=runs/s8_model
 OUT=runs/eval_s8
-$PY scripts/ship_model.py runs/s8 $M/full_so3_moments $S8
+$PY scripts/ship_model.py runs/s8 $M/full $S8
 EV=("$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects 5 --set data.root=v1)
 mkdir -p $OUT
 date
 "${EV[@]}" --model $S8 --experiment average --label "stage 8, laptops and pencils" \
   --set 'data.categories=[laptop,pencil]' --out $OUT/lp_s8 > $OUT/lp_s8.log 2>&1 &
-"${EV[@]}" --model $M/full_so3_moments --experiment average --label "stage 7, laptops and pencils" \
+"${EV[@]}" --model $M/full --experiment average --label "stage 7, laptops and pencils" \
   --set 'data.categories=[laptop,pencil]' --out $OUT/lp_s7 > $OUT/lp_s7.log 2>&1 &
 wait; date
 "${EV[@]}" --model $S8 --experiment average --references --label "full, so3, moments" \

@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 PACKAGE = Path(__file__).resolve().parent
-DEFAULT_MODEL = PACKAGE / "assets" / "models" / "full_so3"
+DEFAULT_MODEL = PACKAGE / "assets" / "models" / "full"
 
 
 def _fixtures(path: str | None) -> Path | None:
@@ -351,7 +351,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--model",
         default=str(DEFAULT_MODEL),
-        help="model folder or a shipped model's name (default: full_so3)",
+        help="model folder or a shipped model's name (default: full)",
     )
     ap.add_argument(
         "--benchmark",

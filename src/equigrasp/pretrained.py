@@ -1,42 +1,102 @@
 """The pretrained models shipped in ``equigrasp/assets/models`` (see the README's results).
 
-``full_so3`` (full clouds, SO(3) augmentation; the demo's model), ``full_none`` (full clouds,
-no augmentation) and ``partial_none`` (partial clouds, no augmentation), the paper's
-architecture, and ``full_so3_moments`` (``full_so3``'s recipe with ``moment_channels=True``,
-not in the paper), all trained with ``equigrasp train`` on the built-in benchmark
-(docs/TRAINING.md). Wherever the CLI takes ``--model DIR`` it also takes one of these names.
+- ``full`` (the default): the best full-cloud model. Moment channels, SO(3) augmentation,
+  29150 training steps on the built-in procedural benchmark.
+- ``full_noaug``: the same architecture trained without augmentation (6650 steps), for the
+  ``none`` versus ``so3`` comparison.
+- ``partial``: partial views (one camera), 512 points, moment channels, no augmentation.
+  Use it for depth-camera captures.
+- ``paper_so3`` and ``paper_noaug``: the paper's architecture (no moment channels), full
+  clouds, with and without SO(3) augmentation (2650 steps each), kept for the paper's
+  comparison.
+
+Each model's ``config.json`` holds a ``card`` (purpose, training data, steps, augmentation,
+headline results, the point count and cloud spread it was trained on) next to the full
+training record (``metadata``). Wherever the CLI takes ``--model DIR`` it also takes one of
+these names.
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
-__all__ = ["MODELS_DIR", "PRETRAINED", "load_pretrained", "resolve_model"]
+__all__ = [
+    "DEFAULT_MODEL_NAME",
+    "MODELS_DIR",
+    "PRETRAINED",
+    "RENAMED",
+    "load_pretrained",
+    "model_card",
+    "resolve_model",
+]
 
 MODELS_DIR = Path(__file__).resolve().parent / "assets" / "models"
-PRETRAINED = (
-    "full_so3",
-    "full_none",
-    "partial_none",
-    "full_so3_moments",
-    "full_none_moments",
-    "partial_none_moments",
-)
+#: The shipped models, the default first.
+PRETRAINED = ("full", "full_noaug", "partial", "paper_so3", "paper_noaug")
+DEFAULT_MODEL_NAME = "full"
+#: Earlier names of the shipped models -> their names now (``None``: no longer shipped).
+RENAMED: dict[str, str | None] = {
+    "full_so3_moments": "full",
+    "full_none_moments": "full_noaug",
+    "partial_none_moments": "partial",
+    "full_so3": "paper_so3",
+    "full_none": "paper_noaug",
+    "partial_none": None,
+}
+
+
+def _unknown(name: str) -> ValueError:
+    shipped = ", ".join(PRETRAINED)
+    if name in RENAMED:
+        new = RENAMED[name]
+        hint = (
+            f"it is now called {new!r}"
+            if new
+            else "it is no longer shipped (use 'partial', the better partial-view model)"
+        )
+        return ValueError(f"pretrained model {name!r} was renamed: {hint}; shipped: {shipped}")
+    return ValueError(
+        f"unknown pretrained model {name!r} (and no folder of that name); shipped: {shipped}"
+    )
 
 
 def resolve_model(name_or_dir: str | Path) -> Path:
-    """A model folder: an existing path as given, else a shipped model's name."""
+    """A model folder: an existing path as given, else a shipped model's name.
+
+    Raises ``ValueError`` for a bare name (no path separator) that is neither an existing
+    folder nor a shipped model; the message lists the shipped names and, for an earlier name
+    (:data:`RENAMED`), the name it has now. A path with a separator is returned as given (the
+    loader then reports the missing files).
+    """
     p = Path(name_or_dir)
-    if p.exists() or str(name_or_dir) not in PRETRAINED:
+    if p.exists():
         return p
-    return MODELS_DIR / str(name_or_dir)
+    name = str(name_or_dir)
+    if name in PRETRAINED:
+        return MODELS_DIR / name
+    if name in RENAMED or (name and len(p.parts) == 1 and not name.startswith(".")):
+        raise _unknown(name)
+    return p
 
 
-def load_pretrained(name: str = "full_so3", **kwargs: Any) -> Any:
+def model_card(name_or_dir: str | Path) -> dict[str, Any]:
+    """The ``card`` of a model's ``config.json`` (``{}`` when it has none)."""
+    cfg = resolve_model(name_or_dir) / "config.json"
+    if not cfg.is_file():
+        raise FileNotFoundError(f"model file not found: {cfg}")
+    try:
+        card = json.loads(cfg.read_text()).get("card", {})
+    except (json.JSONDecodeError, AttributeError) as exc:
+        raise ValueError(f"corrupt model config {cfg}: {exc}") from exc
+    return card if isinstance(card, dict) else {}
+
+
+def load_pretrained(name: str = DEFAULT_MODEL_NAME, **kwargs: Any) -> Any:
     """``EquiGraspFlow.from_pretrained`` of a shipped model (``kwargs``: device, dtype)."""
     from equigrasp.core.model import EquiGraspFlow
 
     if name not in PRETRAINED:
-        raise ValueError(f"unknown pretrained model {name!r}; shipped: {', '.join(PRETRAINED)}")
+        raise _unknown(name)
     return EquiGraspFlow.from_pretrained(MODELS_DIR / name, **kwargs).eval()
