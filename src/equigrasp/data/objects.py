@@ -16,8 +16,10 @@ Object frame (all categories), in metres:
 - ``pencil``: lies on one flat face of its hexagon, axis along ``x``, centred so that it spans
   ``x in [-length/2, length/2]``; the sharpened tip points to ``+x``.
 
-Sizes follow DESIGN.md section 2 (see :data:`PARAM_RANGES`). Everything is deterministic: the
-same seed gives the same parameters and the same vertices byte for byte, and
+Sizes are those of common objects of each category (see :data:`PARAM_RANGES`), one narrow
+shape per category; generator v2 (:mod:`equigrasp.data.objects_v2`, ``make_object(...,
+generator=2)``) spans the range of shapes real objects take. Everything is deterministic:
+the same seed gives the same parameters and the same vertices byte for byte, and
 ``make_object(category, params=obj.params)`` rebuilds an identical object.
 """
 

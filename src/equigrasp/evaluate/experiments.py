@@ -1,4 +1,4 @@
-"""The paper's evaluation experiments (DESIGN.md section 3) on a trained model.
+"""The paper's evaluation experiments (EquiGraspFlow, CoRL 2024, Sec. 5) on a trained model.
 
 - :func:`run_average`: per-category EMD and simulated success over Super-Fibonacci rotations
   (Table 1; with ``cloud="partial"`` and views, Table 5).
@@ -37,7 +37,7 @@ __all__ = [
 
 CATEGORY_ORDER = ("laptop", "mug", "bowl", "pencil")
 
-#: The paper's EquiGraspFlow numbers (DESIGN.md section 3), per category.
+#: The paper's EquiGraspFlow numbers (its Tables 1 and 5), per category.
 PAPER: dict[str, dict[str, dict[str, float]]] = {
     "full_none": {
         "emd": {"laptop": 0.3579, "mug": 0.4804, "bowl": 0.3114, "pencil": 0.2988},

@@ -1,4 +1,4 @@
-"""Set metrics between generated and ground-truth grasps (DESIGN.md section 3).
+"""Set metrics between generated and ground-truth grasps (the paper's EMD, Sec. 5).
 
 EMD (earth mover's distance) between two equal-size grasp sets is the mean SE(3) distance
 under the optimal one-to-one assignment (Hungarian algorithm, exact), with

@@ -2,7 +2,7 @@
 
 Grippers are drawn as the usual ACRONYM / GraspNet "fork" (stem from the hand base to the
 palm, bar between the fingers, two fingers to the tips), in the gripper frame of
-DESIGN.md section 4 (+z approach, x closing).
+:mod:`equigrasp.sim.gripper` (+z approach, x closing).
 """
 
 from __future__ import annotations
