@@ -10,7 +10,11 @@ Examples::
 The run folder holds ``config.yaml``, ``train_log.csv``, ``val_log.csv``,
 ``state.safetensors`` (resume), ``latest/`` and ``best/`` (by validation EMD) model folders
 for ``EquiGraspFlow.from_pretrained`` / ``equigrasp sample`` / ``equigrasp evaluate``, and
-``tensorboard/`` when TensorBoard is installed.
+``tensorboard/`` when TensorBoard is installed. Checkpoints are swapped in whole, so a kill
+at any moment loses only the steps since the last one (``--resume`` drops their log rows).
+A fresh run refuses a folder that holds a training state (continue it with ``--resume`` or
+choose another ``--out``); the files of a run that died before its first checkpoint are
+removed and the run starts afresh.
 """
 
 from __future__ import annotations

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import csv
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -22,7 +23,8 @@ __all__ = ["plot_runs", "read_chain", "read_log"]
 
 
 def read_log(path: str | Path) -> dict[str, np.ndarray]:
-    """The numeric columns of a CSV log as arrays (empty cells become NaN)."""
+    """The numeric columns of a CSV log as arrays (empty cells become NaN); warns when the
+    steps do not increase (rows of two runs in one log)."""
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"no training log {p}")
@@ -37,6 +39,16 @@ def read_log(path: str | Path) -> dict[str, np.ndarray]:
         except ValueError:
             continue
         out[key] = np.array(vals)
+    steps = out.get("step")
+    if steps is not None and len(steps) > 1:
+        back = np.flatnonzero(np.diff(steps) <= 0)
+        if len(back):
+            i = int(back[0]) + 1
+            warnings.warn(
+                f"{p}: step {steps[i]:g} follows step {steps[i - 1]:g} (row {i + 1}): the log "
+                "holds more than one run, so the curve doubles back",
+                stacklevel=2,
+            )
     return out
 
 

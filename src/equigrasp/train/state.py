@@ -5,14 +5,14 @@
 states (``rng/cuda/<i>``) and the numpy MT19937 key (``rng/numpy``); everything else
 (step, config, optimizer hyper-parameters, python ``random`` state, numpy position,
 best validation EMD, dataset counters) is JSON in the file's metadata under ``"state"``.
-It is written to a temporary file in the same folder and moved into place with
-``os.replace``, so a killed run leaves either the old or the new file, never half of one.
+It is written with :func:`equigrasp._io.atomic_write_bytes` (a temporary file in the same
+folder, flushed and moved into place with ``os.replace``, mode from the umask), so a killed
+run leaves either the old or the new file, never half of one.
 """
 
 from __future__ import annotations
 
 import json
-import os
 import random
 from pathlib import Path
 from typing import Any
@@ -20,7 +20,9 @@ from typing import Any
 import numpy as np
 import torch
 from safetensors import SafetensorError, safe_open
-from safetensors.torch import save_file
+from safetensors.torch import save
+
+from equigrasp._io import atomic_write_bytes
 
 __all__ = ["STATE_NAME", "capture_rng", "load_state", "restore_rng", "save_state"]
 
@@ -82,10 +84,7 @@ def save_state(
     rng_t, rng_meta = capture_rng()
     tensors.update({k: v.contiguous() for k, v in rng_t.items()})
     full = {"format": _FORMAT, "meta": meta, "optimizer": optim_json, "rng": rng_meta}
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    save_file(tensors, str(tmp), metadata={"state": json.dumps(full)})
-    os.replace(tmp, path)
-    return path
+    return atomic_write_bytes(path, save(tensors, metadata={"state": json.dumps(full)}))
 
 
 def load_state(

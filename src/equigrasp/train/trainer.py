@@ -15,6 +15,14 @@ from a ``torch.Generator`` seeded by ``(seed, s, j)``. So every draw is a functi
 The loss of a step is the mean over slots of each cloud's flow-matching loss (mean over
 its grasps); slots are back-propagated one at a time (gradient accumulation), which bounds
 memory by one cloud. Gradients are all-reduced (sum) manually, one flat buffer per step.
+
+A kill at any instant loses at most the steps since the last checkpoint: ``latest/`` and
+``best/`` are written completely into ``.latest.new/`` (``.best.new/``), flushed and swapped
+in whole (:func:`equigrasp._io.replace_dir`), then ``state.safetensors`` is replaced
+atomically, so the state never runs ahead of ``latest/``. The next start
+(:func:`recover_run_folder`) removes what a kill left half-written; ``--resume`` drops the
+log rows after the checkpoint, and a fresh run into the folder of a run that died before
+its first checkpoint starts it afresh instead of appending to its logs.
 """
 
 from __future__ import annotations
@@ -26,6 +34,9 @@ import json
 import math
 import os
 import random
+import re
+import shutil
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -36,11 +47,12 @@ import torch
 import torch.distributed as dist
 import yaml
 
-from equigrasp.train.config import validate
+from equigrasp import _io
+from equigrasp.train.config import check_device, validate
 from equigrasp.train.sources import load_records
 from equigrasp.train.state import STATE_NAME, load_state, save_state
 
-__all__ = ["Trainer", "learning_rate", "train"]
+__all__ = ["Trainer", "learning_rate", "recover_run_folder", "train"]
 
 TRAIN_LOG = "train_log.csv"
 VAL_LOG = "val_log.csv"
@@ -72,14 +84,13 @@ def learning_rate(t: dict[str, Any], step: int) -> float:
 
 
 def _device(name: str) -> torch.device:
+    check_device(name, "train.device")
     if name == "auto":
         if torch.cuda.is_available():
             local = int(os.environ.get("LOCAL_RANK", 0))
             return torch.device(f"cuda:{local}")
         return torch.device("cpu")
     dev = torch.device(name)
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"train.device={name!r} but CUDA is not available")
     if dev.type == "cuda" and dev.index is None:
         dev = torch.device(f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}")
     return dev
@@ -307,11 +318,19 @@ class Trainer:
     def _model_meta(self) -> dict[str, Any]:
         return {"train_config": self.cfg, "step": self.step, "best_emd": self._meta()["best_emd"]}
 
+    def _publish(self, name: str) -> None:
+        """Write the model folder ``out/name`` whole: built aside, flushed, swapped in."""
+        stage = _io.staging_dir(self.out / name)
+        self.model.save_pretrained(stage, metadata=self._model_meta())
+        for f in stage.iterdir():
+            _io.apply_umask(f)  # safetensors writes 0600
+        _io.replace_dir(stage, self.out / name)
+
     def save(self) -> None:
-        """Write ``latest/`` and the training state (rank 0)."""
+        """Write ``latest/``, then the training state (rank 0; module docstring)."""
         if self.rank != 0:
             return
-        self.model.save_pretrained(self.out / "latest", metadata=self._model_meta())
+        self._publish("latest")
         save_state(self.out / STATE_NAME, self.model, self.optimizer, self._meta())
 
     def resume(self) -> None:
@@ -360,9 +379,7 @@ class Trainer:
                     if vrow:
                         if vrow["val_emd"] < self.best_emd:
                             self.best_emd = vrow["val_emd"]
-                            self.model.save_pretrained(
-                                self.out / "best", metadata=self._model_meta()
-                            )
+                            self._publish("best")
                         vrow.update(step=self.step, best_emd=self.best_emd)
                         _append_csv(self.out / VAL_LOG, VAL_FIELDS, vrow)
                         if writer is not None:
@@ -392,7 +409,8 @@ class Trainer:
             from torch.utils.tensorboard import SummaryWriter
         except ImportError:
             return None
-        return SummaryWriter(str(self.out / "tensorboard"))
+        # events of a killed run after the resumed step are dropped (they are logged again)
+        return SummaryWriter(str(self.out / "tensorboard"), purge_step=self.step + 1)
 
 
 def _append_csv(path: Path, fields: list[str], row: dict[str, Any]) -> None:
@@ -407,17 +425,68 @@ def _append_csv(path: Path, fields: list[str], row: dict[str, Any]) -> None:
 
 
 def _truncate_csv(path: Path, fields: list[str], step: int) -> None:
-    """Drop rows after ``step`` (logged by a killed run after its last checkpoint)."""
+    """Keep the rows up to ``step`` (a killed run logs past its last checkpoint), each step
+    once, in order; a row cut short by a kill is dropped."""
     if not path.exists():
         return
+    rows: list[dict[str, Any]] = []
     with path.open(newline="") as f:
-        rows = [r for r in csv.DictReader(f) if int(r["step"]) <= step]
-    tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields)
-        w.writeheader()
-        w.writerows(rows)
-    os.replace(tmp, path)
+        for r in csv.DictReader(f):
+            if None in r.values() or None in r or not str(r.get("step", "")).isdigit():
+                continue  # cut short (missing fields) or not a row of this log
+            if int(r["step"]) <= step and (not rows or int(r["step"]) > int(rows[-1]["step"])):
+                rows.append(r)
+
+    def write(tmp: Path) -> None:
+        with tmp.open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
+            w.writeheader()
+            w.writerows(rows)
+
+    _io.atomic_write(path, write)
+
+
+#: What a run writes into its folder (removed when a fresh run starts over a dead one).
+_RUN_FILES = (TRAIN_LOG, VAL_LOG, "config.yaml", "latest", "best", "tensorboard")
+#: Temporaries of earlier versions and of safetensors (``.tmp`` + 6 characters).
+_OLD_TEMPS = re.compile(
+    r"\.tmp[A-Za-z0-9]{6}|\.state\.safetensors\.tmp\d+|.+\.(csv|json|safetensors)\.tmp"
+)
+
+
+def recover_run_folder(out: str | Path) -> list[Path]:
+    """Repair what a kill during a checkpoint left in the run folder ``out``: a model folder
+    caught between two renames is put back, half-built ``.latest.new``/``.best.new`` folders
+    and temporary files are removed. Returns the removed temporaries."""
+    out = Path(out)
+    removed: list[Path] = []
+    if not out.is_dir():
+        return removed
+    for name in ("latest", "best"):
+        _io.recover_dir(out / name)
+    for folder in (out, out / "latest", out / "best"):
+        if folder.is_dir():
+            removed += _io.remove_stale_temps(folder, recursive=False)
+            for p in sorted(folder.iterdir()):
+                if p.is_file() and _OLD_TEMPS.fullmatch(p.name):
+                    p.unlink()
+                    removed.append(p)
+    return removed
+
+
+def _start_afresh(out: Path) -> list[str]:
+    """Remove the files of a run that died before its first checkpoint; returns their names."""
+    gone = []
+    for name in _RUN_FILES:
+        p = out / name
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        elif p.exists() or p.is_symlink():
+            p.unlink()
+        else:
+            continue
+        gone.append(name)
+    return gone
 
 
 def _init_distributed() -> bool:
@@ -441,6 +510,11 @@ def train(
     """Train (or resume) a run in ``out_dir``; joins a ``torchrun`` group if launched so."""
     out = Path(out_dir)
     state = out / STATE_NAME
+    cfg = validate(cfg)
+    _device(str(cfg["train"]["device"]))  # a missing device fails before the data loads
+    init = cfg["train"]["init_from"]
+    if init and not (Path(init) / "config.json").is_file():
+        raise FileNotFoundError(f"train.init_from: no model folder (config.json) at {init}")
     if resume:
         if not state.is_file():
             raise FileNotFoundError(f"--resume: no training state {state}")
@@ -461,7 +535,16 @@ def train(
         trainer = Trainer(cfg, out, progress=progress)  # loads the data: fails early
         if trainer.rank == 0:
             out.mkdir(parents=True, exist_ok=True)
-            (out / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
+            recover_run_folder(out)
+            gone = [] if resume else _start_afresh(out)
+            if gone:
+                print(
+                    f"note: {out} held a run that stopped before its first checkpoint "
+                    f"(nothing to resume); removed its {', '.join(gone)} and starting afresh",
+                    file=sys.stderr,
+                )
+            cfg_text = yaml.safe_dump(cfg, sort_keys=False)
+            _io.atomic_write(out / "config.yaml", lambda p: p.write_text(cfg_text))
         if trainer.distributed:
             dist.barrier()
         if resume:
@@ -474,7 +557,16 @@ def train(
 
 
 def _saved_config(state: Path) -> dict[str, Any]:
-    from safetensors import safe_open
+    """The config saved in the training state ``state``; a one-line ``ValueError`` for a
+    file that is not a whole EquiGrasp training state."""
+    from safetensors import SafetensorError, safe_open
 
-    with safe_open(str(state), framework="pt") as f:
-        return json.loads((f.metadata() or {})["state"])["meta"]["config"]
+    try:
+        with safe_open(str(state), framework="pt") as f:
+            header = f.metadata() or {}
+    except (SafetensorError, OSError) as exc:
+        raise ValueError(f"corrupt training state {state}: {exc}") from None
+    try:
+        return json.loads(header["state"])["meta"]["config"]
+    except (KeyError, TypeError, json.JSONDecodeError):
+        raise ValueError(f"{state} is not an EquiGrasp training state") from None
