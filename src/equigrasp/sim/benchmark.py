@@ -29,13 +29,14 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+
+from equigrasp._io import atomic_write
 
 __all__ = [
     "BENCHMARK_FORMAT",
@@ -74,15 +75,13 @@ def quat_pos_to_grasps(quat: np.ndarray, pos: np.ndarray) -> np.ndarray:
 
 
 def _atomic_write(path: Path, write: Callable[[Any], None], mode: str = "wb") -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, mode) as fh:
+    """``write(file handle)`` into ``path`` atomically, with the umask's mode."""
+
+    def fill(tmp: Path) -> None:
+        with tmp.open(mode) as fh:
             write(fh)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+
+    atomic_write(path, fill, suffix=".tmp")
 
 
 def write_benchmark(
