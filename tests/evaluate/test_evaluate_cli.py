@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -122,7 +123,7 @@ def test_evaluate_errors(model_dir: Path, tmp_path: Path, capsys) -> None:
     assert main(["evaluate", "--model", str(tmp_path / "none")]) == 2
     assert "model file not found" in capsys.readouterr().err
     assert main(["evaluate", "--model", str(model_dir), "--objects", "0"]) == 2
-    assert "--objects must be positive" in capsys.readouterr().err
+    assert "--objects must be an integer >= 1, got 0" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["evaluate", "--model", str(model_dir), "--experiment", "nope"])
     assert (
@@ -256,3 +257,56 @@ def test_seeds_errors(model_dir: Path, capsys) -> None:
     with pytest.raises(SystemExit):  # one or the other
         main([*base, "0,1", "--seed", "3"])
     assert "not allowed with argument" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--rotations", "0"], "--rotations must be an integer >= 1, got 0"),
+        (["--views", "0"], "--views must be an integer >= 1, got 0"),
+        (["--steps", "0"], "--steps must be an integer >= 1, got 0"),
+        (["--experiment", "timing", "--repeats", "0"], "--repeats must be an integer >= 1"),
+        (["--grasps", "10000000"], "--grasps must be an integer from 1 to 100000, got 10000000"),
+        (["--sim-grasps", "0"], "--sim-grasps must be an integer from 1 to 100000, got 0"),
+        (["--guidance", "nan"], "--guidance must be a finite number, got nan"),
+        (["--threads", "0"], "--threads must be an integer >= 1, got 0"),
+        (["--seed", "-1"], "--seed must be an integer >= 0, got -1"),
+        (["--seeds", "0,-1"], "--seeds takes integers >= 0, got '0,-1'"),
+        (["--device", "bogus"], "--device must be cpu, cuda, cuda:N or mps, got 'bogus'"),
+        (["--set", "train.steps=5"], "evaluate --set takes data.KEY=VALUE .* not 'train.steps'"),
+        (["--set", "model.k=3"], "evaluate --set takes data.KEY=VALUE .* not 'model.k'"),
+        (["--set", "data.num_points=abc"], "data.num_points must be null or an integer >= 1"),
+        (["--set", "data.cloud=half"], "data.cloud must be one of full, partial, got 'half'"),
+        (["--experiment", "timing", "--references"], "--references is for the average and"),
+    ],
+)
+def test_evaluate_refuses_bad_options_before_any_work(
+    model_dir: Path, tmp_path: Path, capsys, monkeypatch, extra: list[str], message: str
+) -> None:
+    from equigrasp.core.model import EquiGraspFlow
+
+    def no_work(*a, **k):
+        raise AssertionError("the model was loaded before the options were checked")
+
+    monkeypatch.setattr(EquiGraspFlow, "from_pretrained", no_work)
+    out = tmp_path / "out"
+    argv = ["evaluate", "--model", str(model_dir), "--out", str(out), "--no-progress", *extra]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("equigrasp: error: "), err
+    assert re.search(message, err), err
+    assert not out.exists()
+
+
+def test_evaluate_refuses_an_out_that_is_a_file_and_a_missing_device(
+    model_dir: Path, tmp_path: Path, capsys
+) -> None:
+    import torch
+
+    out = tmp_path / "report"
+    out.write_text("not a folder")
+    assert main(["evaluate", "--model", str(model_dir), "--out", str(out)]) == 2
+    assert f"--out {out} is a file, not a folder" in capsys.readouterr().err
+    if not torch.cuda.is_available():
+        assert main(["evaluate", "--model", str(model_dir), "--device", "cuda"]) == 2
+        assert "--device='cuda' but CUDA is not available" in capsys.readouterr().err

@@ -32,6 +32,8 @@ from equigrasp.pretrained import PRETRAINED
 __all__ = ["add_parser"]
 
 EXPERIMENTS = ("average", "consistency", "partial", "timing")
+#: The most grasps ``--grasps`` / ``--sim-grasps`` may ask for per object-rotation.
+MAX_GRASPS = 100_000
 
 
 def _model_metadata(model_dir: Path) -> dict[str, Any]:
@@ -117,9 +119,67 @@ def _parse_seeds(text: str) -> list[int]:
         raise ValueError(f"--seeds takes comma-separated integers, got {text!r}") from None
     if not seeds:
         raise ValueError("--seeds needs at least one seed")
+    if min(seeds) < 0:
+        raise ValueError(f"--seeds takes integers >= 0, got {text!r}")
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"--seeds repeats a seed: {text!r}")
     return seeds
+
+
+def _check_args(args: argparse.Namespace) -> None:
+    """Refuse bad options before anything is loaded: a one-line ``ValueError`` naming the
+    option, its value and what is allowed."""
+    import math
+
+    from equigrasp.train.config import check_device
+
+    for name, lo in (
+        ("objects", 1),
+        ("rotations", 1),
+        ("views", 1),
+        ("steps", 1),
+        ("repeats", 1),
+        ("threads", 1),
+        ("seed", 0),
+    ):
+        value = getattr(args, name)
+        if value is not None and value < lo:
+            raise ValueError(f"--{name} must be an integer >= {lo}, got {value}")
+    for name in ("grasps", "sim_grasps"):
+        value = getattr(args, name)
+        if value is not None and not 1 <= value <= MAX_GRASPS:
+            option = "--" + name.replace("_", "-")
+            raise ValueError(f"{option} must be an integer from 1 to {MAX_GRASPS}, got {value}")
+    if args.guidance is not None and not math.isfinite(args.guidance):
+        raise ValueError(f"--guidance must be a finite number, got {args.guidance}")
+    if args.seeds:
+        _parse_seeds(args.seeds)
+    if args.device is not None:
+        check_device(args.device, "--device", auto=False)
+    if args.references and args.experiment not in ("average", "partial", "all"):
+        raise ValueError(
+            f"--references is for the average and partial experiments, not {args.experiment!r}"
+        )
+    for item in args.set or []:
+        key = item.split("=", 1)[0].strip()
+        if not key.startswith("data."):
+            raise ValueError(
+                "evaluate --set takes data.KEY=VALUE (where the test objects come from; "
+                f"training settings do not apply here), not {key!r}"
+            )
+    if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
+        raise ValueError(f"--out {args.out} is a file, not a folder")
+
+
+def _config(args: argparse.Namespace, saved: dict[str, Any] | None) -> dict[str, Any]:
+    """The config whose data section names the test objects: ``--config`` or the model's
+    training config, with the ``--set data.*`` overrides; the data section validated."""
+    from equigrasp.train.config import DEFAULTS, apply_overrides, load_config, merge, validate
+
+    if args.config:
+        return load_config(args.config, args.set or [])
+    cfg = apply_overrides(merge(copy.deepcopy(DEFAULTS), saved or {}), args.set or [])
+    return validate(cfg, ["data"])
 
 
 def _run_seeds(args: argparse.Namespace, model_dir: Path) -> int:
@@ -157,18 +217,15 @@ def _run(args: argparse.Namespace) -> int:
     from equigrasp.evaluate.report import write_report
     from equigrasp.pretrained import resolve_model
     from equigrasp.sim.mujoco_sim import parse_sim_overrides
-    from equigrasp.train.config import DEFAULTS, apply_overrides, load_config, merge
     from equigrasp.train.sources import load_records
 
     model_dir = resolve_model(args.model)
-    if args.objects is not None and args.objects < 1:
-        raise ValueError(f"--objects must be positive, got {args.objects}")
-    if args.grasps is not None and args.grasps < 1:
-        raise ValueError(f"--grasps must be positive, got {args.grasps}")
+    _check_args(args)
     sim_overrides = parse_sim_overrides(args.sim_set or [])
     _sim_config(args.sim_gravity, sim_overrides)  # bad settings fail before the model loads
     meta = _model_metadata(model_dir)
     saved = meta.get("train_config")
+    cfg = _config(args, saved)  # bad data settings fail before any experiment runs
     if args.seeds:
         return _run_seeds(args, model_dir)
     if args.experiment == "all":
@@ -176,10 +233,6 @@ def _run(args: argparse.Namespace) -> int:
         for exp in ("partial" if partial else "average", "consistency", "timing"):
             _run(argparse.Namespace(**{**vars(args), "experiment": exp}))
         return 0
-    if args.config:
-        cfg = load_config(args.config, args.set or [])
-    else:
-        cfg = apply_overrides(merge(copy.deepcopy(DEFAULTS), saved or {}), args.set or [])
     dtype = torch.float64 if args.dtype == "float64" else torch.float32
     model = EquiGraspFlow.from_pretrained(model_dir, device=args.device, dtype=dtype)
     model.eval()
@@ -288,13 +341,14 @@ def add_parser(subparsers: Any) -> None:
         "--grasps",
         type=int,
         default=None,
-        help="generated grasps per object-rotation (default 100)",
+        help=f"generated grasps per object-rotation (default 100; at most {MAX_GRASPS})",
     )
     p.add_argument(
         "--sim-grasps",
         type=int,
         default=None,
-        help="simulated grasps per object-rotation (default 100; consistency 25)",
+        help="simulated grasps per object-rotation (default 100, consistency 25; at most "
+        f"{MAX_GRASPS})",
     )
     p.add_argument(
         "--sim",
@@ -347,7 +401,8 @@ def add_parser(subparsers: Any) -> None:
         nargs="+",
         action="extend",
         metavar="KEY=VALUE",
-        help="data overrides, e.g. --set data.source=synthetic",
+        help="data overrides (only data.* keys: where the test objects come from), e.g. "
+        "--set data.source=synthetic",
     )
     p.add_argument(
         "--references",
