@@ -198,34 +198,33 @@ def _seeds(key: str, value: Any) -> None:
         raise _bad(key, "a list of integers >= 0 (e.g. [0, 1])", value)
 
 
-_DEVICES = "auto, cpu, cuda, cuda:N or mps"
-
-
-def _check_device_name(key: str, value: Any) -> None:
+def _check_device_name(key: str, value: Any, auto: bool = True) -> None:
     """The syntax of a device name only: a config may be read where its device is absent."""
     import torch
 
+    allowed = f"{'auto, ' if auto else ''}cpu, cuda, cuda:N or mps"
     if not isinstance(value, str):
-        raise _bad(key, _DEVICES, value)
-    if value == "auto":
+        raise _bad(key, allowed, value)
+    if auto and value == "auto":
         return
     try:
         dev = torch.device(value)
     except (RuntimeError, ValueError):
-        raise _bad(key, _DEVICES, value) from None
+        raise _bad(key, allowed, value) from None
     if dev.type not in ("cpu", "cuda", "mps"):
-        raise _bad(key, _DEVICES, value)
+        raise _bad(key, allowed, value)
 
 
-def check_device(name: Any, option: str) -> None:
+def check_device(name: Any, option: str, auto: bool = True) -> None:
     """Refuse a device name torch does not know or a device this machine lacks.
 
-    ``option`` names the setting in the message (``train.device``, ``--device``).
+    ``option`` names the setting in the message (``train.device``, ``--device``); ``auto``
+    allows ``"auto"`` (CUDA when there is one).
     """
     import torch
 
-    _check_device_name(option, name)
-    if name == "auto":
+    _check_device_name(option, name, auto)
+    if auto and name == "auto":
         return
     dev = torch.device(name)
     if dev.type == "cuda":
