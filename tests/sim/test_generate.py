@@ -278,3 +278,87 @@ def test_overlay_benchmark_replaces_one_category(tmp_path, capsys):
     rc = main(["data", "pack", str(tmp_path / "b"), str(tmp_path / "v3"), "--base", str(moved)])
     assert rc != 0 and "no benchmark index.json" in capsys.readouterr().err
     assert not (tmp_path / "v3" / "index.json").exists()
+
+
+def _h5_datasets(path):
+    import h5py
+
+    out = {}
+    with h5py.File(path, "r") as f:
+        f.visititems(lambda k, v: out.__setitem__(k, v[()]) if isinstance(v, h5py.Dataset) else 0)
+    return out
+
+
+def _label_files(out):
+    """Labels and split files of a generated folder (statistics without their timings)."""
+    files = {}
+    for p in sorted((out / "grasps").glob("*.h5")):
+        files[p.relative_to(out).as_posix()] = _h5_datasets(p)
+    for p in sorted((out / "splits").glob("*.json")):
+        files[p.relative_to(out).as_posix()] = json.loads(p.read_text())
+    for p in sorted((out / "stats").glob("*.json")):
+        st = json.loads(p.read_text())
+        files[p.relative_to(out).as_posix()] = {
+            k: v for k, v in st.items() if k not in ("cpu_s", "wall_s")
+        }
+    return files
+
+
+@pytest.mark.slow
+def test_sigkill_at_random_moments_then_resume_gives_the_same_labels(tmp_path):
+    """A real ``kill -9`` of ``equigrasp data generate``, then the same command again: the
+    resumed folder holds exactly the labels of an uninterrupted run, every file whole."""
+    import os
+    import random
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    args = ["--categories", "pencil,mug", "--train", "2,2", "--val", "0,0", "--test", "1,1",
+            "--candidates", "16", "--min-successes", "1", "--no-progress"]  # fmt: skip
+
+    def command(out):
+        return [sys.executable, "-m", "equigrasp.cli", "data", "generate", "--out", str(out)]
+
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    ref = tmp_path / "ref"
+    subprocess.run([*command(ref), *args], check=True, cwd=root, env=env, capture_output=True)
+    stats = sorted((ref / "stats").glob("*.json"))
+    per_object = max(json.loads(p.read_text())["wall_s"] for p in stats)
+    seed = random.randrange(2**32)
+    rng = random.Random(seed)
+    part = tmp_path / "part"
+    kills = []
+    for _ in range(3):
+        done = len(list((part / "stats").glob("*.json"))) if (part / "stats").is_dir() else 0
+        if done >= len(stats):
+            break
+        target = rng.randint(done, len(stats) - 1)  # kill while labelling object target + 1
+        proc = subprocess.Popen([*command(part), *args], cwd=root, env=env,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+        while proc.poll() is None and (
+            not (part / "stats").is_dir() or len(list((part / "stats").glob("*.json"))) < target
+        ):
+            time.sleep(0.005)
+        delay = rng.uniform(0, per_object)
+        time.sleep(delay)
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGKILL)
+            kills.append((target, round(delay, 3)))
+        proc.wait()
+    why = f"seed {seed}, kills (objects done, delay s) {kills}"
+    assert kills, why
+    rerun = subprocess.run([*command(part), *args], cwd=root, env=env, capture_output=True)
+    assert rerun.returncode == 0, (why, rerun.stderr.decode()[-2000:])
+    got, want = _label_files(part), _label_files(ref)
+    assert sorted(got) == sorted(want), why
+    for name, value in want.items():
+        if name.endswith(".h5"):
+            assert sorted(got[name]) == sorted(value), (why, name)
+            for key, arr in value.items():
+                np.testing.assert_array_equal(got[name][key], arr, err_msg=f"{why}: {name} {key}")
+        else:
+            assert got[name] == value, (why, name)
