@@ -362,3 +362,20 @@ def test_sigkill_at_random_moments_then_resume_gives_the_same_labels(tmp_path):
                 np.testing.assert_array_equal(got[name][key], arr, err_msg=f"{why}: {name} {key}")
         else:
             assert got[name] == value, (why, name)
+
+
+def test_generated_files_get_the_umask_mode(tmp_path):
+    import os
+    import stat
+
+    old = os.umask(0o022)
+    try:
+        counts = {"train": (1,), "val": (0,), "test": (0,)}
+        generate(tmp_path / "g", counts, ("mug",), candidates=8, min_successes=1,
+                 progress=False, pack_to=tmp_path / "b")  # fmt: skip
+    finally:
+        os.umask(old)
+    files = [p for p in tmp_path.rglob("*") if p.is_file()]
+    modes = {p.relative_to(tmp_path).as_posix(): oct(stat.S_IMODE(p.stat().st_mode)) for p in files}
+    assert "g/grasps/mug_000000.h5" in modes and "b/train.npz" in modes
+    assert set(modes.values()) == {"0o644"}, modes

@@ -35,8 +35,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
-import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -44,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from equigrasp._io import atomic_write
 from equigrasp.sim.antipodal import AntipodalConfig, sample_antipodal
 from equigrasp.sim.benchmark import write_benchmark
 from equigrasp.sim.gripper import GRASP_CENTER_Z
@@ -194,16 +193,9 @@ def make_jobs(
 
 
 def _atomic(path: Path, write: Any) -> None:
-    """Write via a temp file in the same folder and ``os.replace``; ``write(tmp_path)``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write via a temp file in the same folder (same suffix), flushed and renamed, with the
+    umask's mode (:func:`equigrasp._io.atomic_write`); ``write(tmp_path)``."""
+    atomic_write(path, write)
 
 
 def _stats_path(out: Path, name: str) -> Path:
