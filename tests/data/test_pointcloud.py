@@ -11,7 +11,11 @@ from scipy import stats
 
 from equigrasp.data.objects import make_object
 from equigrasp.data.pointcloud import (
+    PRESAMPLE_POINTS,
+    PointCloudWarning,
+    cloud_spread,
     load_point_cloud,
+    prepare_cloud,
     sample_partial,
     sample_surface,
     save_point_cloud,
@@ -203,3 +207,148 @@ def test_point_cloud_file_errors(tmp_path: Path) -> None:
     (tmp_path / "bad.pcd").write_text("VERSION 0.7\nFIELDS a b c\n")
     with pytest.raises(ValueError, match=r"bad.pcd"):
         load_point_cloud(tmp_path / "bad.pcd")
+
+
+def test_arrays_are_read_as_stored(tmp_path: Path) -> None:
+    """No silent transposes or dropped columns: a (3, N) array is not 3 points."""
+    pts = np.random.default_rng(0).normal(size=(50, 3))
+    np.save(tmp_path / "t.npy", pts.T)
+    with pytest.raises(ValueError, match=r"t.npy: shape \(3, 50\) looks transposed"):
+        load_point_cloud(tmp_path / "t.npy")
+    np.savez(tmp_path / "t.npz", points=pts.T)
+    with pytest.raises(ValueError, match=r"t.npz: shape \(3, 50\) looks transposed"):
+        load_point_cloud(tmp_path / "t.npz")
+    np.savetxt(tmp_path / "t.xyz", pts.T)
+    with pytest.raises(ValueError, match=r"t.xyz: shape \(3, 50\) looks transposed"):
+        load_point_cloud(tmp_path / "t.xyz")
+    np.save(tmp_path / "c.npy", np.c_[pts, pts])
+    with pytest.raises(
+        ValueError, match=r"c.npy: expected an \(N, 3\).*\(50, 6\).*points\[:, :3\]"
+    ):
+        load_point_cloud(tmp_path / "c.npy")
+    np.save(tmp_path / "b.npy", pts > 0)
+    with pytest.raises(ValueError, match=r"b.npy: the point array is not numeric \(bool\)"):
+        load_point_cloud(tmp_path / "b.npy")
+    np.save(tmp_path / "ok.npy", pts)
+    np.testing.assert_array_equal(load_point_cloud(tmp_path / "ok.npy"), pts)
+
+
+def test_pickled_npz_says_how_to_save_it(tmp_path: Path) -> None:
+    np.savez(tmp_path / "p.npz", points=np.array([np.zeros((10, 3))], dtype=object))
+    with pytest.raises(ValueError, match=r"p.npz: array 'points' holds Python objects") as info:
+        load_point_cloud(tmp_path / "p.npz")
+    assert "np.savez(path, points=np.asarray(points, dtype=np.float64))" in str(info.value)
+
+
+def test_prepare_cloud_dedupes_without_padding_and_downsamples_big_clouds(
+    mug: trimesh.Trimesh,
+) -> None:
+    pts = sample_surface(mug, 300, 0)
+    dup = np.concatenate([pts, pts[::-2]])  # 450 points, 300 distinct
+    c = prepare_cloud(dup, 1024)
+    np.testing.assert_array_equal(c.points, pts)  # first copies, input order, no padding
+    assert (c.input_points, c.distinct_points) == (450, 300)
+    np.testing.assert_allclose(c.spread, cloud_spread(pts))
+    big = sample_surface(mug, 40000, 1)
+    c = prepare_cloud(big, 512)
+    assert c.points.shape == (512, 3) and c.input_points == 40000
+    assert c.distinct_points == len(c.dense) == PRESAMPLE_POINTS  # subsampled first
+    np.testing.assert_array_equal(prepare_cloud(big, 512).points, c.points)  # seed 0
+    assert not np.array_equal(prepare_cloud(big, 512, seed=1).points, c.points)
+    assert prepare_cloud(pts, 0).points.shape == (300, 3)  # as is
+    with pytest.raises(ValueError, match=r"40000 distinct points is too many .* 12.8 GB"):
+        prepare_cloud(big, 0)
+    with pytest.raises(ValueError, match=r"point count must be in \[1, 4096\]"):
+        prepare_cloud(pts, 5000)
+
+
+def test_prepare_cloud_spread_checks(mug: trimesh.Trimesh) -> None:
+    pts = sample_surface(mug, 600, 0)
+    s1 = float(cloud_spread(pts)[0])
+    rng = (s1 / 1.5, s1 * 1.5)
+    assert prepare_cloud(pts, 600, spread_range=rng).warnings == ()
+    with pytest.warns(PointCloudWarning, match="outside the training range"):
+        c = prepare_cloud(pts * 1.8, 600, spread_range=rng)  # 1.2 x hi: warned, accepted
+    assert len(c.warnings) == 1
+    with pytest.raises(ValueError, match="far outside the training range"):
+        prepare_cloud(pts * 3.5, 600, spread_range=rng)  # 2.3 x hi: refused
+    with pytest.warns(PointCloudWarning, match="far outside"):
+        prepare_cloud(pts * 3.5, 600, spread_range=rng, allow_out_of_range=True)
+    with pytest.raises(ValueError, match="millimetres"):
+        prepare_cloud(pts * 1000.0, 600, spread_range=rng)
+
+
+# the fixture is a NumPy 1.x pickle (it names numpy.core); loading it must not warn
+@pytest.mark.filterwarnings("error::DeprecationWarning")
+def test_real_capture_prepares_in_bounded_memory(fixtures: Path) -> None:
+    import tracemalloc
+
+    pts = load_point_cloud(
+        fixtures / "realsense" / "blue_mug.npy", allow_pickle=True, key="smoothed_object_pc"
+    )
+    tracemalloc.start()
+    try:
+        c = prepare_cloud(pts, 1024, spread_range=(0.0262, 0.1326))
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert c.points.shape == (1024, 3) and c.warnings == ()
+    assert peak < 20e6, peak  # the capture itself is 0.4 MB
+
+
+_DTYPES = [np.float64, np.float32, np.float16, np.int32, np.uint8, np.bool_, np.complex128]
+
+try:
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+    from hypothesis.extra import numpy as hnp
+except ImportError:  # the dev extra is not installed
+    given = None
+
+if given is not None:
+
+    @settings(max_examples=50, deadline=None, database=None)
+    @given(
+        arr=hnp.arrays(
+            dtype=st.sampled_from(_DTYPES),
+            shape=hnp.array_shapes(min_dims=1, max_dims=3, min_side=0, max_side=12),
+        ),
+        ext=st.sampled_from([".npy", ".npz", ".xyz"]),
+        scale=st.sampled_from([1.0, 1e-300, 1e300]),
+    )
+    def test_readers_give_a_clear_error_or_the_stored_points(
+        arr: np.ndarray, ext: str, scale: float
+    ) -> None:
+        """Random shapes, dtypes, NaN/inf, huge and tiny values, duplicates, 0 to 12 points in
+        a file: a one-line ValueError naming the file, or exactly the stored (N, 3) points;
+        then ``prepare_cloud`` gives a one-line ValueError or distinct finite points."""
+        import tempfile
+
+        if arr.dtype.kind == "f":
+            with np.errstate(all="ignore"):
+                arr = (arr * scale).astype(arr.dtype)
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / f"cloud{ext}"
+            if ext == ".npy":
+                np.save(path, arr)
+            elif ext == ".npz":
+                np.savez(path, points=arr)
+            else:
+                if arr.ndim != 2 or arr.dtype.kind not in "fiu":
+                    return
+                np.savetxt(path, arr.astype(np.float64), fmt="%.17g")
+            try:
+                pts = load_point_cloud(path)
+            except ValueError as exc:
+                assert str(path) in str(exc) and "\n" not in str(exc)
+                return
+        assert pts.dtype == np.float64 and pts.ndim == 2 and pts.shape[1] == 3
+        assert np.isfinite(pts).all()
+        stored = arr[:, :3] if ext == ".xyz" else arr
+        np.testing.assert_array_equal(pts, stored.astype(np.float64))
+        try:
+            c = prepare_cloud(pts, 1024, min_points=2, spread_range=(0.02, 0.2))
+        except ValueError as exc:
+            assert "\n" not in str(exc)
+            return
+        assert np.isfinite(c.points).all() and len(np.unique(c.points, axis=0)) == len(c.points)

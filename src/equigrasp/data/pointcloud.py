@@ -1,5 +1,6 @@
 """Point clouds: full (area-uniform) and partial (visible from a viewpoint) surface samples,
-voxel down-sampling of real captures, and point-cloud file I/O.
+voxel down-sampling of real captures, the checks every cloud given to a model passes
+(:func:`check_points`, :func:`prepare_cloud`), and point-cloud file I/O.
 
 All point arrays are ``float64`` metres, shape ``(N, 3)``. Everything runs headless: partial
 clouds use ray casting (trimesh, with Embree when available), no window or display.
@@ -7,9 +8,11 @@ clouds use ray casting (trimesh, with Embree when available), no window or displ
 
 from __future__ import annotations
 
+import math
 import re
 import warnings
 import zipfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -19,8 +22,17 @@ import trimesh
 from equigrasp.data.rotations import as_generator
 
 __all__ = [
+    "MAX_ABS_COORDINATE",
+    "MAX_MODEL_POINTS",
+    "MIN_DISTINCT_POINTS",
     "POINT_CLOUD_EXTENSIONS",
+    "PRESAMPLE_POINTS",
+    "PointCloudWarning",
+    "PreparedCloud",
+    "check_points",
+    "cloud_spread",
     "load_point_cloud",
+    "prepare_cloud",
     "sample_partial",
     "sample_surface",
     "save_point_cloud",
@@ -178,11 +190,12 @@ def voxel_downsample(
 ) -> np.ndarray:
     """Down-sample a (real, dense, uneven) cloud ``(N, 3)`` to exactly ``n_target`` points.
 
-    The voxel size is bisected for the largest voxels that still give at least ``n_target``
-    occupied voxels; each voxel is replaced by the centroid of its points; ``n_target`` of the
-    centroids are then picked at random (deterministic for a given ``rng``, default seed 0).
-    A cloud with fewer distinct points than ``n_target`` is padded by repeating random points.
-    Returns ``(n_target, 3)`` float64.
+    The voxel size is bisected (on a log scale, to 0.1%, at most ``iters`` steps) for the
+    largest voxels that still give at least ``n_target`` occupied voxels; each voxel is
+    replaced by the centroid of its points; ``n_target`` of the centroids are then picked at
+    random (deterministic for a given ``rng``, default seed 0). A cloud with fewer distinct
+    points than ``n_target`` is padded by repeating random points (:func:`prepare_cloud`,
+    which feeds the models, never pads). Returns ``(n_target, 3)`` float64.
     """
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
@@ -200,7 +213,9 @@ def voxel_downsample(
     lo, hi = extent * 2.0**-20, extent * 1.0001 + 1e-12
     best = unique
     for _ in range(iters):
-        mid = 0.5 * (lo + hi)
+        if hi <= lo * 1.001:
+            break
+        mid = math.sqrt(lo * hi)
         cents = _voxel_centroids(pts, mid)
         if len(cents) >= n_target:
             lo, best = mid, cents
@@ -208,6 +223,247 @@ def voxel_downsample(
             hi = mid
     idx = np.sort(gen.choice(len(best), size=n_target, replace=False))
     return np.ascontiguousarray(best[idx])
+
+
+# ------------------------------------------------------------------ checks for a model's input
+
+#: Clouds with more points are first subsampled uniformly at random (seed fixed) to this
+#: many, so that checking and down-sampling cost O(N) time and bounded memory.
+PRESAMPLE_POINTS = 16384
+#: The most points ever given to a model: its kNN graph needs an ``(N, N)`` float64 distance
+#: matrix (4096 points: 134 MB; 200000 points would need 320 GB).
+MAX_MODEL_POINTS = 4096
+#: A cloud needs at least this many distinct points (and at least the model's ``k + 1``).
+MIN_DISTINCT_POINTS = 32
+#: A cloud is collinear (planar) when its second (third) principal standard deviation is
+#: below this fraction of the first. The flattest training cloud of the built-in benchmark,
+#: a partial view of a laptop lid, has 0.0033; a pencil's full cloud 0.044.
+FLAT_RATIO = 1e-3
+#: Coordinates beyond this (metres) are refused outright.
+MAX_ABS_COORDINATE = 1e6
+#: A spread (largest principal standard deviation) above ``hi * SPREAD_REFUSE_HIGH`` or
+#: below ``lo / SPREAD_REFUSE_LOW`` of the training range ``(lo, hi)`` is refused; outside
+#: ``(lo, hi)`` it is warned about.
+SPREAD_REFUSE_HIGH = 2.0
+SPREAD_REFUSE_LOW = 4.0
+
+
+class PointCloudWarning(UserWarning):
+    """A cloud that is accepted but lies outside what the model was trained on."""
+
+
+def check_points(points: Any, what: str = "points") -> np.ndarray:
+    """``points`` as given, checked: an ``(N, 3)`` real array (numpy, torch or nested lists)
+    of finite coordinates, returned as ``float64`` ``(N, 3)``.
+
+    Nothing is transposed, dropped or padded. ``ValueError`` (naming ``what``) for: a
+    non-numeric or boolean/complex dtype; a shape other than ``(N, 3)`` (``(3, N)`` says to
+    transpose, ``(N, k)`` to select the x y z columns, ``(B, N, 3)`` to pass one cloud); no
+    points; NaN or infinite values (with how many and the first rows); coordinates beyond
+    :data:`MAX_ABS_COORDINATE`.
+    """
+    if hasattr(points, "detach") and hasattr(points, "cpu"):  # a torch tensor
+        t = points.detach().cpu()
+        if t.is_complex():
+            raise ValueError(f"{what}: complex values are not coordinates ({t.dtype})")
+        if t.is_floating_point():  # also bfloat16, which numpy lacks
+            t = t.double()
+        points = t.numpy()
+    try:
+        arr = np.asarray(points)
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"{what}: not an array of numbers ({exc})") from exc
+    if arr.dtype == bool or not (
+        np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)
+    ):
+        raise ValueError(f"{what}: expected real numbers (float or int), got dtype {arr.dtype}")
+    if arr.ndim == 2 and arr.shape[0] == 3 and arr.shape[1] != 3:
+        raise ValueError(
+            f"{what}: shape {arr.shape} looks transposed (one column per point); points are "
+            f"rows: pass points.T, shape ({arr.shape[1]}, 3)"
+        )
+    if arr.ndim == 3 and arr.shape[-1] == 3:
+        raise ValueError(
+            f"{what}: shape {arr.shape} is a batch; pass one cloud (N, 3) at a time, e.g. points[0]"
+        )
+    if arr.ndim == 2 and arr.shape[1] > 3:
+        raise ValueError(
+            f"{what}: shape {arr.shape} has {arr.shape[1]} columns; expected (N, 3) x y z "
+            "(if the first three columns are x y z, pass points[:, :3])"
+        )
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise ValueError(f"{what}: expected an (N, 3) array of x y z rows, got shape {arr.shape}")
+    if arr.shape[0] == 0:
+        raise ValueError(f"{what}: the cloud has no points")
+    pts = np.ascontiguousarray(arr, dtype=np.float64)
+    bad = ~np.isfinite(pts).all(axis=1)
+    if bad.any():
+        rows = np.flatnonzero(bad)
+        first = ", ".join(str(int(i)) for i in rows[:5]) + (", ..." if len(rows) > 5 else "")
+        raise ValueError(
+            f"{what}: {len(rows)} of {len(pts)} points have NaN or infinite coordinates "
+            f"(rows {first}); remove them first, e.g. points[np.isfinite(points).all(axis=1)]"
+        )
+    big = float(np.abs(pts).max())
+    if big > MAX_ABS_COORDINATE:
+        raise ValueError(
+            f"{what}: coordinates up to {big:.3g}; expected metres (at most "
+            f"{MAX_ABS_COORDINATE:.0e} in magnitude)"
+        )
+    return pts
+
+
+def cloud_spread(points: np.ndarray) -> np.ndarray:
+    """Principal standard deviations ``(3,)`` (descending, metres) of ``points (N, 3)``:
+    the singular values of the centred cloud over ``sqrt(N)``; rotation invariant."""
+    pts = np.asarray(points, dtype=np.float64)
+    c = pts - pts.mean(axis=0)
+    scale = float(np.abs(c).max())
+    if scale == 0.0:
+        return np.zeros(3)
+    s = np.linalg.svd(c / scale, compute_uv=False) / np.sqrt(len(pts))
+    return np.pad(s, (0, 3 - len(s))) * scale
+
+
+@dataclass(frozen=True)
+class PreparedCloud:
+    """A checked cloud ready for a model (all ``float64`` metres, the caller's frame).
+
+    Attributes:
+        points: ``(n, 3)`` the model's input: at most the target count of distinct points.
+        dense: ``(m, 3)`` distinct points (``m <= PRESAMPLE_POINTS``) for geometric tests
+            (collisions, finger opening) at a finer sampling than ``points``.
+        input_points: points given.
+        distinct_points: distinct points among them (after any pre-subsampling).
+        spread: principal standard deviations ``(3,)``, descending.
+        warnings: the :class:`PointCloudWarning` messages issued.
+    """
+
+    points: np.ndarray
+    dense: np.ndarray
+    input_points: int
+    distinct_points: int
+    spread: np.ndarray
+    warnings: tuple[str, ...] = ()
+
+
+def _scale_hint(s1: float, lo: float, hi: float) -> str:
+    """The likely cause of a spread ``s1`` far outside the training range ``(lo, hi)``: a
+    unit (when ``s1`` in metres from millimetres or centimetres lands inside the range) or
+    a scene (anything else too large)."""
+    if s1 > hi:
+        if lo <= s1 / 1000.0 <= hi * SPREAD_REFUSE_HIGH:
+            return "looks like millimetres: divide the coordinates by 1000"
+        if lo <= s1 / 100.0 <= hi:
+            return "looks like centimetres: divide the coordinates by 100"
+        return (
+            "looks like a whole scene or several objects: crop the cloud to the object "
+            "(remove the table and the background)"
+        )
+    return "is the cloud in metres, and does it cover the whole visible object?"
+
+
+def prepare_cloud(
+    points: Any,
+    num_points: int = 1024,
+    *,
+    what: str = "points",
+    min_points: int = MIN_DISTINCT_POINTS,
+    spread_range: tuple[float, float] | None = None,
+    allow_out_of_range: bool = False,
+    seed: int = 0,
+) -> PreparedCloud:
+    """Check a cloud and bring it to a model's input size; see :class:`PreparedCloud`.
+
+    In order, before any O(N^2) work:
+
+    1. :func:`check_points` (shape as given, finite, metres-sized numbers);
+    2. clouds of more than :data:`PRESAMPLE_POINTS` points are subsampled uniformly at random
+       (``seed``) to that many (not with ``num_points=0``);
+    3. duplicates are removed (the first copy of each point kept, in input order); fewer than
+       ``min_points`` distinct points is a ``ValueError``;
+    4. degenerate shapes are refused: all points equal, collinear or planar (the second or
+       third principal standard deviation below :data:`FLAT_RATIO` times the first);
+    5. with ``spread_range = (lo, hi)`` (the training clouds' range of the largest principal
+       standard deviation, metres), a spread above ``SPREAD_REFUSE_HIGH * hi`` or below
+       ``lo / SPREAD_REFUSE_LOW`` is a ``ValueError`` naming the likely cause (millimetres,
+       centimetres, a whole scene); outside ``(lo, hi)``, or with ``allow_out_of_range``, a
+       :class:`PointCloudWarning`;
+    6. more than ``num_points`` distinct points are voxel-down-sampled to exactly
+       ``num_points`` (:func:`voxel_downsample`, ``rng=seed``); fewer are used as they are
+       (no padding). ``num_points=0`` keeps all distinct points, at most
+       :data:`MAX_MODEL_POINTS`.
+    """
+    if isinstance(num_points, bool) or not isinstance(num_points, (int, np.integer)):
+        raise ValueError(f"{what}: the point count must be an integer, got {num_points!r}")
+    if not 0 <= num_points <= MAX_MODEL_POINTS:
+        raise ValueError(
+            f"{what}: the point count must be in [1, {MAX_MODEL_POINTS}] (0 = as is), "
+            f"got {num_points}"
+        )
+    pts = check_points(points, what)
+    n_in = len(pts)
+    gen = np.random.default_rng(seed)
+    if n_in > PRESAMPLE_POINTS and num_points != 0:
+        pts = pts[np.sort(gen.choice(n_in, size=PRESAMPLE_POINTS, replace=False))]
+    _, first = np.unique(pts, axis=0, return_index=True)
+    distinct = pts[np.sort(first)]
+    n = len(distinct)
+    need = max(int(min_points), 1)
+    if n < need:
+        raise ValueError(
+            f"{what}: only {n} distinct point{'s' if n != 1 else ''} (of {n_in}); the model "
+            f"needs at least {need} distinct points on the object's surface"
+        )
+    spread = cloud_spread(distinct)
+    s1 = float(spread[0])
+    if s1 <= 0.0:
+        raise ValueError(f"{what}: all {n_in} points are (numerically) equal")
+    msgs: list[str] = []
+    if spread_range is not None:
+        lo, hi = (float(v) for v in spread_range)
+        where = f"spread {s1:.3g} m (largest principal standard deviation)"
+        train = f"the model was trained on {lo:.3g} to {hi:.3g} m"
+        if s1 > hi * SPREAD_REFUSE_HIGH or s1 < lo / SPREAD_REFUSE_LOW:
+            msg = f"{what}: {where}, far outside the training range ({train}); " + _scale_hint(
+                s1, lo, hi
+            )
+            if not allow_out_of_range:
+                raise ValueError(msg)
+            msgs.append(msg)
+        elif s1 > hi or s1 < lo:
+            msgs.append(
+                f"{what}: {where} is outside the training range ({train}); grasps may be poor"
+            )
+    for k, shape in ((1, "on a line"), (2, "in a plane")):
+        if spread[k] < FLAT_RATIO * s1:
+            raise ValueError(
+                f"{what}: the points lie {shape} (principal standard deviations "
+                f"{', '.join(f'{v:.3g}' for v in spread)} m); the model needs a 3-D "
+                "surface patch of the object"
+            )
+    if num_points == 0:
+        if n > MAX_MODEL_POINTS:
+            raise ValueError(
+                f"{what}: {n} distinct points is too many to use as they are (at most "
+                f"{MAX_MODEL_POINTS}: the model's kNN graph needs N^2 memory, "
+                f"{8 * n * n / 1e9:.3g} GB here); down-sample them (the default)"
+            )
+        model_pts = distinct
+    elif n > num_points:
+        model_pts = voxel_downsample(distinct, int(num_points), rng=gen)
+    else:
+        model_pts = distinct
+    for m in msgs:
+        warnings.warn(m, PointCloudWarning, stacklevel=2)
+    return PreparedCloud(
+        points=np.ascontiguousarray(model_pts),
+        dense=distinct,
+        input_points=n_in,
+        distinct_points=n,
+        spread=spread,
+        warnings=tuple(msgs),
+    )
 
 
 # ------------------------------------------------------------------------------- file I/O
@@ -294,7 +550,17 @@ def _array_from_npz(path: Path, key: str | None) -> np.ndarray:
     if isinstance(z, np.ndarray):  # a .npy file under an .npz name
         return z
     with z:
-        return np.asarray(z[_choose_key(path, list(z.keys()), key, "array")])
+        name = _choose_key(path, list(z.keys()), key, "array")
+        try:
+            return np.asarray(z[name])
+        except ValueError as exc:
+            if "pickle" not in str(exc):
+                raise ValueError(f"{path}: array {name!r} is not readable ({exc})") from exc
+            raise ValueError(
+                f"{path}: array {name!r} holds Python objects (a pickle), which are never "
+                "unpickled from an .npz; save the points as a plain number array instead, "
+                "e.g. np.savez(path, points=np.asarray(points, dtype=np.float64))"
+            ) from exc
 
 
 _POINT_KEYS = ("points", "xyz", "pc", "point_cloud", "pcd", "smoothed_object_pc")
@@ -341,16 +607,21 @@ def _array_from_npy(path: Path, key: str | None, allow_pickle: bool) -> np.ndarr
 def load_point_cloud(
     path: str | Path, *, key: str | None = None, allow_pickle: bool = False
 ) -> np.ndarray:
-    """Read a point cloud file into ``(N, 3)`` float64 (extra columns are dropped).
+    """Read a point cloud file into ``(N, 3)`` float64.
 
     Formats: ``.ply`` (ascii/binary, via trimesh; vertices of a mesh are used too),
-    ``.pcd`` (ascii/binary, fields ``x y z``), ``.xyz`` / ``.txt`` (whitespace- or
-    comma-separated rows, at least 3 columns, ``#`` comments), ``.npy`` (an ``(N, >=3)``
-    array; a pickled dict only with ``allow_pickle=True``, for trusted files) and ``.npz``
-    (array ``key``, else ``points``/``xyz``/``pc``, else the single array).
+    ``.pcd`` (ascii/binary, fields ``x y z``; other fields are ignored), ``.xyz`` / ``.txt``
+    (whitespace- or comma-separated rows, ``#`` comments; the first three columns are x y z,
+    further ones, e.g. colours, are ignored), ``.npy`` (an ``(N, 3)`` array; a pickled dict
+    only with ``allow_pickle=True``, for trusted files) and ``.npz`` (array ``key``, else
+    ``points``/``xyz``/``pc``, else the single array; object arrays are never unpickled).
+
+    Arrays (``.npy``, ``.npz``) must be ``(N, 3)`` as stored: a ``(3, N)`` array (or a text
+    file of 3 rows) is refused with the hint to transpose it, an ``(N, k)`` one with the hint
+    to select the x y z columns; nothing is transposed or dropped silently.
 
     Raises ``FileNotFoundError`` for a missing file and ``ValueError`` (naming the file) for
-    an unknown extension, an empty cloud, fewer than 3 columns, or NaN/infinite values.
+    an unknown extension, an empty cloud, a wrong shape, or NaN/infinite values.
     """
     p = Path(path)
     if not p.is_file():
@@ -399,12 +670,22 @@ def load_point_cloud(
     arr = np.asarray(arr)
     if arr.size == 0:
         raise ValueError(f"{p}: the file holds no points")
-    if arr.ndim != 2 or arr.shape[1] < 3:
+    if arr.ndim == 2 and arr.shape[0] == 3 and arr.shape[1] > 3 and ext != ".pcd":
         raise ValueError(
-            f"{p}: expected an (N, 3) point array (or more columns), got shape {arr.shape}"
+            f"{p}: shape {arr.shape} looks transposed (one column per point); points are "
+            f"rows: save the transpose, shape ({arr.shape[1]}, 3)"
         )
-    if not np.issubdtype(arr.dtype, np.number):
+    if arr.ndim != 2 or arr.shape[1] < 3:
+        raise ValueError(f"{p}: expected an (N, 3) point array, got shape {arr.shape}")
+    if ext in (".npy", ".npz") and arr.shape[1] != 3:
+        raise ValueError(
+            f"{p}: expected an (N, 3) point array, got shape {arr.shape}; if the first "
+            "three columns are x y z, save points[:, :3]"
+        )
+    if arr.dtype == bool or not np.issubdtype(arr.dtype, np.number):
         raise ValueError(f"{p}: the point array is not numeric ({arr.dtype})")
+    if np.issubdtype(arr.dtype, np.complexfloating):
+        raise ValueError(f"{p}: the point array is complex ({arr.dtype})")
     pts = np.ascontiguousarray(arr[:, :3], dtype=np.float64)
     if not np.all(np.isfinite(pts)):
         raise ValueError(f"{p}: the points contain NaN or infinite values")
