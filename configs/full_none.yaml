@@ -1,6 +1,8 @@
 # EquiGraspFlow, full point cloud, train augmentation "none" (paper defaults, DESIGN.md §1).
 # Data: the built-in benchmark (src/equigrasp/assets/benchmark_v1). For ACRONYM set
 #   data.source: acronym and data.acronym.{grasps_dir, mesh_root, split_file}.
+# Shipped as `paper_noaug` (card: src/equigrasp/assets/models/paper_noaug/config.json),
+#   2650 steps in 2 stages (docs/TRAINING.md).
 name: full_none
 seed: 0
 model: {}            # the paper's architecture (EquiGraspFlowConfig defaults, guidance drop 0.2)

@@ -1,6 +1,8 @@
 # EquiGraspFlow + moment channels (M R_k, M x; see equigrasp.core.vn.VelocityField), full cloud, no augmentation.
 # Data: the built-in benchmark (src/equigrasp/assets/benchmark_v1). For ACRONYM set
 #   data.source: acronym and data.acronym.{grasps_dir, mesh_root, split_file}.
+# Shipped as `full_noaug` (card: src/equigrasp/assets/models/full_noaug/config.json),
+#   6650 steps in 3 stages from a first run of full_none.yaml (docs/TRAINING.md).
 name: full_none_moments
 seed: 0
 model:              # the paper's architecture plus moment channels (not in the paper; README)

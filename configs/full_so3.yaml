@@ -1,6 +1,8 @@
 # EquiGraspFlow, full point cloud, train augmentation "so3" (paper defaults, DESIGN.md §1).
 # Data: the built-in benchmark (src/equigrasp/assets/benchmark_v1). For ACRONYM set
 #   data.source: acronym and data.acronym.{grasps_dir, mesh_root, split_file}.
+# Shipped as `paper_so3` (card: src/equigrasp/assets/models/paper_so3/config.json),
+#   2650 steps in 2 stages (docs/TRAINING.md).
 name: full_so3
 seed: 0
 model: {}            # the paper's architecture (EquiGraspFlowConfig defaults, guidance drop 0.2)

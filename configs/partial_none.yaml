@@ -1,6 +1,8 @@
 # EquiGraspFlow, partial point cloud, train augmentation "none" (paper defaults, DESIGN.md §1).
 # Data: the built-in benchmark (src/equigrasp/assets/benchmark_v1). For ACRONYM set
 #   data.source: acronym and data.acronym.{grasps_dir, mesh_root, split_file}.
+# Its 2300-step model is no longer shipped: `partial` continued it with moment channels
+#   (partial_none_moments.yaml).
 name: partial_none
 seed: 0
 model: {}            # the paper's architecture (EquiGraspFlowConfig defaults, guidance drop 0.2)

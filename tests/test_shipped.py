@@ -19,6 +19,7 @@ from equigrasp.evaluate.metrics import emd
 from equigrasp.train.sources import DEFAULT_BENCHMARK_ROOT
 
 MODELS = DEFAULT_MODEL.parent
+ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = {
     "full": ("full", "so3"),
     "full_noaug": ("full", "none"),
@@ -177,3 +178,45 @@ def test_shipped_benchmark_v3_labels_hold_in_the_default_simulator() -> None:
     pick = labels[np.random.default_rng(0).choice(len(labels), 60, replace=False)]
     sim = GraspSimulator(as_sim_object(list(rec.meta["parts"])), SimConfig())
     assert float(sim.evaluate(pick).success.mean()) >= 0.95
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_shipped_model_card_matches_its_training_record(name: str) -> None:
+    """Every shipped model has a card (purpose, data, steps, augmentation, results, the
+    cloud size it was trained on) that agrees with its training record and its results."""
+    from equigrasp.pretrained import DEFAULT_MODEL_NAME, RENAMED, model_card
+
+    cfg = json.loads((MODELS / name / "config.json").read_text())
+    card, meta = cfg["card"], cfg["metadata"]
+    assert card == model_card(name)
+    for key in ("purpose", "training_data", "augmentation", "training_steps", "results"):
+        assert card[key], key
+    assert card["name"] == name and RENAMED[card["previous_name"]] == name
+    assert card["default"] == (name == DEFAULT_MODEL_NAME)
+    assert card["training_steps"] == meta.get("total_steps", meta["step"])
+    data = meta["train_config"]["data"]
+    assert card["cloud"] == data["cloud"] == SHIPPED[name][0]
+    assert card["augmentation"].split(":")[0] == data["augmentation"]
+    assert card["points"] == {"full": 1024, "partial": 512}[data["cloud"]]
+    lo, hi = card["training_spread_m"]
+    assert 0.01 < lo < hi < 0.3
+    success = card["results"]["simulated_success_pct"]
+    cats = ("laptop", "mug", "bowl", "pencil")
+    assert abs(sum(success[c] for c in cats) / 4 - success["mean"]) < 0.1
+    # the numbers are those of docs/results (when the checkout has them)
+    exp = "partial" if data["cloud"] == "partial" else "average"
+    res = ROOT / "docs" / "results" / name / f"{exp}.json"
+    if res.is_file():
+        per_cat = json.loads(res.read_text())["summary"]["per_category"]
+        for c in cats:
+            assert success[c] == round(per_cat[c]["success"], 1), c
+            assert card["results"]["emd"][c] == round(per_cat[c]["emd"], 3), c
+
+
+def test_the_default_model_is_the_best_full_cloud_model() -> None:
+    from equigrasp.pretrained import DEFAULT_MODEL_NAME, PRETRAINED, model_card
+
+    assert PRETRAINED[0] == DEFAULT_MODEL_NAME == "full" == DEFAULT_MODEL.name
+    full = [n for n in PRETRAINED if model_card(n)["cloud"] == "full"]
+    best = max(full, key=lambda n: model_card(n)["results"]["simulated_success_pct"]["mean"])
+    assert best == "full"
