@@ -1,0 +1,489 @@
+"""Grasps for a point cloud, numpy in and numpy out: :class:`GraspGenerator` and :class:`Grasps`.
+
+Example::
+
+    from equigrasp import GraspGenerator
+
+    gen = GraspGenerator.from_pretrained()          # "full", the default model, on the CPU
+    grasps = gen.predict(points, num_grasps=100, seed=0)   # points: (N, 3) metres
+    grasps.poses            # (G, 4, 4) hand poses in the cloud's frame
+    grasps.position, grasps.quaternion             # (G, 3), (G, 4) x y z w (ROS order)
+
+Every cloud goes through :func:`equigrasp.data.pointcloud.prepare_cloud` first (the same
+checks as ``equigrasp sample`` and the demo): its shape is checked as given, NaN/inf and
+degenerate clouds are refused, its size is compared with the model's training clouds, and it
+is brought to the model's training point count before anything costs O(N^2). The model's
+output is checked too: no pose is ever non-finite, and grasps far from the cloud are dropped
+(or, when most are, refused). :meth:`equigrasp.EquiGraspFlow.sample` stays the exact,
+unchecked low-level call.
+
+Frames (those of the training data, ACRONYM's Panda hand): a pose maps hand coordinates to
+the cloud's frame; its origin is at the hand base, +z is the approach direction and x the
+finger-closing direction; the point between the finger pads (the TCP) is at
+``z = GRASP_CENTER_Z`` (0.1034 m) of the hand. A robot description whose hand frame closes
+along y (franka_description's ``panda_hand``) differs by a rotation of 90 degrees about z
+(either sign: the hand is symmetric under a half-turn).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from equigrasp.data.pointcloud import (
+    MAX_MODEL_POINTS,
+    MIN_DISTINCT_POINTS,
+    PreparedCloud,
+    prepare_cloud,
+)
+from equigrasp.sim.gripper import (
+    FINGER_BOX,
+    GRASP_CENTER_Z,
+    MAX_OPENING,
+    collision_boxes,
+    points_in_gripper,
+)
+
+__all__ = [
+    "FAR_TCP_DISTANCE",
+    "MAX_GRASPS",
+    "PREGRASP_DISTANCE",
+    "TRAINING_SPREAD",
+    "GraspGenerationError",
+    "GraspGenerator",
+    "Grasps",
+]
+
+#: Most grasps per call (about 40 s of CPU time for the default model).
+MAX_GRASPS = 10_000
+#: Default distance (m) by which pre-grasp poses are backed off along the approach axis.
+PREGRASP_DISTANCE = 0.10
+#: A grasp whose TCP is farther than this (m) from every cloud point is "far off" and
+#: dropped. On the built-in benchmark's test objects the largest such distance is 0.019 m for
+#: ``full`` on full clouds and 0.111 m for ``partial`` on partial views (grasps on the
+#: unseen side).
+FAR_TCP_DISTANCE = 0.15
+#: Largest principal standard deviation (m) of the built-in benchmark's training clouds
+#: (benchmark v1 train split, ``benchmarks/training_cloud_range.py``): for models without a
+#: card.
+TRAINING_SPREAD: dict[str, tuple[float, float]] = {
+    "full": (0.0262, 0.1326),
+    "partial": (0.0266, 0.1385),
+}
+_TRAINING_POINTS = {"full": 1024, "partial": 512}
+# Closing region between the open finger pads, in the hand frame.
+_BETWEEN_X = FINGER_BOX.lo[0]
+_BETWEEN_Y = FINGER_BOX.hi[1]
+_BETWEEN_Z = (FINGER_BOX.lo[2], FINGER_BOX.hi[2])
+
+
+class GraspGenerationError(ValueError):
+    """The model gave (mostly) non-finite or far-off grasps for a cloud that passed the
+    input checks: the cloud is probably unlike the training clouds."""
+
+
+@dataclass(frozen=True)
+class Grasps:
+    """Grasps for one cloud (all ``float64`` metres, the cloud's frame; ``G`` grasps).
+
+    Attributes:
+        poses: ``(G, 4, 4)`` hand poses (origin at the hand base, +z approach, x closing).
+        position: ``(G, 3)`` the poses' translations (the hand base).
+        quaternion: ``(G, 4)`` the poses' rotations as unit quaternions ``x y z w`` (ROS
+            order, ``w >= 0``).
+        tcp: ``(G, 4, 4)`` the poses moved to the point between the pads (``GRASP_CENTER_Z``
+            along +z); same rotations.
+        pregrasp: ``(G, 4, 4)`` the poses backed off by ``pregrasp_distance`` along -z.
+        width: ``(G,)`` estimated opening (m): twice the largest ``|x|`` of the cloud points
+            between the open fingers (the opening at which the symmetric fingers first touch
+            them), ``MAX_OPENING`` when none are there; a partial view can hide part of the
+            object, so it can be underestimated.
+        points_between: ``(G,)`` cloud points between the open fingers.
+        collision_points: ``(G,)`` cloud points inside the open hand's collision boxes
+            (``sim.gripper``), or ``None`` when not asked for.
+        table_clearance: ``(G,)`` the lowest hand-box corner's height above the table plane
+            (m, negative below it), or ``None`` without a table.
+        valid: ``(G,)`` passed every filter asked for (all ``True`` without filters).
+        pregrasp_distance: the back-off of ``pregrasp`` (m).
+        points: ``(n, 3)`` the cloud the model was given.
+        requested: grasps asked for.
+    """
+
+    poses: np.ndarray
+    position: np.ndarray
+    quaternion: np.ndarray
+    tcp: np.ndarray
+    pregrasp: np.ndarray
+    width: np.ndarray
+    points_between: np.ndarray
+    collision_points: np.ndarray | None
+    table_clearance: np.ndarray | None
+    valid: np.ndarray
+    pregrasp_distance: float
+    points: np.ndarray
+    requested: int
+
+    def __len__(self) -> int:
+        return len(self.poses)
+
+    @property
+    def approach(self) -> np.ndarray:
+        """``(G, 3)`` unit approach directions (the poses' z axes)."""
+        return self.poses[:, :3, 2]
+
+    @property
+    def closing(self) -> np.ndarray:
+        """``(G, 3)`` unit finger-closing directions (the poses' x axes)."""
+        return self.poses[:, :3, 0]
+
+    def __getitem__(self, index: Any) -> Grasps:
+        """The grasps selected by ``index`` (a mask, indices or a slice), as ``Grasps``."""
+        idx = np.arange(len(self))[index]
+        idx = np.atleast_1d(idx)
+        per_grasp = {
+            f.name: getattr(self, f.name)[idx]
+            for f in fields(self)
+            if f.name not in ("pregrasp_distance", "points", "requested")
+            and getattr(self, f.name) is not None
+        }
+        return replace(self, **per_grasp)
+
+    def filtered(self) -> Grasps:
+        """Only the grasps that passed the filters (``self[self.valid]``)."""
+        return self[self.valid]
+
+
+def _rotations_to_quaternions(R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest rotations ``(G, 3, 3)`` (float64) and their ``x y z w`` quaternions ``(G, 4)``."""
+    from scipy.spatial.transform import Rotation
+
+    if len(R) == 0:
+        return np.zeros((0, 3, 3)), np.zeros((0, 4))
+    rot = Rotation.from_matrix(R)
+    q = rot.as_quat()  # scalar last: x y z w
+    q = np.where(q[:, 3:4] < 0.0, -q, q)
+    return rot.as_matrix(), q
+
+
+def _local(points: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    """``points (N, 3)`` in each hand frame of ``poses (C, 4, 4)``: ``(C, N, 3)``."""
+    R, t = poses[:, :3, :3], poses[:, :3, 3]
+    return np.einsum("nj,cji->cni", points, R) - np.einsum("cj,cji->ci", t, R)[:, None, :]
+
+
+def _between_fingers(
+    points: np.ndarray, poses: np.ndarray, chunk: int = 32
+) -> tuple[np.ndarray, np.ndarray]:
+    """Opening estimate ``(G,)`` and points between the open fingers ``(G,)``."""
+    width = np.full(len(poses), MAX_OPENING)
+    count = np.zeros(len(poses), dtype=np.int64)
+    for s in range(0, len(poses), chunk):
+        loc = _local(points, poses[s : s + chunk])
+        inside = (
+            (np.abs(loc[..., 0]) <= _BETWEEN_X)
+            & (np.abs(loc[..., 1]) <= _BETWEEN_Y)
+            & (loc[..., 2] >= _BETWEEN_Z[0])
+            & (loc[..., 2] <= _BETWEEN_Z[1])
+        )
+        count[s : s + chunk] = inside.sum(1)
+        half = np.where(inside, np.abs(loc[..., 0]), -np.inf).max(1)
+        width[s : s + chunk] = np.where(
+            np.isfinite(half), np.minimum(2.0 * half, MAX_OPENING), MAX_OPENING
+        )
+    return width, count
+
+
+def _table_clearance(poses: np.ndarray, plane: np.ndarray) -> np.ndarray:
+    """Height (m) of the lowest corner of the open hand's boxes above ``plane`` ``(4,)``."""
+    corners = []
+    for b in collision_boxes():
+        lo, hi = np.asarray(b.lo), np.asarray(b.hi)
+        for mask in range(8):
+            corners.append(np.where([(mask >> k) & 1 for k in range(3)], hi, lo))
+    c = np.asarray(corners)  # (24, 3)
+    world = np.einsum("gij,kj->gki", poses[:, :3, :3], c) + poses[:, None, :3, 3]
+    return (world @ plane[:3] + plane[3]).min(1)
+
+
+def _check_plane(table_plane: Any, cloud: np.ndarray) -> np.ndarray:
+    """``table_plane`` ``(a, b, c, d)`` (``a x + b y + c z + d = 0``, normal towards the
+    object) normalised to a unit normal; refused when malformed or when the cloud is mostly
+    below it."""
+    try:
+        plane = np.asarray(table_plane, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(
+            f"table_plane: expected 4 numbers (a, b, c, d), got {table_plane!r}"
+        ) from exc
+    if plane.shape != (4,) or not np.isfinite(plane).all():
+        raise ValueError(
+            f"table_plane: expected 4 finite numbers (a, b, c, d) of a x + b y + c z + d = 0, "
+            f"got {table_plane!r}"
+        )
+    norm = float(np.linalg.norm(plane[:3]))
+    if norm < 1e-12:
+        raise ValueError("table_plane: the normal (a, b, c) is zero")
+    plane = plane / norm
+    height = cloud @ plane[:3] + plane[3]
+    if float(np.median(height)) < 0.0:
+        raise ValueError(
+            "table_plane: most of the cloud lies below the plane; its normal (a, b, c) must "
+            "point from the table towards the object (negate all four numbers)"
+        )
+    return plane
+
+
+def _positive_int(value: Any, name: str, hi: int | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name} must be an integer, got {value!r}")
+    if value < 1 or (hi is not None and value > hi):
+        bound = f"in [1, {hi}]" if hi is not None else ">= 1"
+        raise ValueError(f"{name} must be {bound}, got {value}")
+    return int(value)
+
+
+def _read_model_config(model_dir: Path) -> dict[str, Any]:
+    try:
+        cfg = json.loads((model_dir / "config.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return {}
+    return cfg if isinstance(cfg, dict) else {}
+
+
+class GraspGenerator:
+    """A trained :class:`~equigrasp.EquiGraspFlow` behind checked, numpy-in/numpy-out calls.
+
+    Args:
+        model: the model (its device and dtype are used).
+        num_points: points given to the model (default: its training count, from the
+            model's card or training config; 1024 without either). ``0`` uses the distinct
+            points of a cloud as they are (at most ``MAX_MODEL_POINTS``).
+        spread_range: ``(lo, hi)`` largest principal standard deviations (m) of the training
+            clouds (default: the card's, else the built-in benchmark's).
+        name: shown in messages.
+        card: the model's card (``config.json``'s ``card``), kept for reference.
+    """
+
+    def __init__(
+        self,
+        model: Any,
+        *,
+        num_points: int | None = None,
+        spread_range: tuple[float, float] | None = None,
+        name: str = "model",
+        card: dict[str, Any] | None = None,
+    ) -> None:
+        self.model = model.eval()
+        self.card = dict(card or {})
+        self.name = name
+        if num_points is None:
+            num_points = int(self.card.get("points", _TRAINING_POINTS["full"]))
+        if isinstance(num_points, bool) or not isinstance(num_points, (int, np.integer)):
+            raise ValueError(f"num_points must be an integer, got {num_points!r}")
+        if not 0 <= num_points <= MAX_MODEL_POINTS:
+            raise ValueError(
+                f"num_points must be in [1, {MAX_MODEL_POINTS}] (0 = as is), got {num_points}"
+            )
+        self.num_points = int(num_points)
+        if spread_range is None:
+            card_range = self.card.get("training_spread_m")
+            spread_range = tuple(card_range) if card_range else TRAINING_SPREAD["full"]
+        lo, hi = (float(v) for v in spread_range)
+        if not (0.0 < lo < hi and math.isfinite(hi)):
+            raise ValueError(f"spread_range must be 0 < lo < hi, got {spread_range!r}")
+        self.spread_range = (lo, hi)
+        self.min_points = max(MIN_DISTINCT_POINTS, int(model.config.k) + 1)
+
+    @classmethod
+    def from_pretrained(
+        cls,
+        name: str | Path = "full",
+        device: str = "cpu",
+        dtype: Any = None,
+        *,
+        num_points: int | None = None,
+    ) -> GraspGenerator:
+        """A shipped model by name (``full``, ``partial``, ...; see :mod:`equigrasp.pretrained`)
+        or a model folder (``save_pretrained``), on ``device`` (``"cpu"``, ``"cuda"``,
+        ``"cuda:1"``, ``"mps"`` or ``"auto"``) in ``dtype`` (default ``torch.float32``)."""
+        import torch
+
+        from equigrasp.core.model import EquiGraspFlow
+        from equigrasp.pretrained import resolve_model
+        from equigrasp.train.config import check_device
+
+        check_device(device, "device")
+        if device == "auto":
+            device = "cuda" if torch.cuda.is_available() else "cpu"
+        dtype = torch.float32 if dtype is None else dtype
+        if dtype not in (torch.float32, torch.float64):
+            raise ValueError(f"dtype must be torch.float32 or torch.float64, got {dtype!r}")
+        model_dir = resolve_model(name)
+        model = EquiGraspFlow.from_pretrained(model_dir, device=device, dtype=dtype)
+        cfg = _read_model_config(model_dir)
+        card = cfg.get("card") if isinstance(cfg.get("card"), dict) else {}
+        card = dict(card)
+        if "points" not in card or "training_spread_m" not in card:
+            data = ((cfg.get("metadata") or {}).get("train_config") or {}).get("data") or {}
+            kind = data.get("cloud", "full") if data.get("cloud") in _TRAINING_POINTS else "full"
+            card.setdefault("points", int(data.get("num_points") or _TRAINING_POINTS[kind]))
+            card.setdefault("training_spread_m", list(TRAINING_SPREAD[kind]))
+        return cls(model, num_points=num_points, name=str(name), card=card)
+
+    # ------------------------------------------------------------------ input
+    def prepare(self, points: Any, *, allow_out_of_range: bool = False) -> PreparedCloud:
+        """The checked, down-sampled cloud the model would be given (see
+        :func:`~equigrasp.data.pointcloud.prepare_cloud`; down-sampling seed 0)."""
+        return prepare_cloud(
+            points,
+            self.num_points,
+            min_points=self.min_points,
+            spread_range=self.spread_range,
+            allow_out_of_range=allow_out_of_range,
+            seed=0,
+        )
+
+    # ------------------------------------------------------------------ grasps
+    def predict(
+        self,
+        points: Any,
+        num_grasps: int = 100,
+        *,
+        seed: int | None = None,
+        guidance: float | None = None,
+        steps: int | None = None,
+        solver: str = "rkmk4",
+        filter_collisions: bool = False,
+        table_plane: Any = None,
+        collision_margin: float = 0.0,
+        keep_invalid: bool = False,
+        pregrasp_distance: float = PREGRASP_DISTANCE,
+        allow_out_of_range: bool = False,
+    ) -> Grasps:
+        """Grasps for one cloud ``points (N, 3)`` (numpy or torch, metres).
+
+        Args:
+            num_grasps: grasps to sample, 1 to ``MAX_GRASPS``. Fewer can come back: any
+                non-finite or far-off grasp (TCP more than ``FAR_TCP_DISTANCE`` from every
+                cloud point) is dropped with a warning, and filtered ones unless
+                ``keep_invalid``.
+            seed: seed of the prior samples (``None``: torch's global generator).
+            guidance: classifier-free guidance weight (default 2.0).
+            steps: ODE steps (default 20).
+            solver: ``"rkmk4"`` or ``"euler"``.
+            filter_collisions: mark grasps whose open hand (palm and fingers, the boxes of
+                ``sim.gripper`` grown by ``collision_margin``) contains cloud points.
+            table_plane: ``(a, b, c, d)`` of the table ``a x + b y + c z + d = 0`` with the
+                normal towards the object: mark grasps with a hand-box corner below it.
+            keep_invalid: return the marked grasps too (see ``Grasps.valid``).
+            pregrasp_distance: back-off (m) of the pre-grasp poses along -z.
+            allow_out_of_range: warn instead of refusing a cloud far outside the training
+                clouds' size.
+
+        Raises:
+            ValueError: bad arguments or a cloud that fails the checks (one line each);
+                :class:`GraspGenerationError` when fewer than half of the grasps are finite
+                and near the cloud.
+        """
+        import torch
+
+        n = _positive_int(num_grasps, "num_grasps", MAX_GRASPS)
+        guidance = 2.0 if guidance is None else guidance
+        if isinstance(guidance, bool) or not isinstance(guidance, (int, float, np.floating)):
+            raise ValueError(f"guidance must be a number, got {guidance!r}")
+        if not math.isfinite(float(guidance)):
+            raise ValueError(f"guidance must be finite, got {guidance}")
+        steps = _positive_int(20 if steps is None else steps, "steps", 1000)
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
+            raise ValueError(f"seed must be an integer or None, got {seed!r}")
+        if not (isinstance(pregrasp_distance, (int, float)) and 0.0 <= pregrasp_distance < 10):
+            raise ValueError(f"pregrasp_distance must be in [0, 10) m, got {pregrasp_distance!r}")
+        if not (isinstance(collision_margin, (int, float)) and abs(collision_margin) < 0.05):
+            raise ValueError(
+                f"collision_margin must be in (-0.05, 0.05) m, got {collision_margin!r}"
+            )
+
+        cloud = self.prepare(points, allow_out_of_range=allow_out_of_range)
+        plane = None if table_plane is None else _check_plane(table_plane, cloud.dense)
+
+        ref = next(self.model.parameters())
+        centre = cloud.points.mean(axis=0)  # centred in float64: far-away frames stay exact
+        pts = torch.as_tensor(cloud.points - centre, dtype=ref.dtype, device=ref.device)
+        gen = None
+        if seed is not None:
+            gen = torch.Generator(device=ref.device)
+            gen.manual_seed(int(seed))
+        out = self.model.sample(
+            pts, n, steps=steps, guidance=float(guidance), solver=solver, generator=gen
+        )
+        poses = out.detach().to("cpu", torch.float64).numpy().copy()
+        poses[:, :3, 3] += centre
+        poses = self._check_output(poses, cloud, n)
+
+        R, quat = _rotations_to_quaternions(poses[:, :3, :3])
+        poses[:, :3, :3] = R
+        poses[:, 3, :] = (0.0, 0.0, 0.0, 1.0)
+        tcp = poses.copy()
+        tcp[:, :3, 3] += GRASP_CENTER_Z * poses[:, :3, 2]
+        pre = poses.copy()
+        pre[:, :3, 3] -= float(pregrasp_distance) * poses[:, :3, 2]
+        width, between = _between_fingers(cloud.dense, poses)
+        valid = np.ones(len(poses), dtype=bool)
+        hits = clearance = None
+        if filter_collisions:
+            hits = points_in_gripper(cloud.dense, poses, margin=float(collision_margin), chunk=16)
+            valid &= hits == 0
+        if plane is not None:
+            clearance = _table_clearance(poses, plane)
+            valid &= clearance >= 0.0
+        grasps = Grasps(
+            poses=poses,
+            position=poses[:, :3, 3].copy(),
+            quaternion=quat,
+            tcp=tcp,
+            pregrasp=pre,
+            width=width,
+            points_between=between,
+            collision_points=hits,
+            table_clearance=clearance,
+            valid=valid,
+            pregrasp_distance=float(pregrasp_distance),
+            points=cloud.points,
+            requested=n,
+        )
+        return grasps if keep_invalid else grasps.filtered()
+
+    def _check_output(self, poses: np.ndarray, cloud: PreparedCloud, n: int) -> np.ndarray:
+        """Drop non-finite and far-off poses; refuse when fewer than half are left."""
+        from scipy.spatial import cKDTree
+
+        finite = np.isfinite(poses).all(axis=(1, 2))
+        dist = np.full(len(poses), np.inf)
+        if finite.any():
+            tcp = poses[finite, :3, 3] + GRASP_CENTER_Z * poses[finite, :3, 2]
+            dist[finite] = cKDTree(cloud.dense).query(tcp)[0]
+        good = dist <= FAR_TCP_DISTANCE
+        if good.all():
+            return poses
+        bad_nan, bad_far = int((~finite).sum()), int((finite & ~good).sum())
+        parts = [f"{bad_nan} non-finite"] if bad_nan else []
+        if bad_far:
+            parts.append(
+                f"{bad_far} far-off (TCP more than {FAR_TCP_DISTANCE} m from every cloud point)"
+            )
+        what = " and ".join(parts) + f" of {n} grasps"
+        if good.sum() * 2 < n:
+            raise GraspGenerationError(
+                f"{self.name}: the model gave {what} for this cloud (spread "
+                f"{cloud.spread[0]:.3g} m, {cloud.distinct_points} distinct points): it is "
+                "probably unlike the training clouds (a whole scene, wrong units, or another "
+                "kind of view: full clouds for 'full', one camera view for 'partial')"
+            )
+        warnings.warn(f"{self.name}: dropped {what}", RuntimeWarning, stacklevel=3)
+        return poses[good]

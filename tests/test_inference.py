@@ -1,0 +1,521 @@
+"""``GraspGenerator.predict``: numpy in, checked grasps out; the point-cloud checks it shares
+with ``equigrasp sample`` and the demo; the known failure cases as one-line errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tracemalloc
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from equigrasp import EquiGraspFlow, EquiGraspFlowConfig, GraspGenerator, Grasps
+from equigrasp.data.objects import make_object
+from equigrasp.data.pointcloud import (
+    PointCloudWarning,
+    cloud_spread,
+    prepare_cloud,
+    sample_partial,
+    sample_surface,
+)
+from equigrasp.inference import FAR_TCP_DISTANCE, GraspGenerationError
+from equigrasp.sim.gripper import FINGER_BOX, GRASP_CENTER_Z, MAX_OPENING, PALM_BOX
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def gen() -> GraspGenerator:
+    torch.set_num_threads(1)
+    return GraspGenerator.from_pretrained()
+
+
+@pytest.fixture(scope="module")
+def mug() -> np.ndarray:
+    return sample_surface(make_object("mug", 3).mesh, 1024, rng=0)
+
+
+def _near_cloud(g: Grasps, cloud: np.ndarray) -> np.ndarray:
+    return cKDTree(cloud).query(g.tcp[:, :3, 3])[0]
+
+
+# ------------------------------------------------------------------ the default model
+
+
+def test_from_pretrained_defaults_to_full_with_its_card(gen: GraspGenerator) -> None:
+    card = json.loads((ROOT / "src/equigrasp/assets/models/full/config.json").read_text())["card"]
+    assert gen.name == "full" and gen.card["name"] == "full"
+    assert gen.num_points == card["points"] == 1024
+    assert gen.spread_range == tuple(card["training_spread_m"])
+    assert gen.min_points == 41  # k + 1 of the kNN graph
+    assert GraspGenerator.from_pretrained("partial").num_points == 512
+
+
+def test_predict_returns_checked_numpy_grasps(gen: GraspGenerator, mug: np.ndarray) -> None:
+    g = gen.predict(mug, 12, seed=0)
+    assert isinstance(g, Grasps) and len(g) == 12 == g.requested
+    for a in (g.poses, g.tcp, g.pregrasp):
+        assert isinstance(a, np.ndarray) and a.dtype == np.float64 and a.shape == (12, 4, 4)
+    R = g.poses[:, :3, :3]
+    np.testing.assert_allclose(R @ R.transpose(0, 2, 1), np.eye(3)[None].repeat(12, 0), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-12)
+    np.testing.assert_array_equal(g.poses[:, 3], np.tile([0.0, 0, 0, 1], (12, 1)))
+    np.testing.assert_array_equal(g.position, g.poses[:, :3, 3])
+    # quaternions x y z w (ROS order), w >= 0, of the poses' rotations
+    assert g.quaternion.shape == (12, 4) and (g.quaternion[:, 3] >= 0).all()
+    np.testing.assert_allclose(Rotation.from_quat(g.quaternion).as_matrix(), R, atol=1e-12)
+    np.testing.assert_allclose(g.tcp[:, :3, 3], g.position + GRASP_CENTER_Z * g.approach)
+    np.testing.assert_allclose(g.pregrasp[:, :3, 3], g.position - 0.1 * g.approach)
+    np.testing.assert_array_equal(g.tcp[:, :3, :3], R)
+    # a trained model grasps the mug: the pads' centre near its surface, the mug between them
+    assert _near_cloud(g, mug).max() < 0.03
+    assert (g.points_between > 0).mean() >= 0.75
+    assert ((g.width > 0) & (g.width <= MAX_OPENING)).all()
+    assert g.valid.all() and g.collision_points is None and g.table_clearance is None
+    np.testing.assert_array_equal(g.points, mug)  # 1024 distinct points: used as given
+
+
+def test_predict_is_the_low_level_sample_with_the_same_seed(
+    gen: GraspGenerator, mug: np.ndarray
+) -> None:
+    g = gen.predict(torch.as_tensor(mug), 8, seed=3, steps=5)
+    ref = gen.model.sample(
+        torch.as_tensor(mug, dtype=torch.float32),
+        8,
+        steps=5,
+        generator=torch.Generator().manual_seed(3),
+    )
+    # the same draws; predict centres the cloud in float64 first (float32 rounding apart)
+    np.testing.assert_allclose(g.poses, ref.double().numpy(), atol=1e-4)
+    np.testing.assert_array_equal(gen.predict(mug, 8, seed=3, steps=5).poses, g.poses)
+    assert not np.allclose(gen.predict(mug, 8, seed=4, steps=5).poses, g.poses)
+
+
+def test_a_far_away_frame_changes_nothing_but_the_offset(
+    gen: GraspGenerator, mug: np.ndarray
+) -> None:
+    """Centring happens in float64: a cloud 1 km from its frame's origin gives the same
+    grasps, moved, although float32 alone would round positions to ~0.1 mm there."""
+    shift = np.array([1000.0, -400.0, 30.0])
+    a = gen.predict(mug, 6, seed=1, steps=4)
+    b = gen.predict(mug + shift, 6, seed=1, steps=4)
+    # float32 spacing at 1000 m is 6e-5 m; float32 rounding of the centred cloud remains
+    np.testing.assert_allclose(b.position - shift, a.position, atol=1e-6)
+    np.testing.assert_allclose(b.poses[:, :3, :3], a.poses[:, :3, :3], atol=1e-5)
+
+
+# ------------------------------------------------------------------ refused input
+
+
+def _line(n: int = 100) -> np.ndarray:
+    return np.linspace(0.0, 1.0, n)[:, None] * np.array([[0.1, 0.15, 0.02]])
+
+
+def _plane(n: int = 300) -> np.ndarray:
+    uv = np.random.default_rng(0).uniform(-0.05, 0.05, (n, 2))
+    return uv @ np.array([[1.0, 0.0, 0.5], [0.0, 1.0, -0.2]])
+
+
+MUG = sample_surface(make_object("mug", 3).mesh, 5000, rng=1)
+PENCIL = sample_surface(make_object("pencil", 2).mesh, 3000, rng=1)
+CASES = [
+    ("one point", MUG[:1], r"only 1 distinct point \(of 1\).*at least 41"),
+    ("500 identical points", np.repeat(MUG[:1], 500, 0), r"only 1 distinct point \(of 500\)"),
+    ("40 points", MUG[:40], r"only 40 distinct points"),
+    ("transposed", MUG[:1024].T, r"shape \(3, 1024\) looks transposed.*points\.T"),
+    ("extra columns", np.c_[MUG, MUG], r"6 columns.*points\[:, :3\]"),
+    ("a batch", MUG[None], r"is a batch; pass one cloud"),
+    ("flat", MUG.reshape(-1), r"expected an \(N, 3\) array"),
+    ("empty", np.zeros((0, 3)), r"no points"),
+    ("NaN", np.where(np.arange(5000)[:, None] == 7, np.nan, MUG), r"1 of 5000 points.*rows 7"),
+    ("inf", np.where(np.arange(5000)[:, None] > 4997, np.inf, MUG), r"2 of 5000 .*infinite"),
+    ("millimetres", MUG * 1000.0, r"looks like millimetres: divide the coordinates by 1000"),
+    ("centimetres", MUG * 100.0, r"looks like centimetres"),
+    ("a scene", np.random.default_rng(0).uniform(0, 3, (5000, 3)), r"crop the cloud to"),
+    ("tiny", MUG * 1e-3, r"far outside the training range.*in metres"),
+    ("huge numbers", MUG * 1e300, r"coordinates up to .*e\+29\d; expected metres"),
+    ("collinear", _line(), r"lie on a line"),
+    ("planar", _plane(), r"lie in a plane"),
+    ("bool", MUG > 0, r"expected real numbers.*bool"),
+    ("complex", MUG.astype(complex), r"expected real numbers.*complex"),
+    ("strings", np.array([["a", "b", "c"]] * 50), r"expected real numbers"),
+    ("ragged", [[0.0, 1.0, 2.0], [1.0]], r"points: not an array of numbers"),
+]
+
+
+@pytest.mark.parametrize(("points", "match"), [c[1:] for c in CASES], ids=[c[0] for c in CASES])
+def test_bad_clouds_are_one_line_value_errors(gen: GraspGenerator, points, match: str) -> None:
+    with pytest.raises(ValueError, match=match) as info:
+        gen.predict(points, 4, steps=2)
+    assert "\n" not in str(info.value)
+
+
+def test_nan_poses_of_a_wide_cloud_are_never_returned(gen: GraspGenerator) -> None:
+    """The shipped moment-channel model integrates to NaN for clouds of ~0.5 m spread; the
+    size check refuses them, and with the check waived the output check does."""
+    wide = np.random.default_rng(0).normal(size=(2000, 3)) * 0.5
+    with pytest.raises(ValueError, match=r"spread 0.5.* m .*far outside the training range"):
+        gen.predict(wide, 8, seed=0)
+    with (
+        pytest.warns(PointCloudWarning, match="far outside"),
+        pytest.raises(GraspGenerationError, match=r"non-finite.* of 8 grasps"),
+    ):
+        gen.predict(wide, 8, seed=0, allow_out_of_range=True)
+    raw = gen.model.sample(torch.as_tensor(wide[:1024], dtype=torch.float32), 8)
+    assert not torch.isfinite(raw).all()  # the failure is the model's: sample is unchecked
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"num_grasps": 0}, r"num_grasps must be in \[1, 10000\], got 0"),
+        ({"num_grasps": 10_000_000}, r"num_grasps must be in \[1, 10000\]"),
+        ({"num_grasps": 2.5}, r"num_grasps must be an integer"),
+        ({"num_grasps": True}, r"num_grasps must be an integer"),
+        ({"guidance": float("nan")}, r"guidance must be finite"),
+        ({"steps": 0}, r"steps must be in \[1, 1000\]"),
+        ({"seed": "a"}, r"seed must be an integer or None"),
+        ({"pregrasp_distance": -0.1}, r"pregrasp_distance must be in \[0, 10\) m"),
+        ({"table_plane": (0, 0, 1)}, r"table_plane: expected 4 finite numbers"),
+        ({"table_plane": (0, 0, 0, 1)}, r"table_plane: the normal \(a, b, c\) is zero"),
+        ({"table_plane": (0, 0, -1, -1)}, r"most of the cloud lies below the plane.*negate"),
+    ],
+)
+def test_bad_arguments_are_value_errors(
+    gen: GraspGenerator, mug: np.ndarray, kwargs: dict, match: str
+) -> None:
+    args = {"num_grasps": 4, **kwargs}
+    with pytest.raises(ValueError, match=match):
+        gen.predict(mug, args.pop("num_grasps"), steps=args.pop("steps", 2), **args)
+
+
+def test_unknown_model_and_missing_device() -> None:
+    with pytest.raises(ValueError, match=r"unknown pretrained model 'mugs'.*full, full_noaug"):
+        GraspGenerator.from_pretrained("mugs")
+    with pytest.raises(
+        ValueError, match=r"'full_so3_moments' was renamed: it is now called 'full'"
+    ):
+        GraspGenerator.from_pretrained("full_so3_moments")
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match=r"device='cuda' but CUDA is not available"):
+            GraspGenerator.from_pretrained(device="cuda")
+    with pytest.raises(ValueError, match="device"):
+        GraspGenerator.from_pretrained(device="gpu0")
+
+
+# ------------------------------------------------------------------ size, memory
+
+
+def test_training_objects_pass_without_warnings() -> None:
+    """Test-split clouds of every category, full and partial, are inside the cards' ranges."""
+    from equigrasp.sim.benchmark import load_benchmark
+    from equigrasp.train.sources import DEFAULT_BENCHMARK_ROOT
+
+    test = load_benchmark(DEFAULT_BENCHMARK_ROOT, splits=("test",))["test"]
+    full = json.loads((ROOT / "src/equigrasp/assets/models/full/config.json").read_text())
+    part = json.loads((ROOT / "src/equigrasp/assets/models/partial/config.json").read_text())
+    rng = np.random.default_rng(0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", PointCloudWarning)
+        for cat in ("laptop", "mug", "bowl", "pencil"):
+            for rec in [r for r in test if r.category == cat][:2]:
+                pc = sample_surface(rec.mesh, 1024, rng)
+                prepare_cloud(pc, 1024, spread_range=full["card"]["training_spread_m"])
+                view = sample_partial(rec.mesh, [0.2, 0.5, 0.84], 512, rng)
+                prepare_cloud(view, 512, spread_range=part["card"]["training_spread_m"])
+
+
+def test_large_clouds_are_downsampled_first_in_bounded_memory(gen: GraspGenerator) -> None:
+    """16000 and 200000 points: down-sampled to the training count (voxel grid, seed 0)
+    before anything O(N^2); numpy's peak memory stays a few times the input."""
+    mesh = make_object("mug", 3).mesh
+    for n in (16000, 200_000):
+        big = sample_surface(mesh, n, rng=2)
+        tracemalloc.start()
+        try:
+            cloud = gen.prepare(big)
+            peak = tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+        assert cloud.points.shape == (1024, 3) and cloud.input_points == n
+        assert len(np.unique(cloud.points, axis=0)) == 1024
+        assert peak < 40e6, peak  # the input alone is 24 n bytes (4.8 MB for 200000)
+        assert (cloud.points >= big.min(0)).all() and (cloud.points <= big.max(0)).all()
+        np.testing.assert_array_equal(gen.prepare(big).points, cloud.points)  # deterministic
+
+
+def test_predict_on_200000_points_in_bounded_memory(tmp_path: Path) -> None:
+    """The whole call in a fresh process: its peak RSS stays far from the 320 GB that the
+    model's kNN graph would need for all 200000 points."""
+    code = (
+        "import resource, numpy as np, torch\n"
+        "torch.set_num_threads(1)\n"
+        "from equigrasp import GraspGenerator\n"
+        "from equigrasp.data.objects import make_object\n"
+        "from equigrasp.data.pointcloud import sample_surface\n"
+        "pts = sample_surface(make_object('mug', 3).mesh, 200000, rng=0)\n"
+        "g = GraspGenerator.from_pretrained().predict(pts, 4, seed=0, steps=2)\n"
+        "assert np.isfinite(g.poses).all() and len(g) == 4\n"
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=300
+    )
+    peak_kb = int(out.stdout.split()[-1])
+    assert peak_kb < 2_000_000, peak_kb  # < 2 GB
+
+
+def _standin_capture() -> np.ndarray:
+    """A partial view of a procedural mug in a camera frame, like the RealSense capture:
+    16000 points with 1 mm of depth noise, about 0.47 m in front of the camera."""
+    view = sample_partial(make_object("mug", 5).mesh, [0.3, -0.4, 0.87], 16000, 0)
+    noise = np.random.default_rng(0).normal(scale=0.001, size=view.shape)
+    return view + noise + np.array([0.02, 0.0, 0.47])
+
+
+def _check_capture(points: np.ndarray) -> None:
+    part = GraspGenerator.from_pretrained("partial")
+    tracemalloc.start()
+    try:
+        g = part.predict(points, 16, seed=0, steps=8, filter_collisions=True, keep_invalid=True)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert len(g.points) == 512 and len(g) >= 8
+    assert np.isfinite(g.poses).all() and (_near_cloud(g, points) <= FAR_TCP_DISTANCE).all()
+    assert g.collision_points is not None and len(g.valid) == len(g)
+    assert peak < 200e6, peak
+
+
+def test_predict_on_a_capture_standin() -> None:
+    _check_capture(_standin_capture())
+
+
+@pytest.mark.filterwarnings("error::DeprecationWarning")
+def test_predict_on_the_realsense_capture(fixtures: Path) -> None:
+    from equigrasp.data.pointcloud import load_point_cloud
+
+    path = fixtures / "realsense" / "blue_mug.npy"
+    if not path.is_file():
+        pytest.skip("blue_mug.npy fixture absent")
+    _check_capture(load_point_cloud(path, key="smoothed_object_pc", allow_pickle=True))
+
+
+# ------------------------------------------------------------------ filters, output checks
+
+
+class _FixedPoses(torch.nn.Module):
+    """A stand-in model whose ``sample`` returns given poses (in the centred frame it gets),
+    to test the layer around the model."""
+
+    def __init__(self, poses: np.ndarray) -> None:
+        super().__init__()
+        self.config = EquiGraspFlowConfig(k=8)
+        self.w = torch.nn.Parameter(torch.zeros(1, dtype=torch.float64))
+        self.poses = torch.as_tensor(poses, dtype=torch.float64)
+        self.seen: torch.Tensor | None = None
+
+    def sample(self, points: torch.Tensor, num_grasps: int, **_: object) -> torch.Tensor:
+        self.seen = points
+        return self.poses[:num_grasps].clone()
+
+
+def _box_cloud() -> np.ndarray:
+    """Points filling a 5 x 1 x 2.5 cm box at x in [-0.02, 0.03], z in [0.085, 0.11]: between
+    the open fingers of the identity hand pose (pads up to z = 0.1122)."""
+    rng = np.random.default_rng(0)
+    lo, hi = np.array([-0.02, -0.005, 0.085]), np.array([0.03, 0.005, 0.11])
+    return lo + (hi - lo) * rng.random((600, 3))
+
+
+def _generator(poses: np.ndarray) -> GraspGenerator:
+    return GraspGenerator(_FixedPoses(poses), num_points=0, spread_range=(0.005, 0.2))
+
+
+def test_opening_collisions_and_table_from_the_gripper_geometry() -> None:
+    cloud = _box_cloud()
+    centre = cloud.mean(0)
+    grip = np.eye(4)  # the box lies between the open fingers of this hand
+    into = np.eye(4)
+    into[2, 3] = 0.05  # pushed 5 cm along the approach: the palm hits the box
+    turned = np.eye(4)
+    turned[:3, :3] = Rotation.from_euler("z", 90, degrees=True).as_matrix()
+    side = np.eye(4)
+    side[0, 3] = -0.045  # the +x finger overlaps the box
+    poses = np.stack([grip, into, turned, side])
+    poses[:, :3, 3] -= centre  # the stand-in model works in the centred frame
+    gen = _generator(poses)
+    floor = float(cloud[:, 2].min())
+    g = gen.predict(
+        cloud, 4, filter_collisions=True, table_plane=(0, 0, 1, -floor + 0.001), keep_invalid=True
+    )
+    np.testing.assert_allclose(gen.model.seen.mean(0).numpy(), 0.0, atol=1e-12)
+    np.testing.assert_allclose(g.poses[0], np.eye(4), atol=1e-12)
+    # opening: twice the largest |x| between the fingers (0.03 m), all 600 points there
+    assert g.points_between[0] == 600 and abs(g.width[0] - 2 * 0.03) < 2e-3
+    # pushed along the approach the palm hits it; shifted along x the +x finger does
+    assert g.collision_points[0] == 0 and g.collision_points[1] > 100
+    assert g.collision_points[3] > 50 and g.points_between[3] < 600
+    # turned by 90 degrees about z the box's 1 cm side lies along the closing axis
+    assert g.collision_points[2] == 0 and 0 < g.points_between[2] < 600
+    assert abs(g.width[2] - 2 * 0.005) < 1e-3
+    # the table 1 mm below the box: the palm's lower corners (z = -0.0259) are below it
+    lift = np.array([0.0, 0.05, 0.0, 0.0])
+    np.testing.assert_allclose(g.table_clearance, PALM_BOX.lo[2] - floor + 0.001 + lift)
+    np.testing.assert_array_equal(g.valid, [False, False, False, False])
+    g = gen.predict(cloud, 4, table_plane=(0, 0, 1, 0.1), keep_invalid=True)  # table far below
+    assert g.valid.all() and g.collision_points is None
+    np.testing.assert_allclose(g.quaternion[2], [0, 0, np.sin(np.pi / 4), np.cos(np.pi / 4)])
+    kept = gen.predict(cloud, 4, filter_collisions=True)
+    assert len(kept) == 2 and kept.valid.all() and kept.requested == 4
+    np.testing.assert_array_equal(kept.poses, g.poses[[0, 2]])
+    assert 2 * FINGER_BOX.lo[0] <= MAX_OPENING  # the opening estimate's region fits the hand
+
+
+def test_non_finite_and_far_off_poses_are_dropped_or_refused() -> None:
+    cloud = _box_cloud()
+    ok = np.eye(4)
+    ok[:3, 3] = -cloud.mean(0)
+    nan = np.full((4, 4), np.nan)
+    far = ok.copy()
+    far[0, 3] += 2.0
+    gen = _generator(np.stack([ok, ok, ok, nan, far]))
+    with pytest.warns(RuntimeWarning, match=r"dropped 1 non-finite and 1 far-off .* of 5 grasps"):
+        g = gen.predict(cloud, 5)
+    assert len(g) == 3 and np.isfinite(g.poses).all()
+    gen = _generator(np.stack([ok, nan, nan, far, far]))
+    with pytest.raises(GraspGenerationError, match=r"2 non-finite and 2 far-off .* of 5 grasps"):
+        gen.predict(cloud, 5)
+
+
+def test_grasps_select_like_arrays(gen: GraspGenerator, mug: np.ndarray) -> None:
+    g = gen.predict(mug, 6, seed=0, steps=3, filter_collisions=True, keep_invalid=True)
+    sub = g[[0, 2]]
+    assert len(sub) == 2 and sub.collision_points.shape == (2,)
+    np.testing.assert_array_equal(sub.poses, g.poses[[0, 2]])
+    np.testing.assert_array_equal(g[1].quaternion, g.quaternion[1:2])
+    assert len(g.filtered()) == int(g.valid.sum())
+
+
+def test_a_tiny_untrained_model_gets_the_same_checks() -> None:
+    torch.manual_seed(0)
+    cfg = EquiGraspFlowConfig(encoder_widths=(4, 4, 4, 4, 4), z_channels=6, k=8, field_hidden=(8,))
+    gen = GraspGenerator(EquiGraspFlow(cfg), num_points=256)
+    assert gen.min_points == 32  # MIN_DISTINCT_POINTS, above k + 1
+    with pytest.raises(ValueError, match=r"only 31 distinct points"):
+        gen.predict(MUG[:31], 2)
+    assert gen.prepare(MUG).points.shape == (256, 3)
+    assert abs(cloud_spread(MUG)[0] - cloud_spread(gen.prepare(MUG).points)[0]) < 0.005
+
+
+# ------------------------------------------------------------------ properties
+
+try:
+    from hypothesis import HealthCheck, event, given, settings
+    from hypothesis import strategies as st
+except ImportError:  # the dev extra is not installed
+    given = None
+
+
+if given is not None:
+
+    @st.composite
+    def _clouds(draw: st.DrawFn) -> np.ndarray:
+        """Clouds as users pass them: a mug's or random points, 1 to 2000 of them, with
+        duplicates, at any scale and offset, in several dtypes, sometimes transposed, with an
+        extra column, or with NaN/inf."""
+        rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+        few = draw(st.integers(0, 3)) == 0  # a quarter of the clouds have 1 to 40 points
+        n = draw(st.integers(1, 40) if few else st.integers(100, 2000))
+        if draw(st.booleans()):
+            pts = MUG[rng.choice(len(MUG), size=n, replace=n > len(MUG))]
+        else:
+            pts = rng.normal(size=(n, 3)) * rng.uniform(0.0, 0.2, 3)
+        if draw(st.booleans()):  # duplicates
+            pts = np.concatenate([pts, pts[: draw(st.integers(0, n))]])
+        scale = draw(st.sampled_from([1.0, 1.0, 0.3, 3.0, 1e-4, 1e-2, 1e2, 1e4]))
+        pts = pts * scale + draw(st.sampled_from([0.0, 0.5, 1e4]))
+        bad = draw(st.sampled_from(["", "", "", "", "", "nan", "inf", "T", "col"]))
+        if bad in ("nan", "inf"):
+            pts[rng.integers(len(pts))] = np.nan if bad == "nan" else -np.inf
+        elif bad == "T":
+            pts = pts.T
+        elif bad == "col":
+            pts = np.c_[pts, np.ones(len(pts))]
+        dtype = draw(
+            st.sampled_from([np.float64, np.float64, np.float32, np.float64, np.float16, np.int64])
+        )
+        with np.errstate(all="ignore"):
+            return pts.astype(dtype)
+
+    @settings(
+        max_examples=40,
+        deadline=None,
+        database=None,
+        suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+    )
+    @given(points=_clouds())
+    def test_predict_gives_a_clear_error_or_finite_grasps_near_the_cloud(
+        gen: GraspGenerator, points: np.ndarray
+    ) -> None:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                g = gen.predict(points, 4, seed=0, steps=2)
+            except ValueError as exc:
+                assert str(exc) and "\n" not in str(exc)
+                event("refused", str(exc).split(":")[1][:20])
+                return
+        event("grasps")
+        assert 2 <= len(g) <= 4 and np.isfinite(g.poses).all()
+        R = g.poses[:, :3, :3]
+        np.testing.assert_allclose(
+            R @ R.transpose(0, 2, 1), np.eye(3)[None].repeat(len(g), 0), atol=1e-9
+        )
+        cloud = np.asarray(points, dtype=np.float64)
+        assert (_near_cloud(g, cloud) <= FAR_TCP_DISTANCE).all()
+        assert len(np.unique(g.points, axis=0)) >= gen.min_points
+
+    @st.composite
+    def _object_clouds(draw: st.DrawFn) -> np.ndarray:
+        """Clouds of an object the model can grasp: 100 to 3000 points of a mug or a pencil
+        in any rotation, scaled by 0.5 to 2, anywhere, with duplicates, float32 or float64."""
+        rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+        base = MUG if draw(st.booleans()) else PENCIL
+        n = draw(st.integers(100, 3000))
+        pts = base[rng.choice(len(base), size=n, replace=n > len(base))]
+        pts = pts @ Rotation.random(random_state=rng).as_matrix().T
+        pts = pts * draw(st.floats(0.5, 2.0)) + rng.uniform(-2.0, 2.0, 3)
+        if draw(st.booleans()):
+            pts = np.concatenate([pts, pts[: draw(st.integers(0, n))]])
+        return pts.astype(draw(st.sampled_from([np.float64, np.float32])))
+
+    @settings(
+        max_examples=25,
+        deadline=None,
+        database=None,
+        suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+    )
+    @given(points=_object_clouds())
+    def test_predict_on_object_clouds_gives_finite_grasps_near_them(
+        gen: GraspGenerator, points: np.ndarray
+    ) -> None:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                g = gen.predict(points, 4, seed=0, steps=3)
+            except ValueError as exc:  # e.g. a 2x pencil is longer than any training object
+                assert str(exc) and "\n" not in str(exc)
+                event("refused", str(exc).split(":")[1][:20])
+                return
+        event("grasps")
+        assert 2 <= len(g) <= 4 and np.isfinite(g.poses).all()
+        cloud = np.asarray(points, dtype=np.float64)
+        assert (_near_cloud(g, cloud) <= FAR_TCP_DISTANCE).all()
