@@ -2,31 +2,40 @@
 
 Example::
 
-    equigrasp sample --model runs/full_so3/best --points mug.ply --num 100 \\
-        --out grasps.npz --html view.html --png view.png
+    equigrasp sample --points mug.ply --num 100 --out grasps.npz --html view.html --png view.png
+    equigrasp sample --model partial --points capture.npy --key smoothed_object_pc --num 100
 
-The cloud (``.ply``, ``.pcd``, ``.xyz``/``.txt``, ``.npy``, ``.npz``; metres) is
-voxel-downsampled to ``--points-count`` points (1024, the paper's full-cloud size) and the
-grasps are returned in the cloud's own frame (the model centres internally). A ``.npy``
-holding a pickled dict (e.g. a RealSense capture) is only read with ``--key NAME``, which is
-the explicit opt-in to unpickling: pass it only for files you trust.
+The model is ``full`` (the default, for full clouds of the object) unless ``--model`` names
+another shipped model (``partial`` for one camera's view) or a model folder. The cloud
+(``.ply``, ``.pcd``, ``.xyz``/``.txt``, ``.npy``, ``.npz``; metres) goes through the same
+checks as ``GraspGenerator.predict`` (equigrasp.inference): an ``(N, 3)`` array as stored,
+finite, not degenerate, of an object's size; it is down-sampled to the model's training
+point count (``--points-count``; voxel grid, seed 0) and the grasps are returned in the
+cloud's own frame. A ``.npy`` holding a pickled dict (e.g. a RealSense capture) is only read
+with ``--key NAME``, which is the explicit opt-in to unpickling: pass it only for files you
+trust.
 
-Outputs: ``.npz`` with ``grasps (n, 4, 4)``, ``pregrasps (n, 4, 4)`` (the grasp moved back by
-``--pregrasp`` metres along its own -z, the approach axis), ``points`` (the cloud given to
-the model); or ``.json`` with the same as nested lists.
+Outputs: ``.npz`` with ``grasps (n, 4, 4)`` (hand poses: origin at the hand base, +z
+approach, x closing), ``pregrasps (n, 4, 4)`` (moved back by ``--pregrasp`` metres along the
+approach axis), ``tcp (n, 4, 4)`` (the point between the pads), ``position (n, 3)``,
+``quaternion_xyzw (n, 4)``, ``width (n,)`` (estimated opening, m), ``valid (n,)``, ``points``
+(the cloud given to the model); or ``.json`` with the same as nested lists.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import sys
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from equigrasp.pretrained import PRETRAINED
+from equigrasp.pretrained import DEFAULT_MODEL_NAME, PRETRAINED
 
 __all__ = ["add_parser", "pregrasp_poses", "sample_grasps"]
 
@@ -47,7 +56,8 @@ def sample_grasps(
     solver: str = "rkmk4",
     seed: int = 0,
 ) -> np.ndarray:
-    """``num`` grasps ``(num, 4, 4)`` float64 for ``points (N, 3)`` (metres, input frame)."""
+    """``num`` grasps ``(num, 4, 4)`` float64 for ``points (N, 3)`` (metres, input frame):
+    ``model.sample`` as it is, without the checks of ``GraspGenerator.predict``."""
     import torch
 
     ref = next(model.parameters())
@@ -58,76 +68,146 @@ def sample_grasps(
     return out.double().cpu().numpy()
 
 
-def _run(args: argparse.Namespace) -> int:
-    import torch
+def _table_plane(text: str | None) -> tuple[float, ...] | None:
+    if text is None:
+        return None
+    try:
+        vals = tuple(float(v) for v in text.replace(",", " ").split())
+    except ValueError:
+        vals = ()
+    if len(vals) != 4 or not all(math.isfinite(v) for v in vals):
+        raise ValueError(f"--table-plane must be four numbers A,B,C,D, got {text!r}")
+    return vals
 
-    from equigrasp.core.model import EquiGraspFlow
-    from equigrasp.data.pointcloud import load_point_cloud, voxel_downsample
-    from equigrasp.pretrained import resolve_model
 
-    if args.num < 1:
-        raise ValueError(f"--num must be positive, got {args.num}")
-    if args.pregrasp < 0:
-        raise ValueError(f"--pregrasp must be >= 0 metres, got {args.pregrasp}")
+def _check_args(args: argparse.Namespace) -> None:
+    """One-line errors for bad options, before any file is read or model loaded."""
+    from equigrasp.data.pointcloud import MAX_MODEL_POINTS
+    from equigrasp.inference import MAX_GRASPS
+    from equigrasp.train.config import check_device
+
+    if not 1 <= args.num <= MAX_GRASPS:
+        raise ValueError(
+            f"--num must be in [1, {MAX_GRASPS}], got {args.num} (for more, run again with "
+            "another --seed)"
+        )
+    if not 1 <= args.steps <= 1000:
+        raise ValueError(f"--steps must be in [1, 1000], got {args.steps}")
+    if not math.isfinite(args.guidance):
+        raise ValueError(f"--guidance must be a finite number, got {args.guidance}")
+    if not (math.isfinite(args.pregrasp) and 0 <= args.pregrasp < 10):
+        raise ValueError(f"--pregrasp must be in [0, 10) metres, got {args.pregrasp}")
+    if args.points_count is not None and not 0 <= args.points_count <= MAX_MODEL_POINTS:
+        raise ValueError(
+            f"--points-count must be in [1, {MAX_MODEL_POINTS}] (0 = the cloud's points as "
+            f"they are, at most {MAX_MODEL_POINTS}), got {args.points_count}"
+        )
+    if args.threads is not None and args.threads < 1:
+        raise ValueError(f"--threads must be a positive integer, got {args.threads}")
     if args.out and Path(args.out).suffix.lower() not in (".npz", ".json"):
         raise ValueError(f"--out must end in .npz or .json, got {args.out}")
-    dtype = torch.float64 if args.dtype == "float64" else torch.float32
-    model_dir = resolve_model(args.model)
-    model = EquiGraspFlow.from_pretrained(model_dir, device=args.device, dtype=dtype)
-    model.eval()
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    pts_path = Path(args.points)
-    allow_pickle = args.key is not None and pts_path.suffix.lower() == ".npy"
+    if args.device is not None:
+        check_device(args.device, "--device")
+    _table_plane(args.table_plane)
+
+
+def _read_points(path: Path, key: str | None) -> np.ndarray:
+    from equigrasp.data.pointcloud import load_point_cloud
+
+    allow_pickle = key is not None and path.suffix.lower() == ".npy"
     try:
-        raw = load_point_cloud(pts_path, key=args.key, allow_pickle=allow_pickle)
+        return load_point_cloud(path, key=key, allow_pickle=allow_pickle)
     except ValueError as exc:
-        if "pickle" in str(exc) and args.key is None:
+        if "pickled object" in str(exc) and key is None and path.suffix.lower() == ".npy":
             raise ValueError(
                 f"{exc}. On the command line, pass --key NAME (e.g. --key smoothed_object_pc) "
                 "to read the entry NAME of a trusted pickled .npy"
             ) from exc
         raise
-    n_in = len(raw)
-    pts = raw
-    if args.points_count and n_in != args.points_count:
-        pts = voxel_downsample(raw, args.points_count, rng=args.seed)
+
+
+def _run(args: argparse.Namespace) -> int:
+    import torch
+
+    from equigrasp.inference import GraspGenerator
+
+    _check_args(args)
+    pts_path = Path(args.points)
+    raw = _read_points(pts_path, args.key)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    dtype = torch.float64 if args.dtype == "float64" else torch.float32
+    gen = GraspGenerator.from_pretrained(
+        args.model, device=args.device or "cpu", dtype=dtype, num_points=args.points_count
+    )
     t0 = time.perf_counter()
-    grasps = sample_grasps(model, pts, args.num, args.guidance, args.steps, args.solver, args.seed)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = gen.predict(
+            raw,
+            args.num,
+            seed=args.seed,
+            guidance=args.guidance,
+            steps=args.steps,
+            solver=args.solver,
+            filter_collisions=args.filter_collisions,
+            table_plane=_table_plane(args.table_plane),
+            keep_invalid=True,
+            pregrasp_distance=args.pregrasp,
+            allow_out_of_range=args.allow_out_of_range,
+        )
     dt = time.perf_counter() - t0
-    pre = pregrasp_poses(grasps, args.pregrasp)
+    for w in caught:
+        print(f"equigrasp: warning: {w.message}", file=sys.stderr)
+    pts = res.points
+    filtered = args.filter_collisions or args.table_plane is not None
     print(
-        f"{args.num} grasps from {len(pts)} points (input {n_in}) in {dt * 1e3:.0f} ms; "
+        f"{len(res)} grasps from {len(pts)} points (input {len(raw)}) in {dt * 1e3:.0f} ms; "
         f"cloud centre {np.round(pts.mean(0), 4).tolist()} m"
+        + (f"; {int(res.valid.sum())} pass the filters" if filtered else "")
     )
     meta = {
         "model": str(args.model),
         "points_file": str(pts_path),
-        "input_points": n_in,
+        "input_points": len(raw),
         "guidance": args.guidance,
         "steps": args.steps,
         "solver": args.solver,
         "seed": args.seed,
         "pregrasp_offset": args.pregrasp,
-        "frame": "input cloud, metres",
+        "frame": "input cloud, metres; hand frame: origin at the hand base, +z approach, x closing",
     }
+    arrays = {
+        "grasps": res.poses,
+        "pregrasps": res.pregrasp,
+        "tcp": res.tcp,
+        "position": res.position,
+        "quaternion_xyzw": res.quaternion,
+        "width": res.width,
+        "valid": res.valid,
+    }
+    if res.collision_points is not None:
+        arrays["collision_points"] = res.collision_points
+    if res.table_clearance is not None:
+        arrays["table_clearance"] = res.table_clearance
     if args.out:
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
         if out.suffix.lower() == ".npz":
-            np.savez(out, grasps=grasps, pregrasps=pre, points=pts, meta=json.dumps(meta))
+            np.savez(out, **arrays, points=pts, meta=json.dumps(meta))
         else:
-            out.write_text(
-                json.dumps({**meta, "grasps": grasps.tolist(), "pregrasps": pre.tolist()}, indent=1)
-            )
+            lists = {k: v.tolist() for k, v in arrays.items()}
+            out.write_text(json.dumps({**meta, **lists}, indent=1))
         print(f"wrote {out}")
     from equigrasp.evaluate.viz import save_html, save_png
 
-    title = f"{args.num} grasps on {pts_path.name}"
+    title = f"{len(res)} grasps on {pts_path.name}"
+    success = list(res.valid) if filtered else None
     if args.html:
-        print(f"wrote {save_html(args.html, pts, grasps, title, self_contained=not args.html_cdn)}")
+        path = save_html(args.html, pts, res.poses, title, success, not args.html_cdn)
+        print(f"wrote {path}")
     if args.png:
-        print(f"wrote {save_png(args.png, pts, grasps, title)}")
+        print(f"wrote {save_png(args.png, pts, res.poses, title, success)}")
     return 0
 
 
@@ -141,8 +221,10 @@ def add_parser(subparsers: Any) -> None:
     )
     p.add_argument(
         "--model",
-        required=True,
-        help="model folder (save_pretrained) or a shipped model: " + ", ".join(PRETRAINED),
+        default=DEFAULT_MODEL_NAME,
+        help="model folder (save_pretrained) or a shipped model: "
+        + ", ".join(PRETRAINED)
+        + f" (default {DEFAULT_MODEL_NAME})",
     )
     p.add_argument("--points", required=True, help="point cloud file (metres)")
     p.add_argument(
@@ -172,11 +254,29 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument(
         "--points-count",
         type=int,
-        default=1024,
-        help="voxel-downsample to this many points (0 = use the cloud as is)",
+        default=None,
+        help="points given to the model (default: its training count, 1024 for full clouds, "
+        "512 for partial ones; 0 = the cloud's distinct points as they are, at most 4096)",
+    )
+    p.add_argument(
+        "--filter-collisions",
+        action="store_true",
+        help="mark grasps whose open hand contains cloud points (valid = false)",
+    )
+    p.add_argument(
+        "--table-plane",
+        default=None,
+        metavar="A,B,C,D",
+        help="table plane A x + B y + C z + D = 0 (normal towards the object): mark grasps "
+        "whose hand goes below it",
+    )
+    p.add_argument(
+        "--allow-out-of-range",
+        action="store_true",
+        help="warn instead of refusing a cloud far outside the training clouds' size",
     )
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--device", default=None, help="torch device (default cpu)")
+    p.add_argument("--device", default=None, help="torch device: cpu (default), cuda, mps, auto")
     p.add_argument(
         "--dtype", default="float32", choices=("float32", "float64"), help="model precision"
     )

@@ -1,4 +1,4 @@
-"""``equigrasp sample``: files in, grasps + pictures out, clear errors."""
+"""``equigrasp sample``: files in, grasps + pictures out, clear one-line errors."""
 
 from __future__ import annotations
 
@@ -7,24 +7,26 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
+from scipy.spatial.transform import Rotation
 
 from equigrasp.cli import main
-from equigrasp.data.pointcloud import sample_surface, save_point_cloud
+from equigrasp.data.objects import make_object
+from equigrasp.data.pointcloud import sample_partial, sample_surface, save_point_cloud
 from equigrasp.sample_cli import pregrasp_poses
-from equigrasp.train.sources import load_records
-from tests.train.helpers import tiny_config, tiny_model_dir
+from equigrasp.sim.gripper import GRASP_CENTER_Z
+
+SHIFT = np.array([0.3, -0.1, 0.5])
 
 
 @pytest.fixture(scope="module")
-def model_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return tiny_model_dir(tmp_path_factory)
+def mug_points() -> np.ndarray:
+    return sample_surface(make_object("mug", 3).mesh, 3000, np.random.default_rng(0)) + SHIFT
 
 
 @pytest.fixture(scope="module")
-def cloud_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    rec = load_records(tiny_config()["data"], ["test"])["test"][0]
-    pts = sample_surface(rec.mesh, 3000, np.random.default_rng(0)) + np.array([0.3, -0.1, 0.5])
-    return save_point_cloud(tmp_path_factory.mktemp("cloud") / "mug.ply", pts)
+def cloud_file(tmp_path_factory: pytest.TempPathFactory, mug_points: np.ndarray) -> Path:
+    return save_point_cloud(tmp_path_factory.mktemp("cloud") / "mug.ply", mug_points)
 
 
 def test_pregrasp_is_offset_along_minus_z() -> None:
@@ -37,43 +39,38 @@ def test_pregrasp_is_offset_along_minus_z() -> None:
     np.testing.assert_allclose(P[:, :3, :3], T[:, :3, :3])
 
 
-def test_sample_writes_npz_json_html_png(model_dir: Path, cloud_file: Path, tmp_path: Path) -> None:
-    args = [
-        "sample",
-        "--model",
-        str(model_dir),
-        "--points",
-        str(cloud_file),
-        "--num",
-        "12",
-        "--pregrasp",
-        "0.05",
-        "--steps",
-        "4",
+def test_sample_writes_npz_json_html_png(cloud_file: Path, tmp_path: Path) -> None:
+    torch.set_num_threads(1)
+    args = ["sample", "--points", str(cloud_file), "--num", "12", "--pregrasp", "0.05"]
+    args += ["--steps", "4"]  # the default model, full
+    out = [
+        "--out",
+        str(tmp_path / "g.npz"),
+        "--html",
+        str(tmp_path / "v.html"),
+        "--png",
+        str(tmp_path / "v.png"),
     ]
-    assert (
-        main(
-            [
-                *args,
-                "--out",
-                str(tmp_path / "g.npz"),
-                "--html",
-                str(tmp_path / "v.html"),
-                "--png",
-                str(tmp_path / "v.png"),
-            ]
-        )
-        == 0
-    )
+    assert main([*args, *out]) == 0
     z = np.load(tmp_path / "g.npz")
     g, pre, pts = z["grasps"], z["pregrasps"], z["points"]
     assert g.shape == (12, 4, 4) and pre.shape == (12, 4, 4) and pts.shape == (1024, 3)
+    assert json.loads(str(z["meta"]))["model"] == "full"
     np.testing.assert_allclose(
-        g[:, :3, :3] @ g[:, :3, :3].transpose(0, 2, 1), np.eye(3)[None].repeat(12, 0), atol=1e-5
+        g[:, :3, :3] @ g[:, :3, :3].transpose(0, 2, 1), np.eye(3)[None].repeat(12, 0), atol=1e-12
     )
-    np.testing.assert_allclose(pre[:, :3, 3], g[:, :3, 3] - 0.05 * g[:, :3, 2], atol=1e-9)
-    # grasps are in the input frame (the cloud was shifted by (0.3, -0.1, 0.5))
-    assert np.linalg.norm(g[:, :3, 3].mean(0) - pts.mean(0)) < 0.5
+    np.testing.assert_allclose(pre[:, :3, 3], g[:, :3, 3] - 0.05 * g[:, :3, 2], atol=1e-12)
+    np.testing.assert_allclose(z["tcp"][:, :3, 3], g[:, :3, 3] + GRASP_CENTER_Z * g[:, :3, 2])
+    q = z["quaternion_xyzw"]
+    np.testing.assert_allclose(Rotation.from_quat(q).as_matrix(), g[:, :3, :3], atol=1e-12)
+    np.testing.assert_array_equal(z["position"], g[:, :3, 3])
+    assert z["valid"].all() and ((z["width"] > 0) & (z["width"] <= 0.08)).all()
+    # grasps are in the input frame (the cloud was shifted by SHIFT): the pads' centre lies
+    # within a few centimetres of the mug's surface
+    tcp = z["tcp"][:, :3, 3]
+    near = np.linalg.norm(tcp[:, None] - pts[None], axis=-1).min(1)
+    assert near.max() < 0.05, near
+    assert np.linalg.norm(pts.mean(0) - SHIFT) < 0.1
     assert (tmp_path / "v.html").stat().st_size > 1000
     assert (tmp_path / "v.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert main([*args, "--out", str(tmp_path / "g.json")]) == 0
@@ -81,47 +78,100 @@ def test_sample_writes_npz_json_html_png(model_dir: Path, cloud_file: Path, tmp_
     np.testing.assert_allclose(np.array(data["grasps"]), g, atol=1e-12)  # same seed, same grasps
 
 
-def test_sample_errors(model_dir: Path, cloud_file: Path, tmp_path: Path, capsys) -> None:
-    base = ["sample", "--model", str(model_dir), "--points", str(cloud_file)]
+def test_sample_filters_mark_collisions_and_the_table(
+    mug_points: np.ndarray, cloud_file: Path, tmp_path: Path
+) -> None:
+    bottom = float(mug_points[:, 2].min())
+    plane = f"0,0,1,{-bottom + 0.001}"  # the table 1 mm under the mug
+    argv = ["sample", "--points", str(cloud_file), "--num", "16", "--steps", "4"]
+    argv += ["--filter-collisions", "--table-plane", plane, "--out", str(tmp_path / "f.npz")]
+    assert main(argv) == 0
+    z = np.load(tmp_path / "f.npz")
+    ok = (z["collision_points"] == 0) & (z["table_clearance"] >= 0)
+    np.testing.assert_array_equal(z["valid"], ok)
+    assert z["grasps"].shape == (16, 4, 4)  # the CLI keeps every grasp, with the mask
+
+
+def _files(tmp: Path, mug_points: np.ndarray) -> dict[str, Path]:
+    f = {}
+    f["one"] = save_point_cloud(tmp / "one.xyz", mug_points[:1])
+    np.save(tmp / "same.npy", np.repeat(mug_points[:1], 500, 0))
+    np.save(tmp / "transposed.npy", mug_points[:1024].T)
+    np.save(tmp / "mm.npy", mug_points * 1000.0)
+    np.save(tmp / "big.npy", mug_points[:2000].repeat(3, 0) + np.linspace(0, 1e-4, 6000)[:, None])
+    np.savez(tmp / "pickled.npz", points=np.array([mug_points[:100]], dtype=object))
+    for name in ("same", "transposed", "mm", "big"):
+        f[name] = tmp / f"{name}.npy"
+    f["pickled"] = tmp / "pickled.npz"
+    return f
+
+
+def test_sample_errors(cloud_file: Path, mug_points: np.ndarray, tmp_path: Path, capsys) -> None:
+    f = _files(tmp_path, mug_points)
+    base = ["sample", "--points", str(cloud_file)]
+    cuda = "cuda:99" if torch.cuda.is_available() else "cuda"
     cases = [
         (["sample", "--model", str(tmp_path), "--points", str(cloud_file)], "model file not found"),
-        (
-            ["sample", "--model", str(model_dir), "--points", str(tmp_path / "x.ply")],
-            "point cloud file not found",
-        ),
+        (["sample", "--points", str(tmp_path / "x.ply")], "point cloud file not found"),
         ([*base, "--out", str(tmp_path / "g.csv")], "--out must end in .npz or .json"),
-        ([*base, "--num", "0"], "--num must be positive"),
+        ([*base, "--num", "0"], "--num must be in [1, 10000], got 0"),
+        ([*base, "--num", "10000000"], "--num must be in [1, 10000], got 10000000"),
+        ([*base, "--threads", "-1"], "--threads must be a positive integer, got -1"),
+        ([*base, "--device", cuda], f"--device='{cuda}' but"),
+        ([*base, "--device", "gpu"], "--device"),
+        ([*base, "--steps", "0"], "--steps must be in [1, 1000]"),
+        ([*base, "--points-count", "5000"], "--points-count must be in [1, 4096]"),
+        ([*base, "--table-plane", "0,0,1"], "--table-plane must be four numbers"),
+        ([*base, "--model", "full_so3"], "'full_so3' was renamed: it is now called 'paper_so3'"),
+        (["sample", "--points", str(f["one"])], "only 1 distinct point (of 1)"),
+        (["sample", "--points", str(f["same"])], "only 1 distinct point (of 500)"),
+        (["sample", "--points", str(f["transposed"])], "looks transposed"),
+        (["sample", "--points", str(f["mm"])], "looks like millimetres: divide"),
+        (
+            ["sample", "--points", str(f["big"]), "--points-count", "0"],
+            "6000 distinct points is too many to use as they are (at most 4096",
+        ),
+        (["sample", "--points", str(f["pickled"])], "np.savez(path, points=np.asarray("),
     ]
     for argv, msg in cases:
-        assert main(argv) == 2
-        assert msg in capsys.readouterr().err
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert msg in err, (argv, err)
+        assert err.count("\n") == 1 and "Traceback" not in err, err  # one line
+    assert main(["sample", "--points", str(f["pickled"])]) == 2
+    assert "--key" not in capsys.readouterr().err  # --key cannot unpickle an .npz
 
 
-@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # numpy.core in the old pickle
-def test_real_capture_needs_explicit_key(
-    model_dir: Path, fixtures: Path, tmp_path: Path, capsys
-) -> None:
+def _capture_standin(path: Path) -> Path:
+    """A pickled-dict capture like the RealSense fixture: a partial view of a mug in a camera
+    frame about 0.47 m away, under the key ``smoothed_object_pc``."""
+    mug = make_object("mug", 5).mesh
+    pts = sample_partial(mug, [0.3, -0.4, 0.87], 4000, 0) + np.array([0.02, 0.0, 0.47])
+    capture = {"smoothed_object_pc": pts, "intrinsics_matrix": np.eye(3)}
+    np.save(path, np.array(capture, dtype=object), allow_pickle=True)
+    return path
+
+
+def _check_capture(path: Path, tmp_path: Path, capsys) -> None:
+    argv = ["sample", "--model", "partial", "--points", str(path), "--num", "8", "--steps", "3"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "--key smoothed_object_pc" in err  # no unpickling without the explicit flag
+    out = tmp_path / "capture.npz"
+    png = tmp_path / "capture.png"
+    assert main([*argv, "--key", "smoothed_object_pc", "--out", str(out), "--png", str(png)]) == 0
+    z = np.load(out)
+    assert z["points"].shape == (512, 3)  # the partial model's training count
+    assert z["grasps"].shape == (8, 4, 4) and np.isfinite(z["grasps"]).all()
+    assert png.is_file()
+
+
+def test_capture_needs_explicit_key_standin(tmp_path: Path, capsys) -> None:
+    _check_capture(_capture_standin(tmp_path / "standin.npy"), tmp_path, capsys)
+
+
+def test_real_capture_needs_explicit_key(fixtures: Path, tmp_path: Path, capsys) -> None:
     mug = fixtures / "realsense" / "blue_mug.npy"
     if not mug.is_file():
         pytest.skip("blue_mug.npy fixture absent")
-    argv = ["sample", "--model", str(model_dir), "--points", str(mug), "--num", "8", "--steps", "2"]
-    assert main(argv) == 2
-    assert "--key" in capsys.readouterr().err  # no unpickling without the explicit flag
-    out = tmp_path / "mug.npz"
-    assert (
-        main(
-            [
-                *argv,
-                "--key",
-                "smoothed_object_pc",
-                "--out",
-                str(out),
-                "--png",
-                str(tmp_path / "mug.png"),
-            ]
-        )
-        == 0
-    )
-    z = np.load(out)
-    assert z["points"].shape == (1024, 3) and z["grasps"].shape == (8, 4, 4)
-    assert (tmp_path / "mug.png").is_file()
+    _check_capture(mug, tmp_path, capsys)
