@@ -8,7 +8,14 @@ import pytest
 import torch
 
 from equigrasp import EquiGraspFlow, EquiGraspFlowConfig
-from equigrasp.demo import _pick, equivariance_check, main
+from equigrasp.demo import (
+    DEFAULT_CAPTURE_MODEL,
+    DEFAULT_MODEL,
+    _pick,
+    equivariance_check,
+    main,
+    real_captures,
+)
 from equigrasp.sim.benchmark import load_benchmark
 from equigrasp.sim.generate import generate
 
@@ -55,9 +62,12 @@ def test_demo_writes_report(tiny, capsys) -> None:
     res = json.loads((out / "results.json").read_text())
     assert len(res["equivariance"]) == 4
     assert max(e["max_abs_deviation"] for e in res["equivariance"]) < 1e-4
-    assert (out / "report.html").read_text().count("<img") == len(res["pictures"]) + sum(
-        1 for k in ("realsense", "acronym_mug") if res.get(k)
-    )
+    captures = [r for r in res.get("realsense") or [] if "png" in r]
+    assert (out / "report.html").read_text().count("<img") == len(res["pictures"]) + len(
+        captures
+    ) + bool(res.get("acronym_mug"))
+    for r in captures:  # the partial-view model on the camera captures
+        assert r["model"] == "partial" and r["model_points"] == 512 and (out / r["png"]).is_file()
     for p in res["pictures"]:
         assert (out / p).is_file()
     assert "EquiGrasp demo" in capsys.readouterr().out
@@ -78,3 +88,37 @@ def test_equivariance_check_float64_is_exact(tiny) -> None:
 def test_demo_without_model_says_so(tmp_path, capsys) -> None:
     assert main(["--model", str(tmp_path / "none"), "--out", str(tmp_path / "o")]) == 2
     assert "no trained model" in capsys.readouterr().err
+
+
+def test_demo_uses_the_full_model_on_full_clouds_and_the_partial_one_on_captures() -> None:
+    from equigrasp.pretrained import model_card
+
+    assert DEFAULT_MODEL.name == "full" and model_card(DEFAULT_MODEL)["cloud"] == "full"
+    assert model_card(DEFAULT_CAPTURE_MODEL)["cloud"] == "partial"
+
+
+def test_real_captures_on_standins(tmp_path) -> None:
+    """The capture step on generated stand-ins of the RealSense files (a pickled dict with a
+    partial view of a mug ~0.47 m from the camera), so it runs without the fixtures; a
+    capture that ``predict`` refuses is reported, not fatal."""
+    import numpy as np
+
+    from equigrasp.data.objects import make_object
+    from equigrasp.data.pointcloud import sample_partial
+    from equigrasp.inference import GraspGenerator
+
+    fx = tmp_path / "fixtures"
+    (fx / "realsense").mkdir(parents=True)
+    view = sample_partial(make_object("mug", 5).mesh, [0.3, -0.4, 0.87], 3000, 0)
+    good = {"smoothed_object_pc": view + np.array([0.02, 0.0, 0.47])}
+    bad = {"smoothed_object_pc": np.repeat(view[:1], 300, 0)}  # one point, repeated
+    np.save(fx / "realsense" / "blue_mug.npy", np.array(good, dtype=object), allow_pickle=True)
+    np.save(fx / "realsense" / "red_mug.npy", np.array(bad, dtype=object), allow_pickle=True)
+    out = tmp_path / "out"
+    out.mkdir()
+    torch.set_num_threads(1)
+    rows = real_captures(GraspGenerator.from_pretrained("partial"), fx, out, 6, 0)
+    assert [r["name"] for r in rows] == ["blue_mug", "red_mug"]
+    assert rows[0]["returned"] == 6 and rows[0]["model_points"] == 512
+    assert 0 <= rows[0]["collision_free"] <= 6 and (out / rows[0]["png"]).is_file()
+    assert "only 1 distinct point" in rows[1]["error"]

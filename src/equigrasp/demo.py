@@ -1,16 +1,19 @@
 """The end-to-end demo behind ``make demo`` (``python -m equigrasp.demo``).
 
-With a trained model (by default the shipped full-cloud ``so3`` model in
-``src/equigrasp/assets/models/full_so3``) and the built-in benchmark's test split, for a few
+With a trained full-cloud model (by default the shipped ``full``,
+``src/equigrasp/assets/models/full``) and the built-in benchmark's test split, for a few
 objects of each category in several Super-Fibonacci rotations it
 
 1. samples grasps, measures the EMD to the ground-truth successful grasps and the simulated
    success rate (MuJoCo grasp-and-shake, :mod:`equigrasp.evaluate.experiments`);
 2. checks equivariance: grasps of the rotated and translated object (from the rotated
    prior samples, one shared kNN graph) equal the rotated grasps;
-3. runs on the real depth-camera mug (``../shared/fixtures/realsense/blue_mug.npy``) and the
-   real ACRONYM mug (EMD against its 1290 real successful grasps, simulated success), when
-   the fixtures are present;
+3. runs the partial-view model (``--capture-model``, by default the shipped ``partial``) on
+   the real depth-camera captures (``../shared/fixtures/realsense/*.npy``: one camera's view,
+   so not the full-cloud model) through ``GraspGenerator.predict`` (the checks and
+   down-sampling of :mod:`equigrasp.inference`), and the full-cloud model on the real
+   ACRONYM mug (EMD against its 1290 real successful grasps, simulated success), when the
+   fixtures are present;
 
 and writes ``report.md``, ``report.html``, ``results.json`` and PNGs into ``--out``
 (``demo_out``), printing a short summary table.
@@ -32,6 +35,10 @@ import torch
 
 PACKAGE = Path(__file__).resolve().parent
 DEFAULT_MODEL = PACKAGE / "assets" / "models" / "full"
+#: The model for the real camera captures (partial views).
+DEFAULT_CAPTURE_MODEL = "partial"
+#: The real captures of ``fixtures/realsense`` (a pickled dict each, trusted fixtures).
+CAPTURES = ("blue_mug", "red_mug", "white_bowl")
 
 
 def _fixtures(path: str | None) -> Path | None:
@@ -104,33 +111,59 @@ def equivariance_check(model: Any, records: list[Any], grasps: int, seed: int) -
     return out
 
 
-def real_capture(model: Any, fixtures: Path, out: Path, grasps: int, seed: int) -> dict | None:
-    """Grasps on the real RealSense mug capture (camera frame, metres), with pictures."""
-    from equigrasp.data.pointcloud import load_point_cloud, voxel_downsample
+def real_captures(
+    generator: Any, fixtures: Path, out: Path, grasps: int, seed: int
+) -> list[dict[str, Any]]:
+    """Grasps on the real RealSense captures (camera frame, metres), with pictures.
+
+    ``generator`` is a :class:`~equigrasp.inference.GraspGenerator` (the partial-view model):
+    each capture is checked and down-sampled by ``predict``, and the grasps colliding with
+    the observed cloud are marked. A capture that ``predict`` refuses is reported with the
+    reason instead of stopping the demo.
+    """
+    from equigrasp.data.pointcloud import load_point_cloud
     from equigrasp.evaluate.viz import save_html, save_png
 
-    path = fixtures / "realsense" / "blue_mug.npy"
-    if not path.is_file():
-        return None
-    # A pickled dict: only ever loaded from this trusted fixture.
-    pts = load_point_cloud(path, key="smoothed_object_pc", allow_pickle=True)
-    cloud = voxel_downsample(pts, 1024, rng=seed)
-    t = time.perf_counter()
-    gen = model.sample(
-        torch.as_tensor(cloud, dtype=torch.float32),
-        grasps,
-        generator=torch.Generator().manual_seed(seed),
-    ).numpy()
-    dt = time.perf_counter() - t
-    save_png(out / "realsense_mug.png", cloud, gen, f"{grasps} grasps, real RealSense mug")
-    save_html(out / "realsense_mug.html", cloud, gen, "real RealSense mug", self_contained=False)
-    return {
-        "points_in_capture": len(pts),
-        "grasps": grasps,
-        "seconds": dt,
-        "png": "realsense_mug.png",
-        "html": "realsense_mug.html",
-    }
+    rows = []
+    for name in CAPTURES:
+        path = fixtures / "realsense" / f"{name}.npy"
+        if not path.is_file():
+            continue
+        # A pickled dict: only ever loaded from these trusted fixtures.
+        pts = load_point_cloud(path, key="smoothed_object_pc", allow_pickle=True)
+        row: dict[str, Any] = {"name": name, "points_in_capture": len(pts), "grasps": grasps}
+        t = time.perf_counter()
+        try:
+            res = generator.predict(
+                pts, grasps, seed=seed, filter_collisions=True, keep_invalid=True
+            )
+        except ValueError as exc:
+            rows.append({**row, "error": str(exc)})
+            continue
+        row["seconds"] = time.perf_counter() - t
+        title = f"{len(res)} grasps ({generator.name}), real RealSense {name.replace('_', ' ')}"
+        save_png(out / f"realsense_{name}.png", res.points, res.poses, title, list(res.valid))
+        save_html(
+            out / f"realsense_{name}.html",
+            res.points,
+            res.poses,
+            title,
+            list(res.valid),
+            self_contained=False,
+        )
+        rows.append(
+            {
+                **row,
+                "model": generator.name,
+                "model_points": len(res.points),
+                "returned": len(res),
+                "collision_free": int(res.valid.sum()),
+                "median_width_m": float(np.median(res.width)),
+                "png": f"realsense_{name}.png",
+                "html": f"realsense_{name}.html",
+            }
+        )
+    return rows
 
 
 def acronym_mug(
@@ -225,12 +258,23 @@ def write_report(res: dict[str, Any], out: Path) -> str:
             f"{a['success']:.1f}%.\n\n![ACRONYM mug]({a['png']})"
         )
     if res.get("realsense"):
-        r = res["realsense"]
         md.append(
-            f"\n## Real depth-camera capture\n\n{r['grasps']} grasps in {r['seconds']:.2f}"
-            f" s on the segmented RealSense mug ({r['points_in_capture']} points, voxel "
-            f"down-sampled to 1024).\n\n![RealSense mug]({r['png']})"
+            "\n## Real depth-camera captures (partial views)\n\nThe partial-view model on "
+            "segmented RealSense captures (one camera's view), through "
+            "`GraspGenerator.predict`; green: no observed point inside the open hand.\n"
         )
+        for r in res["realsense"]:
+            if "error" in r:
+                md.append(f"- {r['name']}: refused: {r['error']}")
+                continue
+            md.append(
+                f"- {r['name']}: {r['returned']} grasps from `{r['model']}` in "
+                f"{r['seconds']:.2f} s ({r['points_in_capture']} points, down-sampled to "
+                f"{r['model_points']}); {r['collision_free']} collision-free; median opening "
+                f"{1000 * r['median_width_m']:.0f} mm"
+            )
+        md.append("")
+        md += [f"![RealSense {r['name']}]({r['png']})" for r in res["realsense"] if "png" in r]
     md.append("\n## Pictures\n")
     md += [f"![{p}]({p})" for p in res["pictures"]]
     text = "\n".join(md) + "\n"
@@ -326,7 +370,10 @@ def run(args: argparse.Namespace) -> int:
     }
     fx = _fixtures(args.fixtures)
     if fx is not None:
-        res["realsense"] = real_capture(model, fx, out, args.sim_grasps, args.seed)
+        from equigrasp.inference import GraspGenerator
+
+        capture_gen = GraspGenerator.from_pretrained(args.capture_model)
+        res["realsense"] = real_captures(capture_gen, fx, out, args.sim_grasps, args.seed)
         res["acronym_mug"] = acronym_mug(model, fx, out, args.grasps, args.sim_grasps, args.seed)
     res["seconds"] = time.perf_counter() - t0
     text = write_report(res, out)
@@ -352,6 +399,12 @@ def main(argv: list[str] | None = None) -> int:
         "--model",
         default=str(DEFAULT_MODEL),
         help="model folder or a shipped model's name (default: full)",
+    )
+    ap.add_argument(
+        "--capture-model",
+        default=DEFAULT_CAPTURE_MODEL,
+        help="partial-view model folder or shipped name for the real camera captures "
+        f"(default: {DEFAULT_CAPTURE_MODEL})",
     )
     ap.add_argument(
         "--benchmark",
