@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from equigrasp._io import atomic_write
+from equigrasp._io import atomic_write, remove_stale_temps
 from equigrasp.sim.antipodal import AntipodalConfig, sample_antipodal
 from equigrasp.sim.benchmark import write_benchmark
 from equigrasp.sim.gripper import GRASP_CENTER_Z
@@ -437,6 +437,7 @@ def generate(
         jobs = jobs[i::n]
     _check_sim_settings(out, sim or SimConfig())
     _check_generator(out, generator)
+    remove_stale_temps(out)
     todo = interleave([j for j in jobs if not _done(out, j)])
     skipped = len(jobs) - len(todo)
     t0 = time.perf_counter()
@@ -562,6 +563,9 @@ def _shard(text: str) -> tuple[int, int]:
 
 
 def _cmd_generate(args: argparse.Namespace) -> int:
+    from equigrasp.sim.validate import check_generate_args
+
+    check_generate_args(args)
     cats = tuple(c.strip() for c in args.categories.split(","))
     counts: dict[str, Sequence[int]] = {}
     for split in SPLITS:
