@@ -519,3 +519,25 @@ if given is not None:
         assert 2 <= len(g) <= 4 and np.isfinite(g.poses).all()
         cloud = np.asarray(points, dtype=np.float64)
         assert (_near_cloud(g, cloud) <= FAR_TCP_DISTANCE).all()
+
+
+def test_collision_filter_keeps_labelled_grasps_and_flags_pushed_ones() -> None:
+    """Labelled successful grasps of test objects (simulated, so collision-free) pass the
+    filter; the same grasps pushed 3 cm further along their approach axis do not."""
+    from equigrasp.sim.benchmark import load_benchmark
+    from equigrasp.train.sources import DEFAULT_BENCHMARK_ROOT
+
+    test = load_benchmark(DEFAULT_BENCHMARK_ROOT, splits=("test",))["test"]
+    for cat in ("laptop", "mug", "bowl", "pencil"):
+        rec = next(r for r in test if r.category == cat)
+        cloud = sample_surface(rec.mesh, 3000, rng=0)
+        labels = np.asarray(rec.grasps, dtype=np.float64)[:40]
+        pushed = labels.copy()
+        pushed[:, :3, 3] += 0.03 * labels[:, :3, 2]
+        poses = np.concatenate([labels, pushed])
+        centre = prepare_cloud(cloud, 1024).points.mean(0)
+        poses[:, :3, 3] -= centre  # the stand-in model works in the centred frame
+        gen = GraspGenerator(_FixedPoses(poses), num_points=1024)
+        g = gen.predict(cloud, len(poses), filter_collisions=True, keep_invalid=True)
+        assert g.valid[:40].all(), cat
+        assert (~g.valid[40:]).mean() > 0.9, (cat, g.collision_points[40:])
