@@ -2,11 +2,11 @@
 
 Examples::
 
-    equigrasp evaluate --model runs/full_so3/best                       # average (Table 1)
-    equigrasp evaluate --model runs/full_so3/best --experiment consistency   # Fig. 5 / 9
-    equigrasp evaluate --model runs/partial_none/best --experiment partial   # Table 5
-    equigrasp evaluate --model runs/full_so3/best --experiment timing        # Table 4
-    equigrasp evaluate --model full_so3_moments --seeds 0,1,2                # mean of 3 draws
+    equigrasp evaluate --model full                                  # average (Table 1)
+    equigrasp evaluate --model full --experiment consistency          # Fig. 5 / 9
+    equigrasp evaluate --model partial --experiment partial           # Table 5
+    equigrasp evaluate --model runs/mine/best --experiment timing     # Table 4
+    equigrasp evaluate --model full --seeds 0,1,2                     # mean of 3 draws
 
 The test objects come from the data section of the model's training config (saved in its
 ``config.json``), or from ``--config FILE`` / ``--set data.KEY=VALUE``. Each experiment
