@@ -16,6 +16,7 @@ from collections.abc import Sequence
 # sets ``func`` on its parser via ``set_defaults(func=...)``; ``func(args) -> int``.
 _COMMANDS: list[tuple[str, str]] = [
     ("data", "equigrasp.sim.generate"),
+    ("label", "equigrasp.sim.label_mesh"),
     ("train", "equigrasp.train.cli"),
     ("sample", "equigrasp.sample_cli"),
     ("evaluate", "equigrasp.evaluate.cli"),

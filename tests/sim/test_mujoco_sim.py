@@ -132,10 +132,10 @@ def test_bad_input_errors():
         evaluate_grasps([np.zeros((4, 3))], good)
     with pytest.raises(ValueError, match="empty"):
         evaluate_grasps(trimesh.Trimesh(), good)
-    open_box = trimesh.creation.box(extents=(0.04, 0.04, 0.04))
-    open_box.update_faces(np.arange(len(open_box.faces)) > 1)
-    with pytest.raises(ValueError, match="watertight"):
-        evaluate_grasps(open_box, good)
+    # a mesh with holes is repaired (equigrasp.sim.repair); a sheet without inside is not
+    sheet = trimesh.Trimesh([[0, 0, 0], [0.04, 0, 0], [0, 0.04, 0]], [[0, 1, 2]])
+    with pytest.raises(ValueError, match="repair failed"):
+        evaluate_grasps(sheet, good)
     with pytest.raises(ValueError):
         SimConfig(hold_fraction=0.0).validate()
 

@@ -1,5 +1,8 @@
 """Convex decomposition of a watertight mesh for the simulator (cached).
 
+A mesh that is not a closed volume (holes, slivers, flipped faces: most scans) is first
+repaired by :mod:`equigrasp.sim.repair` (watertight, within 1 mm of the original).
+
 MuJoCo collides mesh geoms through their convex hulls, so a concave object (a mug, an
 ACRONYM mesh, a user scan) must be given as a union of convex parts. Procedural objects
 already come as convex parts; for any other mesh this module computes an approximate
@@ -53,8 +56,8 @@ def validate_mesh(mesh: trimesh.Trimesh, need_watertight: bool = True) -> None:
         raise ValueError("mesh has non-finite vertices")
     if need_watertight and not mesh.is_watertight:
         raise ValueError(
-            "mesh is not watertight; a convex decomposition needs a closed surface "
-            "(repair it, e.g. trimesh.repair / manifold3d, or pass convex parts instead)"
+            "mesh is not watertight; a closed surface is needed (repair it with "
+            "equigrasp.sim.repair.repair_mesh, or pass convex parts instead)"
         )
 
 
@@ -152,7 +155,8 @@ def convex_decomposition(
     """Approximate convex decomposition of a watertight mesh.
 
     Args:
-        mesh: watertight mesh, metres.
+        mesh: mesh, metres; one that is not a closed volume is first repaired
+            (:func:`equigrasp.sim.repair.ensure_watertight`, within 1 mm).
         method: ``"auto"``, ``"coacd"`` or ``"split"`` (see the module docstring).
         concavity: ``split``: a piece is kept when its hull adds at most this fraction.
         max_depth: ``split``: maximum recursion depth (at most 2**max_depth cuts).
@@ -164,7 +168,11 @@ def convex_decomposition(
     Returns:
         List of (V_i, 3) float64 vertex arrays, one per convex part (hull vertices).
     """
-    validate_mesh(mesh, need_watertight=True)
+    validate_mesh(mesh, need_watertight=False)
+    if not mesh.is_volume:
+        from equigrasp.sim.repair import ensure_watertight
+
+        mesh = ensure_watertight(mesh)
     if method == "auto":
         try:
             import coacd  # noqa: F401

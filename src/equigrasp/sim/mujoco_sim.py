@@ -322,8 +322,9 @@ def as_sim_object(obj: Any, decomposition: str = "auto") -> SimObject:
     """Convert an object description to a :class:`SimObject`.
 
     Accepts a :class:`SimObject`; anything with a ``parts`` attribute (a procedural object);
-    a list of (V, 3) arrays (convex parts); or a ``trimesh.Trimesh`` (watertight; it is
-    convex-decomposed and the result cached, see :mod:`equigrasp.sim.convex`).
+    a list of (V, 3) arrays (convex parts); or a ``trimesh.Trimesh`` (convex-decomposed and
+    the result cached, see :mod:`equigrasp.sim.convex`; a mesh that is not a closed volume
+    is first repaired by :func:`equigrasp.sim.repair.ensure_watertight`, within 1 mm).
     """
     if isinstance(obj, SimObject):
         return obj
@@ -331,7 +332,11 @@ def as_sim_object(obj: Any, decomposition: str = "auto") -> SimObject:
     if hasattr(obj, "parts") and obj.parts is not None:
         return SimObject([np.asarray(p, dtype=np.float64) for p in obj.parts], name)
     if isinstance(obj, trimesh.Trimesh):
-        validate_mesh(obj, need_watertight=True)
+        validate_mesh(obj, need_watertight=False)
+        if not obj.is_volume:  # holes, slivers, flipped faces: repaired within 1 mm
+            from equigrasp.sim.repair import ensure_watertight
+
+            obj = ensure_watertight(obj)
         if obj.is_convex:
             return SimObject([np.asarray(obj.vertices, dtype=np.float64)], name)
         return SimObject(convex_decomposition(obj, method=decomposition), name)
@@ -694,8 +699,9 @@ def evaluate_grasps(obj: Any, grasps: Any, config: SimConfig | None = None) -> G
 
     Args:
         obj: the object: a procedural object (``.parts``), a list of convex parts
-            (V_i, 3), a :class:`SimObject`, or a watertight ``trimesh.Trimesh`` (convex
-            decomposition, cached). Its frame is the frame of the grasps.
+            (V_i, 3), a :class:`SimObject`, or a ``trimesh.Trimesh`` (repaired when not
+            watertight, then convex decomposition, cached). Its frame is the frame of the
+            grasps.
         grasps: (G, 4, 4) gripper poses (ACRONYM frame), or one (4, 4) pose.
         config: :class:`SimConfig`; defaults documented there.
 
@@ -703,8 +709,8 @@ def evaluate_grasps(obj: Any, grasps: Any, config: SimConfig | None = None) -> G
         :class:`GraspEvaluation` with per-grasp arrays; index it for :class:`GraspResult`.
 
     Raises:
-        ValueError: grasps of the wrong shape, with NaN, or not rigid transforms; an empty,
-            degenerate or (for a mesh) non-watertight object.
+        ValueError: grasps of the wrong shape, with NaN, or not rigid transforms; an empty
+            or degenerate object, or a mesh the repair cannot close.
     """
     T = validate_grasps(grasps)
     return GraspSimulator(obj, config).evaluate(T)

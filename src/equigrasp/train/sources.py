@@ -4,7 +4,8 @@
   :func:`equigrasp.sim.benchmark.load_benchmark`. ``data.root`` is a folder, or the name of a
   shipped one (``BUILTIN_BENCHMARKS``: ``v1``, the default, or ``v2``: v1 with the pencils
   relabelled with robust labels, an overlay on v1), so configs do not depend on the
-  working directory.
+  working directory. ``real`` (or any folder written by ``equigrasp label --pack``) is a
+  set of real meshes with our labels (:mod:`equigrasp.data.real`; test split only).
 - ``acronym``: a folder of ACRONYM h5 files (``data.acronym.grasps_dir``), their meshes
   (``data.acronym.mesh_root``) and a split file (``data.acronym.split_file``).
 - ``synthetic``: procedural objects with analytic antipodal grasps
@@ -35,6 +36,7 @@ BUILTIN_BENCHMARKS: dict[str, Path] = {
     "v1": _ASSETS / "benchmark_v1",
     "v2": _ASSETS / "benchmark_v2",
     "v3": _ASSETS / "benchmark_v3",
+    "real": _ASSETS / "real_v1",  # real meshes (equigrasp.data.real), test split only
 }
 DEFAULT_BENCHMARK_ROOT = BUILTIN_BENCHMARKS["v1"]
 
@@ -80,14 +82,20 @@ def load_records(data: dict[str, Any], splits: Sequence[str]) -> dict[str, list[
         from equigrasp.sim.benchmark import load_benchmark
 
         root = benchmark_root(data.get("root") or None)
-        if not (root / "index.json").is_file():
+        from equigrasp.data.real import is_real_root, load_real
+
+        if is_real_root(root):  # a real-set label folder: its meshes, our labels
+            loaded = load_real(root, splits=tuple(splits), categories=cats)
+            out = {s: loaded[s] for s in splits}
+        elif not (root / "index.json").is_file():
             raise FileNotFoundError(
                 f"no built-in benchmark at {root} (missing index.json). Generate it with "
                 f"`equigrasp data generate --out <work dir> --pack {root}` (or point "
                 "data.root at a packed benchmark, or use --set data.source=synthetic)"
             )
-        loaded = load_benchmark(root, splits=tuple(splits))
-        out = {s: _filter(loaded[s], cats) for s in splits}
+        else:
+            loaded = load_benchmark(root, splits=tuple(splits))
+            out = {s: _filter(loaded[s], cats) for s in splits}
     elif source == "acronym":
         from equigrasp.data.acronym import read_acronym, read_split
 
