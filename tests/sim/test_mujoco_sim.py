@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,6 +10,7 @@ import trimesh
 from equigrasp.sim.antipodal import sample_antipodal
 from equigrasp.sim.convex import convex_decomposition
 from equigrasp.sim.mujoco_sim import GraspSimulator, SimConfig, SimObject, evaluate_grasps
+from tests.standins import write_acronym_mug
 
 from ._shapes import box_parts, lying_cylinder, perturb, random_se3, top_down_grasp
 
@@ -18,7 +20,7 @@ BOX_TOP = 0.05  # box_parts() is 0.04 x 0.04 x 0.1, centred
 def test_good_grasp_succeeds():
     r = evaluate_grasps(box_parts(), top_down_grasp(BOX_TOP - 0.03))[0]
     assert r.success and r.reason == "success"
-    assert 0.038 < r.width < 0.041  # closed on the 4 cm box
+    assert 0.039 <= r.width <= 0.040  # closed on the 4 cm box (soft contacts: < 1 mm in)
     assert r.motion_shaking_linear < 0.005
 
 
@@ -154,32 +156,69 @@ def test_concave_mesh_decomposition_and_sim(tmp_path, monkeypatch):
     )
     u = trimesh.boolean.union([a, b, c], engine="manifold")
     parts = convex_decomposition(u, method="split")
-    assert len(parts) >= 3
+    assert len(parts) >= 3  # no fewer convex pieces make a U
+    # the parts' hulls cover the U, each piece's hull adds at most the concavity (8 %) of
+    # its volume, and none fills the gap between the prongs
     hull_vol = sum(trimesh.convex.convex_hull(p).volume for p in parts)
-    assert hull_vol < 1.1 * u.volume
+    assert u.volume * (1 - 1e-9) <= hull_vol <= 1.08 * u.volume
+    gap = np.array([0.0, 0.0, 0.01])
+    for p in parts:
+        assert not trimesh.convex.convex_hull(p).contains(gap[None])[0]
     assert list(tmp_path.glob("convex/*.npz"))  # cached on disk
     again = convex_decomposition(u, method="split")
-    assert len(again) == len(parts)
-    # A finger inside the U's gap is not an initial collision.
-    T = top_down_grasp(0.0, x=0.0)
-    T[:3, 3] += [0.0, 0.0, 0.0]
-    r = evaluate_grasps(u, T[None], dataclasses.replace(SimConfig(), shake_time=0.1))[0]
-    assert r.reason != "initial_collision"
+    assert [a.tobytes() for a in again] == [p.tobytes() for p in parts]
+    # The -x finger inside the U's gap, the right prong between the pads: not an initial
+    # collision (it is one with the U's convex hull), and the pads close on the 1 cm prong.
+    T = top_down_grasp(0.0, x=0.05)
+    cfg = dataclasses.replace(SimConfig(), shake_time=0.1)
+    r = evaluate_grasps(u, T[None], cfg)[0]
+    assert r.success and r.reason == "success"
+    assert 0.008 <= r.width <= 0.010, r.width
+    hull = evaluate_grasps([np.asarray(u.convex_hull.vertices)], T[None], cfg)[0]
+    assert not hull.success and hull.reason == "initial_collision"
+
+
+def _check_decomposes(obj: Path, scale: float) -> None:
+    """A raw-unit ACRONYM mesh, scaled to metres, splits into at most ``max_parts`` convex
+    parts inside its bounds whose hulls cover it with at most 40 % extra volume."""
+    mesh = trimesh.load(obj, force="mesh")
+    mesh.apply_scale(scale)
+    parts = convex_decomposition(mesh, method="split")
+    assert 1 < len(parts) <= 192  # the default max_parts
+    lo, hi = mesh.bounds
+    for p in parts:
+        assert (p >= lo - 1e-6).all() and (p <= hi + 1e-6).all()  # float32 cuts
+    hull_vol = sum(trimesh.convex.convex_hull(p).volume for p in parts)
+    assert mesh.volume <= hull_vol < 1.4 * mesh.volume
 
 
 def test_acronym_mesh_decomposes(fixtures, tmp_path, monkeypatch):
     monkeypatch.setenv("EQUIGRASP_CACHE", str(tmp_path))
-    mesh = trimesh.load(next((fixtures / "acronym" / "meshes" / "Mug").glob("*.obj")), force="mesh")
-    mesh.apply_scale(0.0002682457830986903)
-    parts = convex_decomposition(mesh, method="split")
-    hull_vol = sum(trimesh.convex.convex_hull(p).volume for p in parts)
-    assert hull_vol < 1.4 * mesh.volume
+    _check_decomposes(
+        next((fixtures / "acronym" / "meshes" / "Mug").glob("*.obj")), 0.0002682457830986903
+    )
+
+
+def test_standin_acronym_mesh_decomposes(tmp_path, monkeypatch):
+    monkeypatch.setenv("EQUIGRASP_CACHE", str(tmp_path / "cache"))
+    mug = write_acronym_mug(tmp_path / "acronym", n_success=4, n_fail=1)
+    _check_decomposes(mug.root / mug.mesh_file, mug.scale)
 
 
 def test_defaults_are_the_labelling_defaults():
+    import json
+
+    from equigrasp.train.sources import BUILTIN_BENCHMARKS
+
     c = SimConfig()
-    assert c.gravity and c.pad_geometry and c.friction[0] == 0.25
-    assert 0 < c.pad_half_width < 0.0105 and c.finger_recess > 0
+    assert c.gravity and c.pad_geometry and c.friction == (0.25, 0.005, 1e-4)
+    assert (c.pad_half_width, c.pad_height, c.finger_recess) == (0.003, 0.018, 0.0025)
+    ours = json.loads(json.dumps(dataclasses.asdict(c)))
+    for name, timestep in (("v1", 0.002), ("v2", 0.002), ("v3", 0.001)):
+        index = json.loads((BUILTIN_BENCHMARKS[name] / "index.json").read_text())
+        for split, run in index["labelling"].items():
+            # every setting the benchmark was labelled with; v1 and v2 used a 2 ms step
+            assert run["settings"]["sim"] == {**ours, "timestep": timestep}, (name, split)
 
 
 def test_invariant_to_rotation_about_gravity_axis():
