@@ -52,12 +52,18 @@ def test_generate_end_to_end_with_resume(tmp_path, capsys):
     assert (out / "meshes" / "Mug").is_dir()
     pc = man["per_category"]
     assert pc["pencil"]["objects"] == 2 and pc["mug"]["objects"] == 1
-    assert 0.0 <= pc["mug"]["candidate_success_rate"] <= 1.0
+    from equigrasp.data.acronym import read_acronym, read_acronym_grasps, read_split
 
-    from equigrasp.data.acronym import read_acronym, read_split
+    # the rates are the labels' success fractions (one mug: its file's)
+    _, mug_ok = read_acronym_grasps(out / "grasps" / "mug_000000.h5")
+    assert pc["mug"]["candidates"] == len(mug_ok) == 24
+    assert pc["mug"]["successes"] == mug_ok.sum()
+    assert pc["mug"]["candidate_success_rate"] == mug_ok.sum() / 24
 
     rec = read_acronym(out / "grasps" / "pencil_000000.h5", out, min_success=1)
-    assert rec.category == "pencil" and rec.num_grasps >= 5
+    _, ok = read_acronym_grasps(out / "grasps" / "pencil_000000.h5")
+    stats = json.loads((out / "stats" / "pencil_000000.json").read_text())
+    assert rec.category == "pencil" and rec.num_grasps == ok.sum() == stats["successes"] >= 5
     split = read_split(out / "splits" / "pencil.json")
     assert split["train"] == ["pencil_000000"] and split["test"] == ["pencil_000001"]
 
@@ -111,7 +117,12 @@ def test_generate_end_to_end_with_resume(tmp_path, capsys):
         ]
     )
     assert rc == 0
-    assert "already done" in capsys.readouterr().out
+    first = capsys.readouterr().out.splitlines()[0]
+    kept = man3["objects_kept"]
+    assert first.startswith(f"3 objects (0 labelled now, 3 already done), {kept} kept (>= 5 ")
+    on_disk = json.loads((out / "manifest.json").read_text())
+    assert (on_disk["objects_labelled_now"], on_disk["objects_skipped_as_done"]) == (0, 3)
+    assert h5.stat().st_mtime_ns == mtime
 
 
 def test_split_by_split_generation_and_packing(tmp_path):
@@ -166,16 +177,24 @@ def test_perturb_grasps_keeps_the_grasp_centre_under_rotation():
     c = np.array([0.0, 0.0, GRASP_CENTER_Z, 1.0])
     # copy k of grasp g is row 3 g + k; the centre between the pads does not move
     np.testing.assert_allclose(out @ c, np.repeat(T @ c, 3, axis=0), atol=1e-12)
-    ang = np.degrees(
-        Rotation.from_matrix(
-            np.repeat(T[:, :3, :3], 3, 0).transpose(0, 2, 1) @ out[:, :3, :3]
-        ).magnitude()
+    # 5 deg per axis in the hand frame: the rotation vectors of R^T R' over 2000 copies
+    # have std 5 deg per axis, and their norm a Maxwell mean 5 * 2 sqrt(2 / pi) deg
+    many = perturb_grasps(T, 400, 0.0, 5.0, rng)
+    base = np.repeat(T, 400, axis=0)
+    w = np.degrees(
+        Rotation.from_matrix(base[:, :3, :3].transpose(0, 2, 1) @ many[:, :3, :3]).as_rotvec()
     )
-    assert 1.0 < np.median(ang) < 15.0  # rotated, by about 5 deg per axis
-    shifted = perturb_grasps(T, 2, 0.001, 0.0, rng)
-    np.testing.assert_allclose(shifted[:, :3, :3], np.repeat(T[:, :3, :3], 2, 0), atol=1e-12)
-    d = np.linalg.norm(shifted[:, :3, 3] - np.repeat(T[:, :3, 3], 2, 0), axis=1)
-    assert 0.0 < d.max() < 0.006
+    np.testing.assert_allclose(w.mean(0), 0.0, atol=0.4)  # standard error 0.11 deg
+    np.testing.assert_allclose(w.std(0), 5.0, atol=0.3)  # standard error 0.08 deg
+    mean_angle = 5.0 * 2.0 * np.sqrt(2.0 / np.pi)
+    assert np.linalg.norm(w, axis=1).mean() == pytest.approx(mean_angle, abs=0.25)
+    np.testing.assert_allclose(many @ c, base @ c, atol=1e-12)
+    # 1 mm per axis (world frame), rotations untouched
+    shifted = perturb_grasps(T, 400, 0.001, 0.0, rng)
+    np.testing.assert_allclose(shifted[:, :3, :3], base[:, :3, :3], atol=1e-12)
+    d = shifted[:, :3, 3] - base[:, :3, 3]
+    np.testing.assert_allclose(d.mean(0), 0.0, atol=1e-4)  # standard error 2.2e-5 m
+    np.testing.assert_allclose(d.std(0), 0.001, atol=6e-5)  # standard error 1.6e-5 m
     np.testing.assert_allclose(perturb_grasps(T, 1, 0.0, 0.0, rng), T)
 
 
@@ -276,7 +295,9 @@ def test_overlay_benchmark_replaces_one_category(tmp_path, capsys):
     with pytest.raises(ValueError, match="no benchmark index"):
         pack(tmp_path / "b", tmp_path / "v3", base=moved)
     rc = main(["data", "pack", str(tmp_path / "b"), str(tmp_path / "v3"), "--base", str(moved)])
-    assert rc != 0 and "no benchmark index.json" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith("equigrasp: error: ") and err.count("\n") == 1, err
+    assert "no benchmark index.json" in err
     assert not (tmp_path / "v3" / "index.json").exists()
 
 
