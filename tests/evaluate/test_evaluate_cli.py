@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from equigrasp.cli import main
@@ -38,12 +40,55 @@ def _run(model_dir: Path, out: Path, *extra: str) -> dict:
     return json.loads(next(out.glob("*.json")).read_text())
 
 
-def test_average_with_simulation(model_dir: Path, tmp_path: Path) -> None:
+def _plain_emd(gen: np.ndarray, gt: np.ndarray, seed: str) -> float:
+    """The EMD by brute force over every one-to-one matching, with scipy's rotation angle:
+    a reference for :func:`equigrasp.evaluate.metrics.emd` on small sets."""
+    from scipy.spatial.transform import Rotation
+
+    from equigrasp.evaluate.metrics import subsample_indices
+
+    sub = gt[subsample_indices(len(gt), len(gen), seed)]  # the metric's own subset
+    n = len(gen)
+    rel = np.einsum("aji,bjk->abik", gen[:, :3, :3], sub[:, :3, :3]).reshape(-1, 3, 3)
+    angle = Rotation.from_matrix(rel).magnitude().reshape(n, n)
+    d = np.sqrt(angle**2 + ((gen[:, None, :3, 3] - sub[None, :, :3, 3]) ** 2).sum(-1))
+    return min(float(d[np.arange(n), list(p)].mean()) for p in itertools.permutations(range(n)))
+
+
+def test_average_with_simulation(model_dir: Path, tmp_path: Path, monkeypatch) -> None:
+    import torch
+
+    from equigrasp.evaluate import experiments
+
+    calls = []
+
+    def spy(generated, ground_truth, seed=0, **kw):
+        value = real_emd(generated, ground_truth, seed=seed, **kw)
+        as_np = [
+            torch.as_tensor(x, dtype=torch.float64).numpy().copy()
+            for x in (generated, ground_truth)
+        ]
+        calls.append((*as_np, seed, value))
+        return value
+
+    real_emd = experiments.emd
+    monkeypatch.setattr(experiments, "emd", spy)
     res = _run(model_dir, tmp_path, "--sim-grasps", "2", "--references")
     cats = res["summary"]["per_category"]
     assert set(cats) == {"mug", "bowl"} and all(c["objects"] == 1 for c in cats.values())
     assert len(res["rows"]) == 2 * 3  # 2 objects x 3 rotations
-    assert all(r["emd"] > 0 and 0 <= r["success"] <= 100 for r in res["rows"])
+    # each row's EMD is the exact EMD of that row's 6 samples (brute force over 6! matchings)
+    assert len(calls) == 4 * 6  # the rows, then the three references' rows
+    for row, (gen, gt, seed, value) in zip(res["rows"], calls, strict=False):
+        assert gen.shape == (6, 4, 4) and seed == row["name"]
+        # (float32 samples: their rotations are orthonormal to ~1e-7)
+        assert row["emd"] == value == pytest.approx(_plain_emd(gen, gt, seed), rel=1e-6)
+    # 2 simulated grasps per row: 0, 50 or 100 %; per category the mean over its rows
+    assert all(r["success"] in (0.0, 50.0, 100.0) for r in res["rows"])
+    for cat, entry in cats.items():
+        mine = [r for r in res["rows"] if r["category"] == cat]
+        assert entry["emd"] == pytest.approx(np.mean([r["emd"] for r in mine]), rel=1e-12)
+        assert entry["success"] == pytest.approx(np.mean([r["success"] for r in mine]))
     md = (tmp_path / "average.md").read_text()
     assert "| train aug | model | Mug | Bowl | mean |" in md and "paper" in md
     assert "no guidance (beta = 1)" in md and "untrained (same architecture)" in md
@@ -114,8 +159,31 @@ def test_partial_and_timing(model_dir: Path, tmp_path: Path) -> None:
     )
     assert len(res["rows"]) == 2 * 2 * 2
     assert {r["view_index"] for r in res["rows"]} == {0, 1}
-    res = _run(model_dir, tmp_path / "t", "--experiment", "timing", "--repeats", "1")
-    assert res["sample_ms_median"] > 0 and res["settings"]["points"] == 1024
+
+
+def test_timing_reports_the_median_of_the_repeats_after_a_warm_up(
+    model_dir: Path, tmp_path: Path, monkeypatch
+) -> None:
+    import types
+
+    from equigrasp.evaluate import experiments
+
+    # a clock read three times per run (start, after encoding, after sampling): encodings
+    # take 2 ms, samplings 90 (the warm-up, not counted), 40, 60 and 50 ms
+    durations = [(0.002, 0.090), (0.002, 0.040), (0.002, 0.060), (0.002, 0.050)]
+    ticks = []
+    for k, (e, t) in enumerate(durations):
+        ticks += [10.0 * k, 10.0 * k + e, 10.0 * k + e + t]
+    clock = iter(ticks)
+    monkeypatch.setattr(
+        experiments, "time", types.SimpleNamespace(perf_counter=lambda: next(clock))
+    )
+    res = _run(model_dir, tmp_path / "t", "--experiment", "timing", "--repeats", "3")
+    assert res["sample_ms_median"] == pytest.approx(50.0)
+    assert res["sample_ms_min"] == pytest.approx(40.0)
+    assert res["encoder_ms_median"] == pytest.approx(2.0)
+    assert res["settings"]["points"] == 1024 and res["settings"]["repeats"] == 3
+    assert next(clock, None) is None  # one warm-up and three timed runs
     assert "EquiGraspFlow (paper)" in (tmp_path / "t" / "timing.md").read_text()
 
 
@@ -155,11 +223,17 @@ def test_sim_gravity_modes_are_consistent_under_rotation() -> None:
     from equigrasp.data.dataset import object_pose
     from equigrasp.data.rotations import super_fibonacci_rotations
     from equigrasp.evaluate.experiments import _sim_success
+    from equigrasp.sim.mujoco_sim import as_sim_object, evaluate_grasps
     from equigrasp.train.sources import load_records
     from tests.train.helpers import tiny_config
 
     rec = load_records(tiny_config()["data"], ["test"])["test"][0]
-    gt = rec.grasps[:4]
+    gt = rec.grasps[:4].copy()
+    gt[3, :3, 3] -= 0.3 * gt[3, :3, 2]  # pulled 0.3 m back along its approach: holds nothing
+    # the object's own frame with no rotation is plain simulation with the defaults
+    res = evaluate_grasps(as_sim_object(list(rec.meta["parts"])), gt)
+    assert res.reason[3] == "empty" and res.success[:3].any()
+    assert _sim_success(rec, np.eye(4), gt, "object") == float(np.mean(res.success))
     pose = object_pose(super_fibonacci_rotations(3)[1], np.asarray(rec.mesh.centroid))
     for mode in ("object", "off"):  # both are invariant to moving object and grasps together
         assert _sim_success(rec, pose, pose[None] @ gt, mode) == _sim_success(
@@ -168,7 +242,6 @@ def test_sim_gravity_modes_are_consistent_under_rotation() -> None:
     with pytest.raises(ValueError, match="sim gravity"):
         _sim_success(rec, pose, gt, "sideways")
     # Overrides reach the simulator: fingers too weak to close in time hold nothing.
-    assert _sim_success(rec, np.eye(4), gt, "object") > 0
     assert _sim_success(rec, np.eye(4), gt, "object", {"finger_force": 1e-3}) == 0.0
 
 
