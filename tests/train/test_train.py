@@ -25,9 +25,17 @@ def _losses(run: Path) -> list[tuple[str, str]]:
 
 
 def test_shipped_configs_load() -> None:
-    for name in ("full_so3", "full_none", "partial_none", "tiny"):
-        cfg = load_config(ROOT / "configs" / f"{name}.yaml")
-        assert cfg["train"]["lr"] > 0
+    paths = sorted((ROOT / "configs").glob("*.yaml"))
+    assert {"full_so3", "full_none", "partial_none", "tiny"} <= {p.stem for p in paths}
+    for path in paths:
+        raw = yaml.safe_load(path.read_text())
+        if "type" in (raw.get("model") or {}):  # another model family (baselines)
+            continue
+        cfg = load_config(path)
+        for section in ("train", "val"):  # the file's values over the defaults
+            given = raw.get(section) or {}
+            for key, default in DEFAULTS[section].items():
+                assert cfg[section][key] == given.get(key, default), (path.name, section, key)
     cfg = load_config(ROOT / "configs" / "full_so3.yaml")
     assert cfg["data"]["source"] == "benchmark" and cfg["data"]["augmentation"] == "so3"
     assert cfg["train"]["lr"] == 1e-4 and cfg["train"]["weight_decay"] == 1e-5
