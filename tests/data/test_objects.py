@@ -29,7 +29,9 @@ def test_watertight_one_body_and_params_in_range(category: str) -> None:
         assert m.is_watertight and m.is_winding_consistent, obj.name
         assert m.body_count == 1, obj.name
         assert m.euler_number == EULER[category], obj.name
-        assert m.volume > 0
+        # the union holds its largest part and at most all of them
+        hulls = [ConvexHull(part).volume for part in obj.parts]
+        assert max(hulls) - 1e-12 <= m.volume <= sum(hulls) + 1e-12, obj.name
         assert abs(m.bounds[0, 2]) < 1e-12, "objects rest on z = 0"
         for key, (lo, hi) in PARAM_RANGES[category].items():
             assert lo <= obj.params[key] <= hi, (obj.name, key)
@@ -39,14 +41,15 @@ def test_mug_sizes_open_top_and_handle() -> None:
     for seed in SEEDS:
         obj = make_object("mug", seed)
         m, p = obj.mesh, obj.params
-        radius = m.extents[1] / 2  # the handle is in the x-z plane: y spans the body only
-        assert 0.035 * math.cos(math.pi / 24) - 1e-9 <= radius <= 0.05 + 1e-9
-        assert 0.08 <= m.extents[2] <= 0.12 + 1e-9
+        # the handle is in the x-z plane: y spans the body only, whose 24-gon rim (a vertex
+        # at 90 deg) has the largest radius; the handle lies within the height
+        assert m.extents[1] / 2 == pytest.approx(p["radius"], abs=1e-9)
+        assert m.extents[2] == pytest.approx(p["height"], abs=1e-9)
         # handle: sticks out along +x by roughly the reach
         assert m.bounds[1, 0] - p["radius"] == pytest.approx(
             p["handle_reach"] + p["handle_thickness"] / 2, abs=4e-3
         )
-        assert -m.bounds[0, 0] <= p["radius"] + 1e-9
+        assert -m.bounds[0, 0] == pytest.approx(p["radius"], abs=1e-9)  # the rim vertex at 180
         # open top, closed bottom: looking down the axis we first hit the inner bottom
         assert _first_hit_down(m, 0.0, 0.0) == pytest.approx(p["bottom"], abs=1e-6)
 
@@ -55,9 +58,9 @@ def test_bowl_sizes_and_hollow() -> None:
     for seed in SEEDS:
         obj = make_object("bowl", seed)
         m, p = obj.mesh, obj.params
-        radius = max(m.extents[0], m.extents[1]) / 2
-        assert 0.06 * math.cos(math.pi / 20) - 1e-9 <= radius <= 0.10 + 1e-9
-        assert 0.04 <= m.extents[2] <= 0.08 + 1e-9
+        # the rim is the widest ring of the 20-gon (vertices at 0, 90, 180 and 270 deg)
+        np.testing.assert_allclose(m.extents[:2] / 2, p["radius"], rtol=0, atol=1e-9)
+        assert m.extents[2] == pytest.approx(p["height"], abs=1e-9)
         # hollow: the inner bottom is at most a wall thickness above z = 0
         assert 0.0 < _first_hit_down(m, 0.0, 0.0) <= p["wall"] + 1e-9
         # the rim is a thin wall: a horizontal ray at 90 % height crosses it in ~wall
@@ -72,23 +75,31 @@ def test_laptop_sizes_and_lid_angle() -> None:
     for seed in SEEDS:
         obj = make_object("laptop", seed)
         m, p = obj.mesh, obj.params
-        assert 0.25 <= m.extents[1] <= 0.38  # width (hinge direction)
+        assert m.extents[1] == pytest.approx(p["width"], abs=1e-9)  # hinge direction
         assert _first_hit_down(m, p["depth"] / 4, 0.0) == pytest.approx(p["thickness"])
-        assert 0.008 <= p["thickness"] <= 0.020
         lid = obj.parts[1][:, [0, 2]]
         _, _, vt = np.linalg.svd(lid - lid.mean(axis=0))
         axis = vt[0] if vt[0][1] > 0 else -vt[0]
         angle = math.degrees(math.atan2(axis[1], axis[0]))
         assert angle == pytest.approx(p["lid_angle_deg"], abs=0.5)
-        assert 90.0 <= angle <= 130.0 + 0.5
+        # the lid, a box (lid_depth_ratio x depth by lid_ratio x thickness) turned by the
+        # lid angle about the hinge (-depth/2 + lid thickness/2, thickness): x-z bounds
+        tb, tl = p["thickness"], p["lid_ratio"] * p["thickness"]
+        th = math.radians(p["lid_angle_deg"])
+        u = np.array([-tl / 2, p["lid_depth_ratio"] * p["depth"]])[:, None]
+        v = np.array([-tl / 2, tl / 2])[None, :]
+        x = -p["depth"] / 2 + tl / 2 + u * math.cos(th) - v * math.sin(th)
+        z = tb + u * math.sin(th) + v * math.cos(th)
+        x_lo, x_hi = min(x.min(), -p["depth"] / 2), max(x.max(), p["depth"] / 2)
+        np.testing.assert_allclose(m.bounds[:, [0, 2]], [[x_lo, 0.0], [x_hi, z.max()]], atol=1e-9)
 
 
 def test_pencil_hexagonal_with_tip() -> None:
     for seed in SEEDS:
         obj = make_object("pencil", seed)
         m, p = obj.mesh, obj.params
-        assert 0.14 <= m.extents[0] <= 0.19
-        assert 0.006 <= m.extents[2] <= 0.008 + 1e-9  # across flats (lying on a flat)
+        assert m.extents[0] == pytest.approx(p["length"], abs=1e-9)
+        assert m.extents[2] == pytest.approx(p["width"], abs=1e-9)  # across flats, on a flat
         assert m.extents[1] == pytest.approx(m.extents[2] * 2 / math.sqrt(3), rel=1e-6)
         body = obj.parts[0]
         assert len(body) == 12  # two hexagons
@@ -112,6 +123,16 @@ def test_parts_are_convex_and_their_union_is_the_mesh(category: str) -> None:
         sd = trimesh.proximity.signed_distance(obj.mesh, part)
         assert sd.min() > -1e-7
     assert obj.mesh.volume <= total + 1e-12
+    # the mesh's volume is the union's: a Monte Carlo estimate from the parts' half-spaces
+    lo, hi = obj.mesh.bounds
+    pts = np.random.default_rng(0).uniform(lo, hi, size=(100_000, 3))
+    in_union = np.zeros(len(pts), dtype=bool)
+    for part in obj.parts:
+        eq = ConvexHull(part).equations
+        in_union |= np.all(pts @ eq[:, :3].T + eq[:, 3] <= 0.0, axis=1)
+    box, frac = float(np.prod(hi - lo)), in_union.mean()
+    se = box * np.sqrt(frac * (1 - frac) / len(pts))
+    assert abs(box * frac - obj.mesh.volume) < 4 * se, (box * frac, obj.mesh.volume, se)
     # ... and every vertex of the union lies on or in some part
     verts = obj.mesh.vertices
     inside_any = np.zeros(len(verts), dtype=bool)
