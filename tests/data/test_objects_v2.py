@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy.spatial import ConvexHull
 
 from equigrasp.data.objects import CATEGORIES, make_object
 from equigrasp.data.objects_v2 import (
@@ -26,7 +27,9 @@ def test_watertight_one_body_on_the_table_params_in_range(category: str) -> None
         m = obj.mesh
         assert m.is_watertight and m.is_winding_consistent, obj.name
         assert m.body_count == 1, obj.name
-        assert m.volume > 0, obj.name
+        # the union holds its largest part and at most all of them
+        hulls = [ConvexHull(part).volume for part in obj.parts]
+        assert max(hulls) - 1e-12 <= m.volume <= sum(hulls) + 1e-12, obj.name
         assert abs(m.bounds[0, 2]) < 1e-12, "objects rest on z = 0"
         assert obj.params["generator"] == 2
         for key, (lo, hi) in PARAM_RANGES_V2[category].items():
