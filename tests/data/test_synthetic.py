@@ -10,6 +10,7 @@ from equigrasp.data.objects import make_object
 from equigrasp.data.synthetic import (
     FINGER_BOX,
     GRASP_DEPTH,
+    MAX_OPENING,
     PALM_BOX,
     antipodal_grasps,
     gripper_collides,
@@ -32,12 +33,16 @@ def test_antipodal_grasps(category: str, seed: int) -> None:
     assert obj.mesh.contains(centres).all()
     _, dist, _ = trimesh.proximity.closest_point(obj.mesh, centres)
     assert dist.max() < 0.04
-    # the closing axis x crosses the surface on both sides within the finger opening
-    for T in g[:10]:
-        loc, _, _ = obj.mesh.ray.intersects_location(
-            [T[:3, 3] + GRASP_DEPTH * T[:3, 2] - 0.05 * T[:3, 0]], [T[:3, 0]]
-        )
-        assert len(loc) >= 2
+    # the centre is the midpoint of the two contacts: along +x and -x the closing axis
+    # leaves the object at the same distance, half the contact width (< half the opening)
+    x = g[:, :3, 0]
+    hits = []
+    for direction in (x, -x):
+        loc, idx, _ = obj.mesh.ray.intersects_location(centres, direction, multiple_hits=False)
+        assert sorted(idx) == list(range(len(g)))
+        hits.append(np.linalg.norm(loc[np.argsort(idx)] - centres, axis=1))
+    np.testing.assert_allclose(hits[0], hits[1], rtol=0, atol=1e-7)
+    assert (hits[0] > 0.0005).all() and (2 * hits[0] < MAX_OPENING - 0.004).all()
     dense = trimesh.sample.sample_surface(obj.mesh, 20000, seed=9)[0]
     assert gripper_collides(g, dense).mean() < 0.1  # collision-free up to point spacing
     np.testing.assert_array_equal(g, antipodal_grasps(obj.mesh, 60, rng=0))
@@ -60,6 +65,9 @@ def test_synthetic_record_and_bad_mesh() -> None:
     rec = synthetic_record("pencil", 2, n_grasps=20)
     assert rec.name == "pencil_000002" and rec.category == "pencil"
     assert rec.grasps.shape == (20, 4, 4) and rec.source == "synthetic"
+    obj = make_object("pencil", 2)
+    assert rec.grasps.tobytes() == antipodal_grasps(obj.mesh, 20, rng=2).tobytes()
+    assert rec.meta["params"] == obj.params
     broken = make_object("pencil", 0).mesh.copy()
     broken.update_faces(np.arange(len(broken.faces)) > 0)
     with pytest.raises(ValueError, match=r"watertight"):
