@@ -27,6 +27,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 from torch import Tensor, nn
 
+from equigrasp.core import fast
 from equigrasp.core.flow import (
     SOLVERS,
     flow_matching_targets,
@@ -152,6 +153,10 @@ class EquiGraspFlow(nn.Module):
             config.eps,
             moments=config.moment_channels,
         )
+        #: Precision of :meth:`sample` and :meth:`loss` when they are not given one:
+        #: ``"full"`` (the parameters' dtype, the reference) or ``"bf16"`` (bfloat16 matmuls,
+        #: float32 elsewhere; :mod:`equigrasp.core.fast`). Not saved with the model.
+        self.precision = "full"
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -185,6 +190,12 @@ class EquiGraspFlow(nn.Module):
         """Second-moment matrices ``(B, 3, 3)`` of centred clouds ``scaled (B, N, 3)``."""
         return scaled.transpose(-1, -2) @ scaled / scaled.shape[-2]
 
+    def _precision(self, precision: str | None) -> str:
+        """``precision`` (default :attr:`precision`), checked against the parameters' dtype."""
+        return fast.check_precision(
+            self.precision if precision is None else precision, self._ref.dtype
+        )
+
     def _encode_scaled(
         self, scaled: Tensor, graphs: Sequence[Tensor] | None = None
     ) -> tuple[Tensor, list[Tensor]]:
@@ -212,6 +223,7 @@ class EquiGraspFlow(nn.Module):
         mask: Tensor | None = None,
         generator: torch.Generator | None = None,
         return_parts: bool = False,
+        precision: str | None = None,
     ) -> Tensor | tuple[Tensor, dict[str, Tensor]]:
         """Flow-matching loss ``E ||w - w*||^2 + ||v - v*||^2`` (scaled units), mean over grasps.
 
@@ -221,7 +233,10 @@ class EquiGraspFlow(nn.Module):
                 ``(B, G, 4, 4)`` tensor, with ``mask (B, G)`` marking the valid ones.
             generator: RNG for the null-condition drop, the times and the prior samples.
             return_parts: also return the rotation and translation terms.
+            precision: ``"full"`` or ``"bf16"`` (encoder and field on the bfloat16 fast
+                path, the same random draws); default :attr:`precision`.
         """
+        bf16 = self._precision(precision) == "bf16"
         p, _ = self._points(points)
         B = p.shape[0]
         dtype, device = p.dtype, p.device
@@ -269,7 +284,10 @@ class EquiGraspFlow(nn.Module):
         )
         z = p.new_zeros(B, 3, self.config.z_channels)
         if bool(keep.any()):
-            z_keep, _ = self._encode_scaled(scaled[keep])
+            if bf16:
+                z_keep, _ = fast.encode(self.encoder, scaled[keep])
+            else:
+                z_keep, _ = self._encode_scaled(scaled[keep])
             z = z.index_put((keep.nonzero().squeeze(1),), z_keep)
         moment = None
         if self.config.moment_channels:  # null-condition rows get M = 0
@@ -282,7 +300,10 @@ class EquiGraspFlow(nn.Module):
         Rt, xt = geodesic_path(R0, x0, R1, x1, t)
         w_star, v_star = flow_matching_targets(R0, x0, R1, x1)
         pose = torch.cat((Rt, xt.unsqueeze(-1)), -1)
-        w, v = self.field(t, pose, cond)
+        if bf16:
+            w, v = fast.field_forward(self.field, t, pose, cond)
+        else:
+            w, v = self.field(t, pose, cond)
         rot = ((w - w_star) ** 2).sum(-1).mean()
         trans = ((v - v_star) ** 2).sum(-1).mean()
         total = rot + trans
@@ -301,6 +322,7 @@ class EquiGraspFlow(nn.Module):
         initial: Any = None,
         generator: torch.Generator | None = None,
         graphs: Sequence[Tensor] | None = None,
+        precision: str | None = None,
     ) -> Tensor:
         """Generate grasps for ``points (B, N, 3)`` (or ``(N, 3)``) in metres.
 
@@ -314,10 +336,15 @@ class EquiGraspFlow(nn.Module):
                 caller's frame, e.g. fixed samples rotated with the object.
             generator: RNG for the prior samples.
             graphs: optional kNN graphs to reuse (see :meth:`encode`).
+            precision: ``"full"`` (the parameters' dtype: the reference) or ``"bf16"``
+                (float32 models: bfloat16 matmuls in the field and the encoder's last layer,
+                float32 kNN, nonlinearities and Lie-group updates; see
+                :mod:`equigrasp.core.fast`); default :attr:`precision`.
 
         Returns:
             ``(B, n, 4, 4)`` grasp poses (``(n, 4, 4)`` for an unbatched cloud), metres.
         """
+        bf16 = self._precision(precision) == "bf16"
         p, batched = self._points(points)
         B = p.shape[0]
         if isinstance(num_grasps, bool) or not isinstance(num_grasps, int | np.integer):
@@ -343,10 +370,17 @@ class EquiGraspFlow(nn.Module):
                 raise ValueError(f"initial must have shape ({B}, {n}, 4, 4), got {tuple(T0.shape)}")
             R0, x0 = from_homogeneous(T0)
             x0 = (x0 - mu.unsqueeze(1)) * s
-        z, _ = self._encode_scaled(scaled, graphs)
         moment = self.moments(scaled) if self.config.moment_channels else None
-        field = self._guided_field(z, float(guidance), moment=moment)
-        R, x = integrate(field, R0, x0, steps, solver)
+        if bf16:
+            z, _ = fast.encode(self.encoder, scaled, graphs)
+            cond = self.field.condition(z, moment=moment)
+            R, x = fast.integrate(
+                fast.guided_field(self.field, cond, float(guidance)), R0, x0, steps, solver
+            )
+        else:
+            z, _ = self._encode_scaled(scaled, graphs)
+            field = self._guided_field(z, float(guidance), moment=moment)
+            R, x = integrate(field, R0, x0, steps, solver)
         out = to_homogeneous(R, x / s + mu.unsqueeze(1))
         return out if batched else out[0]
 

@@ -1,0 +1,340 @@
+"""The bfloat16 fast path (``precision="bf16"``) of the encoder, the velocity field and the ODE.
+
+The same function as the float32 model, computed with bfloat16 matrix products where they
+carry the work and float32 everywhere that rounding would be amplified. On CPUs with AMX or
+AVX512-BF16 a bfloat16 matmul runs several times faster than a float32 one; the float32
+(and float64) path of :mod:`equigrasp.core.vn` is untouched and stays the reference.
+
+What runs in which precision:
+
+* bfloat16 inputs (float32 accumulation inside the matmul, bfloat16 result): the velocity
+  field's hidden VN-Linear maps (layers 2 to 5) and the encoder's final VN-Linear (339 ->
+  342 channels). These are nearly all of the multiply-adds of sampling.
+* float32: the encoder's EdgeConv maps ``W_a x_j`` and ``(W_b - W_a) x_i`` (their sum over
+  an edge cancels to ``W_a (x_j - x_i) + W_b x_i`` for close neighbours, which a bfloat16
+  result would not resolve), the kNN distances (one matmul) and selection, every
+  VN-LeakyReLU (dot products, norms, division), the mean over neighbours and points, the
+  field's first layer (pose, moment and time channels: 8 inputs) and output map (2
+  outputs), the Lie-group updates (exponential maps, ``dexp^{-1}``, the Runge-Kutta sums)
+  and the guidance mix.
+
+The velocity field's first layer folds the time channel into its weights: at a fixed time
+``t`` the lifting layer's contribution ``t (T w_l + z w_z) w_t`` is linear in the pose, so
+``[T | M T] @ W(t) + b(t)`` with ``W(t) = W_pose + t w_l w_t^T`` computes the pose, moment
+and time parts of both guidance branches in one small matmul.
+
+Everything here is differentiable (training with ``precision="bf16"`` uses the same
+functions); the per-edge work of the encoder goes through the chunked, recomputing
+:class:`~equigrasp.core.vn._DecomposedEdge` in float32.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from equigrasp.core import vn
+from equigrasp.core.flow import SOLVERS
+
+__all__ = [
+    "PRECISIONS",
+    "FieldWeights",
+    "check_precision",
+    "encode",
+    "field_forward",
+    "guided_field",
+    "integrate",
+    "knn",
+    "so3_exp",
+]
+
+#: ``full``: the parameters' own dtype (float32 or float64; the reference);
+#: ``bf16``: this module (float32 models only).
+PRECISIONS = ("full", "bf16")
+
+#: Per-edge elements per chunk of points in the fast encoder (~0.5 MB of float32 per chunk:
+#: the gathered edge features of a chunk stay in a core's L2 cache through the ~10 passes of
+#: the VN-LeakyReLU and the mean; 4x smaller than the float32 path's default).
+CHUNK_ELEMENTS = 1 << 17
+
+BF16 = torch.bfloat16
+
+
+def check_precision(precision: str, dtype: torch.dtype, name: str = "precision") -> str:
+    """Validate ``precision`` for a model whose parameters have ``dtype``; returns it."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"{name} must be one of {PRECISIONS}, got {precision!r}")
+    if precision == "bf16" and dtype != torch.float32:
+        raise ValueError(f"{name}='bf16' needs a float32 model, this one is {dtype}")
+    return precision
+
+
+def activate(h: Tensor, c_out: int, slope: float, eps: float) -> Tensor:
+    """VN-LeakyReLU of a stacked float32 pre-activation ``h (..., 3, C + C_dir)``
+    (:func:`equigrasp.core.vn.vn_leaky_relu` of its two parts) -> ``(..., 3, C)``."""
+    return vn.vn_leaky_relu(h[..., :c_out], h[..., c_out:], slope, eps)
+
+
+# ---------------------------------------------------------------------------------- encoder
+def knn(feat: Tensor, k: int) -> Tensor:
+    """``k`` nearest neighbours (self included): ``feat (B, N, D)`` -> ``(B, N, k)``.
+
+    Float32 distances (float64 for float64 input).
+    Distances up to a per-row constant, ``|b|^2 - 2 a.b`` (one batched matmul; the
+    ``|a|^2`` term does not change a row's ranking), selected with numpy's
+    ``argpartition`` on the CPU and ``topk`` elsewhere.
+    """
+    feat = feat.detach()
+    if feat.dtype != torch.float64:
+        feat = feat.float()
+    sq = (feat * feat).sum(-1)
+    dist = torch.baddbmm(sq.unsqueeze(-2), feat, feat.transpose(-1, -2), alpha=-2.0)
+    if dist.device.type == "cpu":
+        idx = np.argpartition(dist.numpy(), k - 1, axis=-1)[..., :k]
+        return torch.from_numpy(np.ascontiguousarray(idx)).long()
+    return dist.topk(k, dim=-1, largest=False, sorted=False).indices
+
+
+def edge_conv(
+    block: vn.EdgeConv, feat: Tensor, idx: Tensor, chunk_elements: int = CHUNK_ELEMENTS
+) -> Tensor:
+    """A VN EdgeConv block in the decomposed form, float32: ``feat (B, N, 3, C)``,
+    ``idx (B, N, k)`` -> ``(B, N, 3, C')``.
+
+    Unlike :class:`~equigrasp.core.vn.EdgeConv` the first block (one input channel) also
+    uses the decomposed form (its per-edge form exists for exact float32 gradients).
+    """
+    B, N, _, C = feat.shape
+    k = idx.shape[-1]
+    rows = (idx + N * torch.arange(B, device=idx.device).view(B, 1, 1)).reshape(B * N, k)
+    flat = feat.reshape(B * N, 3, C)
+    layer = block.layer
+    Wab = layer.stacked()
+    Wa, Wb = Wab[:, :C], Wab[:, C:]
+    src = flat @ Wa.t()
+    center = flat @ (Wb - Wa).t()
+    c_out, slope, eps = layer.c_out, layer.slope, layer.eps
+    step = max(1, chunk_elements // (k * 3 * Wab.shape[0]))
+    if torch.is_grad_enabled() and center.requires_grad:
+        out = vn._DecomposedEdge.apply(src, center, rows, c_out, slope, eps, step)
+    else:
+        out = src.new_empty(B * N, 3, c_out)
+        for s in range(0, B * N, step):
+            e = min(s + step, B * N)
+            out[s:e] = vn._KERNELS["edge"](src, center[s:e], rows[s:e], c_out, slope, eps)
+    return out.view(B, N, 3, c_out)
+
+
+def encode(
+    encoder: vn.VNDGCNNEncoder,
+    points: Tensor,
+    graphs: Sequence[Tensor] | None = None,
+    chunk_elements: int = CHUNK_ELEMENTS,
+    low: torch.dtype = BF16,
+) -> tuple[Tensor, list[Tensor]]:
+    """:meth:`~equigrasp.core.vn.VNDGCNNEncoder.forward` on the fast path.
+
+    ``points (B, N, 3)`` centred and scaled, float32; ``graphs`` optional kNN indices per
+    block; ``low``: the dtype of the final layer's matmul (the parameters' dtype computes
+    the reference function exactly, up to rounding). Returns ``z (B, 3, C)`` in the points'
+    dtype and the graphs used.
+    """
+    B, N, _ = points.shape
+    feat = points.unsqueeze(-1)
+    outs: list[Tensor] = []
+    used: list[Tensor] = []
+    for i, block in enumerate(encoder.blocks):
+        idx = graphs[i] if graphs is not None else knn(feat.reshape(B, N, -1), encoder.k)
+        used.append(idx)
+        feat = edge_conv(block, feat, idx, chunk_elements)
+        outs.append(feat)
+    final = encoder.final
+    h = (torch.cat(outs, -1).to(low) @ final.stacked().t().to(low)).to(points.dtype)
+    feat = activate(h, final.c_out, final.slope, final.eps)
+    return feat.mean(1), used
+
+
+# ------------------------------------------------------------------------------------ field
+@dataclass
+class FieldWeights:
+    """The velocity field's weights laid out for the fast path (one set per call).
+
+    ``first (8, 2 H1 + 1)``: rows ``R_1, R_2, R_3, x`` then the four moment channels
+    ``M R_1 ... M x`` (zero without moment channels); columns: the first layer's stacked
+    ``[W; U]``, then the lifting layer. ``time (2 H1,)``: the first layer's time-channel
+    column. ``hidden``: ``[W; U]^T`` of layers 2..L in ``low`` (bfloat16), then the output
+    map's ``(H_L, 2)`` in the parameters' dtype (two output channels: no work to save).
+    """
+
+    first: Tensor
+    time: Tensor
+    hidden: list[Tensor]
+    layers: list[vn.VNLinearLeakyReLU]
+    low: torch.dtype
+
+    @classmethod
+    def of(cls, field: vn.VelocityField, low: torch.dtype = BF16) -> FieldWeights:
+        """Gather (differentiably) from ``field``."""
+        Cz = field.z_channels
+        w0 = field.layers[0].stacked()  # (2 H1, Cz + 5)
+        pose = torch.cat((w0[:, Cz : Cz + 4].t(), field.lift.weight[:, Cz:].t()), 1)
+        # (4, 2 H1 + 1), zeros without moment channels
+        mom = field.moment_weight.t() if field.moments else pose.new_zeros(pose.shape)
+        hidden = [layer.stacked().t().contiguous().to(low) for layer in field.layers[1:]]
+        hidden.append(field.out.weight.t())
+        return cls(torch.cat((pose, mom), 0), w0[:, Cz + 4], hidden, list(field.layers), low)
+
+    def finish(self, h0: Tensor) -> tuple[Tensor, Tensor]:
+        """First-layer pre-activation ``h0 (..., 3, 2 H1)`` -> ``w, v (..., 3)`` (its dtype)."""
+        first = self.layers[0]
+        h = activate(h0, first.c_out, first.slope, first.eps)
+        for layer, mat in zip(self.layers[1:], self.hidden[:-1], strict=True):
+            pre = (h.to(self.low) @ mat).to(h0.dtype)
+            h = activate(pre, layer.c_out, layer.slope, layer.eps)
+        out = h @ self.hidden[-1]
+        return out[..., 0], out[..., 1]
+
+
+def field_forward(
+    field: vn.VelocityField,
+    t: Tensor,
+    pose: Tensor,
+    cond: vn.FieldCondition,
+    low: torch.dtype = BF16,
+) -> tuple[Tensor, Tensor]:
+    """:meth:`~equigrasp.core.vn.VelocityField.forward` on the fast path (per-row times).
+
+    ``t (M,)``, ``pose (M, 3, 4)``, ``cond`` per row (``first (M, 3, 2 H1)``, ``lift
+    (M, 3, 1)``, ``moment (M, 3, 3)`` or ``None``); ``low``: the hidden layers' matmul
+    dtype. Returns ``w, v (M, 3)`` in the pose's dtype.
+    """
+    fw = FieldWeights.of(field, low)
+    if cond.moment is not None:
+        x8 = torch.cat((pose, cond.moment @ pose), -1)
+        pre = x8 @ fw.first
+    else:
+        pre = pose @ fw.first[:4]
+    lift = (pre[..., -1:] + cond.lift) * t.view(-1, 1, 1)
+    h0 = torch.addcmul(pre[..., :-1] + cond.first, lift, fw.time)
+    return fw.finish(h0)
+
+
+def guided_field(
+    field: vn.VelocityField,
+    cond: vn.FieldCondition,
+    beta: float,
+    chunk: int = 512,
+    low: torch.dtype = BF16,
+) -> Callable[[float, Tensor, Tensor], tuple[Tensor, Tensor]]:
+    """The guided field ``(1 - beta) u(null) + beta u(P)`` over ``(B, n)`` poses (no grad).
+
+    ``cond``: :meth:`~equigrasp.core.vn.VelocityField.condition` of ``z (B, 3, C_z)``
+    (``first (B, 3, 2 H1)``, ``lift (B, 3, 1)``, ``moment (B, 3, 3)`` or ``None``). Both
+    branches go through the hidden layers in one batch; ``chunk`` grasps per cloud at a time;
+    ``low``: the hidden layers' matmul dtype.
+    """
+    fw = FieldWeights.of(field, low)
+    first_z = cond.first.unsqueeze(1)  # (B, 1, 3, 2 H1)
+    lift_z = cond.lift.unsqueeze(1)  # (B, 1, 3, 1)
+    mom = None if cond.moment is None else cond.moment.unsqueeze(1)  # (B, 1, 3, 3)
+    wt = fw.time
+
+    def weights(t: float) -> tuple[Tensor, Tensor]:
+        # W(t) (8, 2 H1): pose then moment rows; b(t) (B, 1, 3, 2 H1): the z part
+        w = torch.addr(fw.first[:, :-1], fw.first[:, -1], wt, alpha=t)
+        b = torch.addcmul(first_z, lift_z, wt, value=t)
+        return w, b
+
+    def u1(w: Tensor, b: Tensor, R: Tensor, x: Tensor) -> tuple[Tensor, Tensor]:
+        pose = torch.cat((R, x.unsqueeze(-1)), -1)  # (B, n, 3, 4)
+        if beta == 0.0:
+            return fw.finish(pose @ w[:4])
+        if mom is None:
+            hc = torch.matmul(pose, w[:4]).add_(b)
+        else:
+            hc = torch.cat((pose, mom @ pose), -1) @ w
+            hc += b
+        if beta == 1.0:
+            return fw.finish(hc)
+        h0 = torch.stack((hc, pose @ w[:4]))
+        wv, vv = fw.finish(h0)
+        return torch.lerp(wv[1], wv[0], beta), torch.lerp(vv[1], vv[0], beta)
+
+    def u(t: float, R: Tensor, x: Tensor) -> tuple[Tensor, Tensor]:
+        w, b = weights(float(t))
+        n = R.shape[1]
+        if n <= chunk:
+            return u1(w, b, R, x)
+        parts = [u1(w, b, R[:, s : s + chunk], x[:, s : s + chunk]) for s in range(0, n, chunk)]
+        return torch.cat([p[0] for p in parts], 1), torch.cat([p[1] for p in parts], 1)
+
+    return u
+
+
+# -------------------------------------------------------------------------------------- ODE
+def so3_exp(w: Tensor) -> Tensor:
+    """Exponential map ``(..., 3) -> (..., 3, 3)``: ``cos t I + sinc(t) [w] + B(t) w w^T``.
+
+    ``t = |w|``, ``B(t) = (1 - cos t) / t^2 = sinc(t / 2)^2 / 2`` (finite at 0), in a few
+    kernels (the reference :func:`equigrasp.core.lie.so3_exp` goes through roma's general
+    Rodrigues code).
+    """
+    th2 = (w * w).sum(-1, keepdim=True)  # (..., 1)
+    th = th2.sqrt()
+    a = torch.sinc(th * (1.0 / torch.pi))  # sin t / t
+    half = torch.sinc(th * (0.5 / torch.pi))
+    b = 0.5 * half * half  # (1 - cos t) / t^2
+    cos = 1.0 - b * th2
+    # [w]_x flattened row-major: (0, -w3, w2, w3, 0, -w1, -w2, w1, 0)
+    zero = torch.zeros_like(w[..., :1])
+    w1, w2, w3 = w[..., 0:1], w[..., 1:2], w[..., 2:3]
+    K = torch.cat((zero, -w3, w2, w3, zero, -w1, -w2, w1, zero), -1)
+    eye = torch.eye(3, dtype=w.dtype, device=w.device).reshape(9)
+    R = (b.unsqueeze(-1) * w.unsqueeze(-1)) * w.unsqueeze(-2)  # B w w^T
+    R = R.reshape(*w.shape[:-1], 9).addcmul_(a, K).addcmul_(cos, eye)
+    return R.reshape(*w.shape[:-1], 3, 3)
+
+
+def _dexpinv(theta: Tensor, v: Tensor) -> Tensor:
+    tv = torch.linalg.cross(theta, v, dim=-1)
+    return (v - 0.5 * tv).add_(torch.linalg.cross(theta, tv, dim=-1), alpha=1.0 / 12.0)
+
+
+def integrate(
+    field: Callable[[float, Tensor, Tensor], tuple[Tensor, Tensor]],
+    R0: Tensor,
+    x0: Tensor,
+    steps: int = 20,
+    solver: str = "rkmk4",
+) -> tuple[Tensor, Tensor]:
+    """:func:`equigrasp.core.flow.integrate` on ``[0, 1]`` with :func:`so3_exp` (float32).
+
+    The same Lie-Euler and RKMK4 schemes; ``R0 (..., 3, 3)``, ``x0 (..., 3)``.
+    """
+    if solver not in SOLVERS:
+        raise ValueError(f"unknown solver {solver!r}; expected one of {SOLVERS}")
+    h = 1.0 / steps
+    R, x = R0, x0
+    for i in range(steps):
+        t = i * h
+        w1, v1 = field(t, R, x)
+        if solver == "euler":
+            R, x = so3_exp(h * w1) @ R, torch.add(x, v1, alpha=h)
+            continue
+        k1 = h * w1
+        th = 0.5 * k1
+        w2, v2 = field(t + 0.5 * h, so3_exp(th) @ R, torch.add(x, v1, alpha=0.5 * h))
+        k2 = h * _dexpinv(th, w2)
+        th = 0.5 * k2
+        w3, v3 = field(t + 0.5 * h, so3_exp(th) @ R, torch.add(x, v2, alpha=0.5 * h))
+        k3 = h * _dexpinv(th, w3)
+        w4, v4 = field(t + h, so3_exp(k3) @ R, torch.add(x, v3, alpha=h))
+        k4 = h * _dexpinv(k3, w4)
+        theta = (k1 + k4).add_(k2 + k3, alpha=2.0).mul_(1.0 / 6.0)
+        vsum = (v1 + v4).add_(v2 + v3, alpha=2.0)
+        R, x = so3_exp(theta) @ R, torch.add(x, vsum, alpha=h / 6.0)
+    return R, x
