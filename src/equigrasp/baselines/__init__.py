@@ -1,0 +1,109 @@
+"""Baseline grasp generators with EquiGraspFlow's model interface (``loss``, ``sample``,
+``save_pretrained`` / ``from_pretrained``), for the paper's comparison.
+
+- :func:`build_model`: a model from a config's ``model`` section; its ``type`` key picks the
+  class (``equigraspflow``, the default, or a name of :data:`MODEL_TYPES`).
+- :func:`load_model`: any saved model folder: baseline folders (``config.json`` with
+  ``"format": "equigrasp-baseline-v1"``) by their ``model_type``, anything else through
+  :meth:`equigrasp.core.model.EquiGraspFlow.from_pretrained`.
+
+Models are imported on first use (``"module:Class"`` entries of :data:`MODEL_TYPES`).
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+from pathlib import Path
+from typing import Any
+
+import torch
+
+__all__ = [
+    "BASELINE_FORMAT",
+    "CONFIG_TYPES",
+    "MODEL_TYPES",
+    "build_model",
+    "load_model",
+    "model_class",
+]
+
+#: ``format`` of a baseline model folder's ``config.json``.
+BASELINE_FORMAT = "equigrasp-baseline-v1"
+
+#: ``model_type`` -> ``"module:Class"`` of each baseline model (``Class(config)``,
+#: ``Class.from_pretrained(dir, device, dtype)``).
+MODEL_TYPES: dict[str, str] = {
+    "graspnet": "equigrasp.baselines.graspnet:GraspNetVAE",
+    "se3dif": "equigrasp.baselines.se3dif:SE3DiF",
+}
+
+#: ``model_type`` -> ``"module:Config"`` of each baseline's config dataclass.
+CONFIG_TYPES: dict[str, str] = {
+    "graspnet": "equigrasp.baselines.graspnet:GraspNetConfig",
+    "se3dif": "equigrasp.baselines.se3dif:SE3DiFConfig",
+}
+
+_EQUIGRASPFLOW = "equigraspflow"
+
+
+def _load(spec: str) -> Any:
+    module, name = spec.split(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def model_class(model_type: str) -> Any:
+    """The class of a baseline ``model_type`` (e.g. ``"graspnet"``)."""
+    if model_type not in MODEL_TYPES:
+        raise ValueError(
+            f"unknown model type {model_type!r}; expected {_EQUIGRASPFLOW} or one of "
+            f"{sorted(MODEL_TYPES)}"
+        )
+    return _load(MODEL_TYPES[model_type])
+
+
+def build_model(model_cfg: dict[str, Any] | None = None) -> torch.nn.Module:
+    """A fresh model from a training config's ``model`` section.
+
+    ``model_cfg["type"]`` (default ``"equigraspflow"``) picks the model; the other keys are
+    its config fields (defaults: the paper's). Unknown keys are an error of the config class.
+    """
+    cfg = dict(model_cfg or {})
+    kind = cfg.pop("type", _EQUIGRASPFLOW)
+    if kind == _EQUIGRASPFLOW:
+        from equigrasp.core.model import EquiGraspFlow, EquiGraspFlowConfig
+
+        return EquiGraspFlow(EquiGraspFlowConfig.from_dict(cfg))
+    if not isinstance(kind, str) or kind not in MODEL_TYPES:
+        raise ValueError(
+            f"model.type must be {_EQUIGRASPFLOW} or one of {sorted(MODEL_TYPES)}, got {kind!r}"
+        )
+    config = _load(CONFIG_TYPES[kind]).from_dict(cfg)
+    return model_class(kind)(config)
+
+
+def load_model(
+    directory: str | Path,
+    device: torch.device | str | None = None,
+    dtype: torch.dtype | None = None,
+) -> torch.nn.Module:
+    """Load any saved model folder (baseline or EquiGraspFlow), see the module docstring."""
+    d = Path(directory)
+    cfg_path = d / "config.json"
+    if not cfg_path.is_file():
+        raise FileNotFoundError(f"model file not found: {cfg_path}")
+    try:
+        cfg = json.loads(cfg_path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"corrupt model config {cfg_path}: {exc}") from exc
+    if isinstance(cfg, dict) and cfg.get("format") == BASELINE_FORMAT:
+        kind = cfg.get("model_type")
+        if kind not in MODEL_TYPES:
+            raise ValueError(
+                f"{cfg_path}: unknown baseline model_type {kind!r}; expected one of "
+                f"{sorted(MODEL_TYPES)}"
+            )
+        return model_class(kind).from_pretrained(d, device=device, dtype=dtype)
+    from equigrasp.core.model import EquiGraspFlow
+
+    return EquiGraspFlow.from_pretrained(d, device=device, dtype=dtype)
