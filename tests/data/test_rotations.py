@@ -62,7 +62,15 @@ def test_fibonacci_sphere() -> None:
     v = fibonacci_sphere(200)
     assert v.shape == (200, 3)
     np.testing.assert_allclose(np.linalg.norm(v, axis=1), 1.0, atol=1e-12)
-    assert np.abs(v.mean(axis=0)).max() < 0.02
+    # point i: z = 1 - (2 i + 1) / n (the centre of the i-th of n equal-area bands) at
+    # azimuth i * golden angle, pi (3 - sqrt 5)
+    i = 37
+    z, az = 1 - (2 * i + 1) / 200, i * np.pi * (3 - np.sqrt(5))
+    expected = [np.sqrt(1 - z * z) * np.cos(az), np.sqrt(1 - z * z) * np.sin(az), z]
+    np.testing.assert_allclose(v[i], expected, atol=1e-15)
+    band = np.floor((1 - v[:, 2]) * 200 / 2).astype(int)  # one point in each band
+    np.testing.assert_array_equal(band, np.arange(200))
+    assert abs(v[:, 2].mean()) < 1e-15
     cos = v @ v.T
     np.fill_diagonal(cos, -1)
     rng = np.random.default_rng(0)
