@@ -119,9 +119,11 @@ def test_partial_items_see_only_the_visible_surface(records: list[GraspRecord]) 
         canon = (pts - rec.mesh.centroid) @ R + rec.mesh.centroid
         lo, hi = rec.mesh.bounds
         cam = rec.mesh.centroid + max(0.8, float(np.linalg.norm(hi - lo))) * (R.T @ view)
-        assert visible_mask(rec.mesh, canon, cam).mean() > 0.98
-        # and the cloud lies on the camera side of the object
-        assert ((pts - rec.mesh.centroid) @ view).mean() > 0
+        assert visible_mask(rec.mesh, canon, cam).mean() > 0.98  # grazing rays aside
+        # and every point lies on a face turned towards that camera
+        _, _, face = trimesh.proximity.closest_point(rec.mesh, canon)
+        facing = np.einsum("ij,ij->i", rec.mesh.face_normals[face], cam - canon)
+        assert (facing > 0).all()
     train = GraspDataset(records, "train", cloud="partial", augmentation="so3")
     assert train[0]["points"].shape == (512, 3)
 
