@@ -25,12 +25,17 @@ def test_candidates_are_valid_and_deterministic(mug):
     assert np.all(cs.widths <= AntipodalConfig().max_width)
     again = sample_antipodal(mug.mesh, 100, seed=3)
     np.testing.assert_array_equal(cs.grasps, again.grasps)
-    # the contact midpoint lies close to the object
-    centre = cs.grasps[:, :3, 3] + 0.094 * cs.grasps[:, :3, 2]
-    from scipy.spatial import cKDTree
+    # the contacts are +-width/2 along x from their midpoint, which sits at a depth in
+    # depth_range (0.080 to 0.108): the nominal centre at 0.094 is within 0.014 + width/2
+    # of the surface, for every candidate
+    import trimesh
 
-    d, _ = cKDTree(mug.mesh.sample(20000, seed=0)).query(centre)
-    assert np.median(d) < 0.03
+    centre = cs.grasps[:, :3, 3] + 0.094 * cs.grasps[:, :3, 2]
+    _, d, _ = trimesh.proximity.closest_point(mug.mesh, centre)
+    assert (d <= 0.014 + cs.widths / 2 + 1e-9).all()
+    cfg = AntipodalConfig()
+    assert cs.n_raw == cfg.rotations_per_pair * cs.n_pairs
+    assert cs.n_drawn % cfg.batch == 0
 
 
 def test_prefilter_removes_initial_collisions(mug):
@@ -40,8 +45,9 @@ def test_prefilter_removes_initial_collisions(mug):
     r_naive = sim.evaluate(naive.grasps).counts()["initial_collision"] / 80
     r_filt = sim.evaluate(filt.grasps).counts()["initial_collision"] / 80
     assert r_naive > 0.7  # the mug wastes most naive candidates
-    assert r_filt < 0.1
-    assert filt.prefilter_pass_rate < 0.5
+    assert r_filt == 0.0  # none collide once filtered
+    assert filt.prefilter_pass_rate == 1.0 - filt.n_filtered_out / filt.n_raw
+    assert filt.prefilter_pass_rate < 0.5 and naive.n_filtered_out == 0
 
 
 def test_prefilter_flags_palm_inside_object(mug):
