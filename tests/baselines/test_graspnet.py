@@ -13,7 +13,7 @@ import roma
 import torch
 
 from equigrasp import _io
-from equigrasp.baselines import build_model, load_model
+from equigrasp.baselines import build_model, load_model, model_config
 from equigrasp.baselines.graspnet import (
     FORMAT,
     GraspNetConfig,
@@ -128,7 +128,7 @@ def test_loss_is_the_original_formula() -> None:
     gc[:, :3, 3] -= mu
     rows = torch.zeros(6, dtype=torch.long)
     g = torch.Generator().manual_seed(9)  # 6 <= grasps_per_cloud: no subset drawn
-    z_mu, z_lv = m.encode(c, rows, gc)
+    z_mu, z_lv = m.posterior(c, rows, gc)
     z = z_mu + torch.randn(6, 2, generator=g, dtype=D) * torch.exp(0.5 * z_lv)
     q, t, conf = m.decode(c, rows, z)
     cp = torch.as_tensor(m.control_points, dtype=D)
@@ -329,6 +329,10 @@ def test_build_model_dispatches_on_type() -> None:
         build_model({"type": "graspnett"})
     with pytest.raises(ValueError, match="unknown GraspNet config keys"):
         build_model({"type": "graspnet", "k": 8})
+    kind, cfg = model_config({"type": "graspnet", "kl_weight": 0.1})
+    assert kind == "graspnet" and cfg == GraspNetConfig(kl_weight=0.1)
+    with pytest.raises(ValueError, match="radius"):
+        model_config({"type": "graspnet", "radius": [0.02]})
 
 
 # ---------------------------------------------------------------------- learning

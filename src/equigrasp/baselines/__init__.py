@@ -2,7 +2,8 @@
 ``save_pretrained`` / ``from_pretrained``), for the paper's comparison.
 
 - :func:`build_model`: a model from a config's ``model`` section; its ``type`` key picks the
-  class (``equigraspflow``, the default, or a name of :data:`MODEL_TYPES`).
+  class (``equigraspflow``, the default, or a name of :data:`MODEL_TYPES`);
+  :func:`model_config` checks such a section without building the model.
 - :func:`load_model`: any saved model folder: baseline folders (``config.json`` with
   ``"format": "equigrasp-baseline-v1"``) by their ``model_type``, anything else through
   :meth:`equigrasp.core.model.EquiGraspFlow.from_pretrained`.
@@ -26,6 +27,7 @@ __all__ = [
     "build_model",
     "load_model",
     "model_class",
+    "model_config",
 ]
 
 #: ``format`` of a baseline model folder's ``config.json``.
@@ -68,18 +70,31 @@ def build_model(model_cfg: dict[str, Any] | None = None) -> torch.nn.Module:
     ``model_cfg["type"]`` (default ``"equigraspflow"``) picks the model; the other keys are
     its config fields (defaults: the paper's). Unknown keys are an error of the config class.
     """
+    kind, config = model_config(model_cfg)
+    if kind == _EQUIGRASPFLOW:
+        from equigrasp.core.model import EquiGraspFlow
+
+        return EquiGraspFlow(config)
+    return model_class(kind)(config)
+
+
+def model_config(model_cfg: dict[str, Any] | None = None) -> tuple[str, Any]:
+    """``(type, config dataclass)`` of a ``model`` section, checked without building weights.
+
+    Raises:
+        ValueError: an unknown ``type``, unknown keys or bad values (the config's message).
+    """
     cfg = dict(model_cfg or {})
     kind = cfg.pop("type", _EQUIGRASPFLOW)
     if kind == _EQUIGRASPFLOW:
-        from equigrasp.core.model import EquiGraspFlow, EquiGraspFlowConfig
+        from equigrasp.core.model import EquiGraspFlowConfig
 
-        return EquiGraspFlow(EquiGraspFlowConfig.from_dict(cfg))
-    if not isinstance(kind, str) or kind not in MODEL_TYPES:
+        return kind, EquiGraspFlowConfig.from_dict(cfg)
+    if not isinstance(kind, str) or kind not in CONFIG_TYPES:
         raise ValueError(
-            f"model.type must be {_EQUIGRASPFLOW} or one of {sorted(MODEL_TYPES)}, got {kind!r}"
+            f"model.type must be {_EQUIGRASPFLOW} or one of {sorted(CONFIG_TYPES)}, got {kind!r}"
         )
-    config = _load(CONFIG_TYPES[kind]).from_dict(cfg)
-    return model_class(kind)(config)
+    return kind, _load(CONFIG_TYPES[kind]).from_dict(cfg)
 
 
 def load_model(

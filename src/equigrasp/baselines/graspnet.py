@@ -293,7 +293,7 @@ class GraspNetVAE(nn.Module):
                 "can sample but not compute the training loss; save with include_encoder=True"
             )
 
-    def encode(
+    def posterior(
         self, centred: Tensor, rows: Tensor, grasps: Tensor, geometry: Any = None
     ) -> tuple[Tensor, Tensor]:
         """Latent mean and log-variance ``(P, L)`` of the pairs ``(centred[rows], grasps)``.
@@ -361,7 +361,7 @@ class GraspNetVAE(nn.Module):
         Tc = T.clone()
         Tc[:, :3, 3] = T[:, :3, 3] - mu[r]
         geometry = self.decoder.geometry(centred)  # both backbones sample alike
-        z_mu, z_logvar = self.encode(centred, r, Tc, geometry)
+        z_mu, z_logvar = self.posterior(centred, r, Tc, geometry)
         L = self.config.latent_size
         eps = torch.randn(P, L, generator=generator, device=device, dtype=dtype)
         z = z_mu + eps * torch.exp(0.5 * z_logvar)
