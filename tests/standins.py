@@ -187,8 +187,9 @@ def write_realsense_capture(
     a ray meets neither within 1 m), with ``noise`` metres of Gaussian depth noise on the
     mug; ``smoothed_object_pc`` (M, 3) float64 is the mug's pixels back-projected (camera
     frame, metres: +z along the optical axis, the mug about ``distance`` away);
-    ``image`` (480, 640, 3) uint8 a shaded picture; ``intrinsics_matrix`` (3, 3) float64.
-    ``extra`` entries are added to the dict (e.g. ``base_to_camera_rt``).
+    ``image`` (480, 640, 3) uint8 a shaded picture; ``intrinsics_matrix`` (3, 3) float64;
+    ``base_to_camera_rt`` the placeholder string of the real files. ``extra`` entries are
+    added to the dict.
 
     The file is what ``np.load(path, allow_pickle=True, encoding="latin1").item()`` reads:
     a protocol-2 pickle naming ``numpy.core``, like the real NumPy 1.x captures.
@@ -240,6 +241,7 @@ def write_realsense_capture(
         "depth": depth.reshape(h, w).astype(np.float32),
         "image": image.reshape(h, w, 3),
         "intrinsics_matrix": K.copy(),
+        "base_to_camera_rt": "base_to_camera_rt",  # the real files' placeholder string
         **(extra or {}),
     }
     blob = pickle.dumps(np.array(capture, dtype=object), protocol=2)
