@@ -52,6 +52,7 @@ DEFAULTS: dict[str, Any] = {
         "checkpoint_every": 500,
         "device": "auto",  # auto | cpu | cuda | cuda:N
         "dtype": "float32",  # float32 | float64
+        "precision": "full",  # full (train.dtype throughout) | bf16 (bfloat16 matmuls, float32)
         "tensorboard": True,  # only if tensorboard is importable
         "threads": None,  # torch.set_num_threads; None = leave
         "init_from": None,  # model folder (save_pretrained) to start from; None = random init
@@ -303,6 +304,9 @@ def _check_train(t: dict[str, Any]) -> None:
     _choice("train.lr_schedule", t["lr_schedule"], ("constant", "cosine"))
     _check_device_name("train.device", t["device"])
     _choice("train.dtype", t["dtype"], ("float32", "float64"))
+    _choice("train.precision", t["precision"], ("full", "bf16"))
+    if t["precision"] == "bf16" and t["dtype"] != "float32":
+        raise ValueError(f"train.precision=bf16 needs train.dtype=float32, got {t['dtype']!r}")
     _bool("train.tensorboard", t["tensorboard"])
     _int("train.threads", t["threads"], 1, optional=True)
     _optional_str("train.init_from", t["init_from"])

@@ -231,7 +231,11 @@ class Trainer:
             pts = item["points"].to(self.device).unsqueeze(0)
             grasps = [item["grasps"].to(self.device)]
             loss, parts = self.model.loss(
-                pts, grasps, generator=self.slot_generator(step, j), return_parts=True
+                pts,
+                grasps,
+                generator=self.slot_generator(step, j),
+                return_parts=True,
+                precision=self.cfg["train"].get("precision", "full"),  # bf16: core.fast
             )
             (loss / self.batch).backward()
             sums += torch.tensor(
