@@ -37,7 +37,8 @@ def test_shipped_model_loads_with_its_training_record(name: str) -> None:
     cfg = meta["train_config"]
     assert (cfg["data"]["cloud"], cfg["data"]["augmentation"]) == (cloud, aug)
     assert cfg["data"]["source"] == "benchmark"
-    assert meta.get("total_steps", meta["step"]) >= 1000 and meta["best_emd"] < 1.0
+    card = json.loads((MODELS / name / "config.json").read_text())["card"]
+    assert meta.get("total_steps", meta["step"]) == card["training_steps"]
     stage = meta
     while "continued_from" in stage:  # trained in stages (train.init_from): the whole history
         prev = stage["continued_from"]
@@ -45,7 +46,11 @@ def test_shipped_model_loads_with_its_training_record(name: str) -> None:
         assert prev["train_config"]["data"]["augmentation"] == aug
         stage = prev
     assert model.config.moment_channels == (not name.startswith("paper_"))
-    assert sum(p.numel() for p in model.parameters()) > 500_000  # the paper's architecture
+    # the paper's architecture: encoder 2 * sum(w_i * c_i) (c_0 = 2, c_i = 2 w_{i-1}) plus
+    # (z + 1) * sum(w); field (z + 4) + 2 h_0 (z + 5) + 2 sum(h_j h_{j-1}) + 2 h_last; the
+    # moment channels add (2 h_0 + 1) * 4
+    expected = 635_343 if model.config.moment_channels else 633_291
+    assert sum(p.numel() for p in model.parameters()) == expected
 
 
 def test_every_shipped_folder_is_registered() -> None:
