@@ -243,3 +243,17 @@ def test_chunked_field_equals_unchunked() -> None:
         w0, v0 = m._guided_field(z, beta)(0.3, R, x)
         w1, v1 = m._guided_field(z, beta, chunk=4)(0.3, R, x)
         assert torch.allclose(w0, w1, atol=1e-14) and torch.allclose(v0, v1, atol=1e-14)
+
+
+def test_save_pretrained_files_follow_the_umask(tmp_path):
+    import os
+    import stat
+
+    old = os.umask(0o022)
+    try:
+        d = model(SMALL, dtype=torch.float32).save_pretrained(tmp_path / "m")
+    finally:
+        os.umask(old)
+    for name in ("config.json", "model.safetensors"):
+        assert stat.S_IMODE((d / name).stat().st_mode) == 0o644, name
+    assert sorted(p.name for p in d.iterdir()) == ["config.json", "model.safetensors"]

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -427,17 +428,26 @@ class EquiGraspFlow(nn.Module):
     def save_pretrained(
         self, directory: str | Path, metadata: dict[str, Any] | None = None
     ) -> Path:
-        """Write ``config.json`` and ``model.safetensors`` (no pickle) into ``directory``."""
+        """Write ``config.json`` and ``model.safetensors`` (no pickle) into ``directory``.
+
+        Each file is written whole under a temporary name, given the mode the user's umask
+        allows (safetensors alone makes 0600 files) and renamed, weights first.
+        """
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
+        mask = os.umask(0)
+        os.umask(mask)
+        mode = 0o666 & ~mask
         cfg = {"format": FORMAT, "config": self.config.to_dict(), "metadata": metadata or {}}
         tmp = d / (CONFIG_NAME + ".tmp")
         tmp.write_text(json.dumps(cfg, indent=2))
-        tmp.replace(d / CONFIG_NAME)
         state = {k: v.detach().contiguous().cpu() for k, v in self.state_dict().items()}
         tmpw = d / (WEIGHTS_NAME + ".tmp")
         save_file(state, str(tmpw), metadata={"format": FORMAT})
+        for t in (tmp, tmpw):
+            os.chmod(t, mode)
         tmpw.replace(d / WEIGHTS_NAME)
+        tmp.replace(d / CONFIG_NAME)
         return d
 
     @classmethod
