@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -205,11 +204,13 @@ def convex_decomposition(
     if use_cache:
         _MEMORY[key] = parts
         try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
-            with os.fdopen(fd, "wb") as fh:
-                np.savez(fh, n=len(parts), **{f"p{i}": p for i, p in enumerate(parts)})
-            os.replace(tmp, path)
+            from equigrasp._io import atomic_write
+
+            def write(tmp: Path) -> None:
+                with open(tmp, "wb") as fh:
+                    np.savez(fh, n=len(parts), **{f"p{i}": p for i, p in enumerate(parts)})
+
+            atomic_write(path, write)
         except OSError:
             pass  # a read-only home is not an error
     return [p.copy() for p in parts]
