@@ -37,6 +37,8 @@ from typing import Any
 
 import numpy as np
 
+from equigrasp.data.objects import _revolved_pieces, _ring
+
 __all__ = [
     "CHOICES_V2",
     "GENERATOR_VERSION",
@@ -294,52 +296,6 @@ def validate_params_v2(category: str, params: dict[str, Any]) -> dict[str, Any]:
 # ----------------------------------------------------------------------------- geometry
 
 
-def _ring(radius: float, n: int, z: float, phase: float = 0.0) -> np.ndarray:
-    a = phase + 2.0 * np.pi * np.arange(n) / n
-    return np.stack([radius * np.cos(a), radius * np.sin(a), np.full(n, z)], axis=-1)
-
-
-def _sweep_pieces(
-    outer: np.ndarray, inner: np.ndarray, n: int, lap: float, closed_inner: bool = False
-) -> list[np.ndarray]:
-    """Convex pieces of a shell of revolution about ``z``, one per (polygon edge, profile
-    segment): ``outer``/``inner`` are ``(m + 1, 2)`` knots ``(r, z)``. Each piece reaches
-    ``lap`` metres past its shared edges along the outer face (faces that are merely shared
-    are numerically fragile in the boolean union). With ``closed_inner`` the inner knots
-    are ignored and each piece is a wedge down to the axis (a solid of revolution)."""
-    ang = 2.0 * np.pi * np.arange(n) / n
-    cs = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
-    m = len(outer) - 1
-
-    def at(rz: np.ndarray, i: int) -> np.ndarray:
-        c, s = cs[i % n]
-        return np.array([rz[0] * c, rz[0] * s, rz[1]])
-
-    def toward(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        dv = b - a
-        return a + dv * min(0.25, lap / max(float(np.linalg.norm(dv)), 1e-12))
-
-    pieces = []
-    for i in range(n):
-        for j in range(m):
-            if closed_inner:
-                inner_knots = (np.array([0.0, outer[j, 1]]), np.array([0.0, outer[j + 1, 1]]))
-            else:
-                inner_knots = (inner[j], inner[j + 1])
-            knots = (outer[j], outer[j + 1], *inner_knots)
-            pts = [at(rz, i) for rz in knots] + [at(rz, i + 1) for rz in knots]
-            for rz in (outer[j], outer[j + 1]):
-                pts.append(toward(at(rz, i + 1), at(rz, i + 2)))
-                pts.append(toward(at(rz, i), at(rz, i - 1)))
-            for k in (i, i + 1):
-                if j + 1 < m:
-                    pts.append(toward(at(outer[j + 1], k), at(outer[j + 2], k)))
-                if j > 0:
-                    pts.append(toward(at(outer[j], k), at(outer[j - 1], k)))
-            pieces.append(np.asarray(pts, dtype=np.float64))
-    return pieces
-
-
 def _bead(r: float, z: float, radius: float, n: int, phase_pts: int = 8) -> list[np.ndarray]:
     """A ring of ``n`` convex pieces approximating a torus of tube ``radius`` about the
     circle of radius ``r`` at height ``z``: a rounded rim."""
@@ -400,10 +356,11 @@ def _mug_parts_v2(p: dict[str, Any]) -> list[np.ndarray]:
     parts: list[np.ndarray] = []
     solid = bool(p["solid"])
     if solid:
-        parts.extend(_sweep_pieces(outer, outer, n, lap=0.002, closed_inner=True))
+        axis = np.stack([np.zeros(m + 1), H * u], axis=-1)  # a solid: wedges to the axis
+        parts.extend(_revolved_pieces(outer, axis, n, lap=0.002))
     else:
         inner = np.stack([r - w, H * u], axis=-1)
-        parts.extend(_sweep_pieces(outer, inner, n, lap=0.5 * w))
+        parts.extend(_revolved_pieces(outer, inner, n, lap=0.5 * w))
         rb_top = float(_mug_radius(p, np.array([tb / H]))[0])
         parts.append(np.concatenate([_ring(float(r[0]), n, 0.0), _ring(rb_top, n, tb)]))
     if p["rim"] == 1:
@@ -510,7 +467,7 @@ def _bowl_parts_v2(p: dict[str, Any]) -> list[np.ndarray]:
             ]
         )
     ]
-    parts.extend(_sweep_pieces(outer, inner, n, lap=lap))
+    parts.extend(_revolved_pieces(outer, inner, n, lap=lap))
     if p["foot"]:
         r_out = p["foot_position"] * float(outer[0, 0])
         r_in = max(r_out - p["foot_width"], 0.2 * r_out)
