@@ -1,17 +1,24 @@
-"""Core benchmark: sampling and training speed and memory of EquiGraspFlow on this machine.
+"""Core benchmark: sampling and training speed, memory and equivariance of EquiGraspFlow.
 
 Prints one JSON object. Every scenario runs in a fresh subprocess so that its peak RSS
-(``ru_maxrss``) is its own. Times are medians over repeats after one warm-up call; the
-first call (model construction + first sample, including any compilation) is reported on
-its own. The machine's float32 matmul speed is measured in the same run, so numbers from
-different machines can be compared.
+(``ru_maxrss``) is its own; ``peak_delta_mb`` is that peak minus the peak before the timed
+work (model loaded, inputs built). Times are medians over repeats after one warm-up call;
+the first call (model load + first sample) is reported on its own. Each scenario runs at
+both precisions, ``full`` (float32, the reference) and ``bf16`` (the bfloat16 fast path of
+:mod:`equigrasp.core.fast`), with the shipped default model (``--random`` for random
+weights). The machine's float32 and bfloat16 matmul speeds (a 4096x2048 @ 2048x2048
+product) are measured in the same run, so numbers from different machines can be compared.
 
 Usage::
 
-    python benchmarks/bench_core.py [--quick] [--compile] [--reference] [--out FILE]
+    python benchmarks/bench_core.py [--quick] [--threads N] [--compile] [--reference]
+                                    [--random] [--out FILE]
 
 ``--reference`` also times the plain per-edge reference of ``tests/core/reference.py``
-(slow: minutes) for the speed-up ratio; ``--compile`` adds ``torch.compile`` timings.
+(slow: minutes) for the speed-up ratio; ``--compile`` adds timings with the per-edge
+kernels compiled by ``torch.compile`` (:func:`equigrasp.core.vn.compile_kernels`) and, for
+``bf16``, the field too (:func:`equigrasp.core.fast.compile_field`); each compiled
+scenario's ``first_call`` includes its compilation (minutes).
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
+PRECISIONS = ("full", "bf16")
 
 
 def _rss_mb() -> float:
@@ -53,49 +61,103 @@ def _cloud(batch: int, n: int = 1024, seed: int = 0) -> Any:
     return p + torch.tensor([0.1, 0.0, 0.3])
 
 
-def scenario(name: str, repeats: int, compiled: bool) -> dict[str, Any]:
+def _model(random: bool) -> tuple[Any, str]:
+    from equigrasp import EquiGraspFlow
+    from equigrasp.pretrained import MODELS_DIR
+
+    if not random:
+        for name in ("full", "full_so3_moments"):
+            if (MODELS_DIR / name / "config.json").is_file():
+                return EquiGraspFlow.from_pretrained(MODELS_DIR / name).eval(), name
+    return EquiGraspFlow(moment_channels=True).eval(), "random (moment channels)"
+
+
+def _matmul(dtype_name: str, repeats: int) -> dict[str, Any]:
+    import torch
+
+    dtype = {"float32": torch.float32, "bfloat16": torch.bfloat16}[dtype_name]
+    g = torch.Generator().manual_seed(0)
+    a = torch.randn(4096, 2048, generator=g).to(dtype)
+    b = torch.randn(2048, 2048, generator=g).to(dtype)
+    a @ b
+    t, _ = _median_time(lambda: a @ b, repeats)
+    return {"gflops": 2 * 4096 * 2048 * 2048 / t / 1e9, "seconds": t}
+
+
+def _pose_errors(A: Any, B: Any) -> dict[str, float]:
+    from equigrasp.core.lie import so3_log
+
+    dt = (A[..., :3, 3] - B[..., :3, 3]).double().norm(dim=-1).flatten() * 1000.0
+    rel = A[..., :3, :3].double().transpose(-1, -2) @ B[..., :3, :3].double()
+    dr = so3_log(rel).norm(dim=-1).rad2deg().flatten()
+    return {
+        "translation_mm_median": float(dt.median()),
+        "translation_mm_max": float(dt.max()),
+        "rotation_deg_median": float(dr.median()),
+        "rotation_deg_max": float(dr.max()),
+        "max_abs_entry": float((A - B).abs().max()),
+    }
+
+
+def scenario(
+    name: str, precision: str, repeats: int, compiled: bool, random: bool
+) -> dict[str, Any]:
     """Run one scenario in this process; returns its measurements."""
     import torch
 
-    from equigrasp import EquiGraspFlow
-
+    out: dict[str, Any] = {"threads": torch.get_num_threads()}
+    if name.startswith("matmul_"):
+        return {**out, **_matmul(name.removeprefix("matmul_"), repeats)}
     torch.manual_seed(0)
     t0 = time.perf_counter()
-    model = EquiGraspFlow()
+    model, label = _model(random)
+    out["model"] = label
     if compiled:
+        from equigrasp.core.fast import compile_field
         from equigrasp.core.vn import compile_kernels
 
         compile_kernels(True)
-    out: dict[str, Any] = {"threads": torch.get_num_threads()}
-    if name == "matmul":
-        a = torch.randn(4096, 4096)
-        a @ a
-        t, _ = _median_time(lambda: a @ a, repeats)
-        out["gflops"] = 2 * 4096**3 / t / 1e9
-        return out
+        if precision == "bf16":
+            compile_field(True)
+    pr = precision
     if name == "first_call":
-        P = _cloud(1)
-        model.sample(P, 100)
+        model.sample(_cloud(1), 100, precision=pr)
         out["seconds"] = time.perf_counter() - t0
     elif name.startswith("sample"):
-        batch, n = {"sample_100": (1, 100), "sample_1000": (1, 1000), "sample_8x100": (8, 100)}[
-            name
-        ]
+        batch, n, steps = {
+            "sample_100": (1, 100, 20),
+            "sample_100_steps12": (1, 100, 12),
+            "sample_1000": (1, 1000, 20),
+            "sample_8x100": (8, 100, 20),
+        }[name]
         P = _cloud(batch)
-        model.sample(P, n)  # warm-up
-        out["seconds"], out["all"] = _median_time(lambda: model.sample(P, n), repeats)
+        base = _rss_mb()
+        model.sample(P, n, steps=steps, precision=pr)  # warm-up
+        run = lambda: model.sample(P, n, steps=steps, precision=pr)  # noqa: E731
+        out["seconds"], out["all"] = _median_time(run, repeats)
+        out["peak_delta_mb"] = _rss_mb() - base
         if name == "sample_100":
+            from equigrasp.core import fast
+            from equigrasp.core.flow import integrate, sample_prior
+
             with torch.no_grad():
                 scaled, _ = model._normalise(P)
-                out["encoder_seconds"], _ = _median_time(lambda: model.encoder(scaled), repeats)
-                z, _ = model.encoder(scaled)
-                from equigrasp.core.flow import integrate, sample_prior
-
+                moment = model.moments(scaled) if model.config.moment_channels else None
                 R0, x0 = sample_prior((1, n))
-                field = model._guided_field(z, 2.0)
-                out["ode_seconds"], _ = _median_time(
-                    lambda: integrate(field, R0, x0, 20, "rkmk4"), repeats
-                )
+                if pr == "bf16":
+                    enc = lambda: fast.encode(model.encoder, scaled)  # noqa: E731
+                    z, _ = enc()
+                    field = fast.guided_field(
+                        model.field, model.field.condition(z, moment=moment), 2.0
+                    )
+                    ode = lambda: fast.integrate(field, R0, x0, steps, "rkmk4")  # noqa: E731
+                else:
+                    enc = lambda: model.encoder(scaled)  # noqa: E731
+                    z, _ = enc()
+                    field = model._guided_field(z, 2.0, moment=moment)
+                    ode = lambda: integrate(field, R0, x0, steps, "rkmk4")  # noqa: E731
+                out["encoder_seconds"], _ = _median_time(enc, repeats)
+                out["ode_seconds"], _ = _median_time(ode, repeats)
     elif name == "train_4x1000":
         P = _cloud(4)
         g = torch.Generator().manual_seed(1)
@@ -105,22 +167,45 @@ def scenario(name: str, repeats: int, compiled: bool) -> dict[str, Any]:
             to_homogeneous(random_rotations(1000, generator=g), P[b, :1000] + 0.01)
             for b in range(4)
         ]
+        model.train()
         opt = torch.optim.Adam(model.parameters(), lr=1e-4, weight_decay=1e-5)
-        # p_uncond = 0.2 drops a random subset of clouds; fix the RNG so each repeat does
-        # the same work, and report the mean time with all 4 clouds encoded too.
-        gen = torch.Generator().manual_seed(0)
+        # p_uncond = 0.2 drops a random subset of clouds; a fixed RNG makes each repeat do
+        # the same work; "seconds_no_drop" encodes all 4 clouds.
 
         def step(p_uncond: float | None = None) -> None:
             if p_uncond is not None:
                 model.config.p_uncond = p_uncond
-            loss = model.loss(P, grasps, generator=gen)
+            gen = torch.Generator().manual_seed(0)
+            loss = model.loss(P, grasps, generator=gen, precision=pr)
             opt.zero_grad()
             loss.backward()
             opt.step()
 
+        base = _rss_mb()
         step()
         out["seconds"], out["all"] = _median_time(step, repeats)
         out["seconds_no_drop"], _ = _median_time(lambda: step(0.0), repeats)
+        out["peak_delta_mb"] = _rss_mb() - base
+    elif name == "equivariance":
+        from equigrasp.core.lie import random_rotations, to_homogeneous
+
+        P = _cloud(1)[0]
+        g = torch.Generator().manual_seed(2)
+        x0 = P.mean(0) + 0.05 * torch.randn(100, 3, generator=g)
+        T0 = to_homogeneous(random_rotations(100, generator=g), x0)
+        a = model.sample(P, 100, initial=T0, precision=pr)
+        motions = []
+        for seed in range(2):
+            g = torch.Generator().manual_seed(10 + seed)
+            R = random_rotations(generator=g)
+            x = torch.randn(3, generator=g)
+            T = to_homogeneous(R, x)
+            b = model.sample(P @ R.T + x, 100, initial=T @ T0, precision=pr)
+            motions.append(_pose_errors(b, T @ a))
+        out["motions"] = motions
+        if pr == "bf16":
+            ref = model.sample(P, 100, initial=T0, precision="full")
+            out["vs_full_same_prior"] = _pose_errors(a, ref)
     elif name == "reference_100":
         sys.path.insert(0, str(ROOT))
         from tests.core import reference as ref
@@ -136,9 +221,9 @@ def scenario(name: str, repeats: int, compiled: bool) -> dict[str, Any]:
             scaled = ((P - P.mean(0)) * s)[None]
             out["encoder_seconds"], _ = _median_time(lambda: ref.encode(model, scaled), 1)
             out["seconds"], _ = _median_time(lambda: ref.sample(model, P, T0), 1)
-            fast = model.sample(P, 100, initial=T0)
+            fast_out = model.sample(P, 100, initial=T0)
             slow = ref.sample(model, P, T0)
-            out["max_abs_diff_vs_fast"] = float((fast - slow).abs().max())
+            out["max_abs_diff_vs_fast"] = float((fast_out - slow).abs().max())
     else:
         raise ValueError(f"unknown scenario {name}")
     out["peak_rss_mb"] = _rss_mb()
@@ -172,35 +257,51 @@ def flops() -> dict[str, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="fewer repeats")
+    ap.add_argument("--threads", type=int, help="torch threads (default: PyTorch's)")
     ap.add_argument("--compile", action="store_true", help="also time torch.compile")
     ap.add_argument("--reference", action="store_true", help="also time the plain reference")
+    ap.add_argument("--random", action="store_true", help="random weights, not the shipped model")
     ap.add_argument("--out", type=Path, help="also write the JSON here")
     ap.add_argument("--scenario", help=argparse.SUPPRESS)
+    ap.add_argument("--precision", default="full", help=argparse.SUPPRESS)
     ap.add_argument("--compiled", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--repeats", type=int, default=5, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.threads is not None and args.threads < 1:
+        raise ValueError(f"--threads must be >= 1, got {args.threads}")
     if args.scenario:
-        print(json.dumps(scenario(args.scenario, args.repeats, args.compiled)))
+        import torch
+
+        if args.threads:
+            torch.set_num_threads(args.threads)
+        res = scenario(args.scenario, args.precision, args.repeats, args.compiled, args.random)
+        print(json.dumps(res))
         return
     reps = 3 if args.quick else 5
-    plan: list[tuple[str, int, bool]] = [
-        ("matmul", 5, False),
-        ("first_call", 1, False),
-        ("sample_100", reps, False),
-        ("sample_1000", reps, False),
-        ("sample_8x100", reps, False),
-        ("train_4x1000", max(3, reps - 2), False),
+    plan: list[tuple[str, str, int, bool]] = [
+        ("matmul_float32", "full", 5, False),
+        ("matmul_bfloat16", "full", 5, False),
     ]
-    if args.compile:
+    for pr in PRECISIONS:
         plan += [
-            ("first_call", 1, True),
-            ("sample_100", reps, True),
-            ("sample_1000", reps, True),
-            ("sample_8x100", reps, True),
-            ("train_4x1000", 3, True),
+            ("first_call", pr, 1, False),
+            ("sample_100", pr, reps, False),
+            ("sample_100_steps12", pr, reps, False),
+            ("sample_1000", pr, max(3, reps - 2), False),
+            ("sample_8x100", pr, max(3, reps - 2), False),
+            ("train_4x1000", pr, 3, False),
+            ("equivariance", pr, 1, False),
         ]
+    if args.compile:
+        for pr in PRECISIONS:
+            plan += [
+                ("first_call", pr, 1, True),
+                ("sample_100", pr, reps, True),
+                ("sample_1000", pr, 3, True),
+                ("train_4x1000", pr, 3, True),
+            ]
     if args.reference:
-        plan.append(("reference_100", 1, False))
+        plan.append(("reference_100", "full", 1, False))
     results: dict[str, Any] = {
         "machine": {
             "cpu_count": os.cpu_count(),
@@ -208,24 +309,34 @@ def main() -> None:
             "python": platform.python_version(),
         },
         "flop_estimates": flops(),
-        "eager": {},
-        "compiled": {},
+        "eager": {pr: {} for pr in PRECISIONS},
+        "compiled": {pr: {} for pr in PRECISIONS},
     }
     env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
-    for name, repeats, compiled in plan:
-        cmd = [sys.executable, __file__, "--scenario", name, "--repeats", str(repeats)]
-        if compiled:
-            cmd.append("--compiled")
+    for name, pr, repeats, compiled in plan:
+        cmd = [sys.executable, __file__, "--scenario", name, "--precision", pr]
+        cmd += ["--repeats", str(repeats)]
+        cmd += ["--compiled"] if compiled else []
+        cmd += ["--random"] if args.random else []
+        cmd += ["--threads", str(args.threads)] if args.threads else []
         proc = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
         if proc.returncode != 0:
             res: dict[str, Any] = {"error": proc.stderr.strip().splitlines()[-1:]}
         else:
             res = json.loads(proc.stdout.strip().splitlines()[-1])
-        if name == "matmul":
-            results["matmul_fp32_gflops"] = res.get("gflops")
-            continue
-        results["compiled" if compiled else "eager"][name] = res
-        print(f"# {name}{' (compiled)' if compiled else ''}: {res}", file=sys.stderr)
+        if name.startswith("matmul_"):
+            results[f"{name}_gflops"] = res.get("gflops")
+        else:
+            results["compiled" if compiled else "eager"][pr][name] = res
+        tag = f"{name} [{pr}]{' (compiled)' if compiled else ''}"
+        print(f"# {tag}: {json.dumps(res)}", file=sys.stderr)
+    for kind in ("eager", "compiled"):
+        full, bf = results[kind]["full"], results[kind]["bf16"]
+        results[kind]["bf16_speedup"] = {
+            n: full[n]["seconds"] / bf[n]["seconds"]
+            for n in full
+            if "seconds" in full[n] and "seconds" in bf.get(n, {})
+        }
     text = json.dumps(results, indent=2)
     print(text)
     if args.out:

@@ -4,6 +4,8 @@ the same function (exact when run in float64) and close to float32 when run in b
 from __future__ import annotations
 
 import math
+import os
+import shutil
 from pathlib import Path
 
 import pytest
@@ -261,6 +263,28 @@ def test_bf16_loss_close_to_float32() -> None:
     a, b = grads["full"], grads["bf16"]
     assert float(torch.nn.functional.cosine_similarity(a, b, dim=0)) > 0.995
     assert float((a - b).norm() / a.norm()) < 0.1
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(
+    shutil.which(os.environ.get("CXX", "g++")) is None, reason="torch.compile needs a C++ compiler"
+)
+def test_compiled_field_matches_eager() -> None:
+    m = _moment_model(torch.float32)
+    fw = fast.FieldWeights.of(m.field)
+    g = torch.Generator().manual_seed(7)
+    try:
+        with torch.no_grad():
+            for n in (5, 17):
+                h0 = torch.randn(2, 1, n, 3, fw.time.shape[0], generator=g)
+                fast.compile_field(False)
+                w0, v0 = fw.finish(h0)
+                fast.compile_field(True)
+                w1, v1 = fw.finish(h0)
+                assert float((w1 - w0).norm() / w0.norm()) < 1e-2
+                assert float((v1 - v0).norm() / v0.norm()) < 1e-2
+    finally:
+        fast.compile_field(False)
 
 
 # ------------------------------------------------------------------------------ bad input

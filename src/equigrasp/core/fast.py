@@ -44,6 +44,7 @@ __all__ = [
     "PRECISIONS",
     "FieldWeights",
     "check_precision",
+    "compile_field",
     "encode",
     "field_forward",
     "guided_field",
@@ -56,10 +57,11 @@ __all__ = [
 #: ``bf16``: this module (float32 models only).
 PRECISIONS = ("full", "bf16")
 
-#: Per-edge elements per chunk of points in the fast encoder (~0.5 MB of float32 per chunk:
-#: the gathered edge features of a chunk stay in a core's L2 cache through the ~10 passes of
-#: the VN-LeakyReLU and the mean; 4x smaller than the float32 path's default).
-CHUNK_ELEMENTS = 1 << 17
+#: Per-edge elements per chunk of points in the fast encoder (1 MB of float32: the gathered
+#: edge features of a chunk stay in a core's 2 MB L2 cache through the ~10 passes of the
+#: VN-LeakyReLU and the mean; 4x smaller than the float32 path's default, which measured
+#: 1.5x slower on the encoder; 2x smaller again was no faster).
+CHUNK_ELEMENTS = 1 << 18
 
 BF16 = torch.bfloat16
 
@@ -189,14 +191,43 @@ class FieldWeights:
         return cls(torch.cat((pose, mom), 0), w0[:, Cz + 4], hidden, list(field.layers), low)
 
     def finish(self, h0: Tensor) -> tuple[Tensor, Tensor]:
-        """First-layer pre-activation ``h0 (..., 3, 2 H1)`` -> ``w, v (..., 3)`` (its dtype)."""
-        first = self.layers[0]
-        h = activate(h0, first.c_out, first.slope, first.eps)
-        for layer, mat in zip(self.layers[1:], self.hidden[:-1], strict=True):
-            pre = (h.to(self.low) @ mat).to(h0.dtype)
-            h = activate(pre, layer.c_out, layer.slope, layer.eps)
-        out = h @ self.hidden[-1]
-        return out[..., 0], out[..., 1]
+        """First-layer pre-activation ``h0 (..., 3, 2 H1)`` -> ``w, v (..., 3)`` (its dtype).
+
+        Without autograd this runs the ``torch.compile``'d version after
+        :func:`compile_field`.
+        """
+        consts = tuple((la.c_out, la.slope, la.eps) for la in self.layers)
+        fn = _COMPILED.get("finish") if not torch.is_grad_enabled() else None
+        return (fn or _finish)(h0, self.hidden, consts, self.low)
+
+
+def _finish(
+    h0: Tensor, hidden: list[Tensor], consts: tuple[tuple[int, float, float], ...], low: torch.dtype
+) -> tuple[Tensor, Tensor]:
+    """:meth:`FieldWeights.finish` as a plain function (what ``torch.compile`` is given)."""
+    h = activate(h0, *consts[0])
+    for mat, c in zip(hidden[:-1], consts[1:], strict=True):
+        h = activate((h.to(low) @ mat).to(h0.dtype), *c)
+    out = h @ hidden[-1]
+    return out[..., 0], out[..., 1]
+
+
+_COMPILED: dict[str, Callable[..., tuple[Tensor, Tensor]]] = {}
+
+
+def compile_field(enable: bool = True) -> None:
+    """Sample with a ``torch.compile``'d field (hidden layers and nonlinearities; opt-in).
+
+    Fuses each VN-LeakyReLU and the dtype conversions around the matmuls into single loops
+    (measured 1.5x per field evaluation at 100 grasps, 2.7x at 333-500). The first call pays
+    a one-off compilation (one to two minutes on a 2-core CPU; shapes are dynamic, so other
+    grasp counts do not recompile) and needs a C++ compiler; training stays eager.
+    ``compile_field(False)`` returns to eager.
+    """
+    if enable:
+        _COMPILED["finish"] = torch.compile(_finish, dynamic=True)
+    else:
+        _COMPILED.pop("finish", None)
 
 
 def field_forward(
@@ -234,8 +265,9 @@ def guided_field(
 
     ``cond``: :meth:`~equigrasp.core.vn.VelocityField.condition` of ``z (B, 3, C_z)``
     (``first (B, 3, 2 H1)``, ``lift (B, 3, 1)``, ``moment (B, 3, 3)`` or ``None``). Both
-    branches go through the hidden layers in one batch; ``chunk`` grasps per cloud at a time;
-    ``low``: the hidden layers' matmul dtype.
+    branches go through the hidden layers in one batch, ``chunk`` grasps (over all clouds) at
+    a time (their elementwise work then stays in cache); ``low``: the hidden layers' matmul
+    dtype.
     """
     fw = FieldWeights.of(field, low)
     first_z = cond.first.unsqueeze(1)  # (B, 1, 3, 2 H1)
@@ -266,10 +298,11 @@ def guided_field(
 
     def u(t: float, R: Tensor, x: Tensor) -> tuple[Tensor, Tensor]:
         w, b = weights(float(t))
-        n = R.shape[1]
-        if n <= chunk:
+        B, n = R.shape[:2]
+        step = max(1, chunk // B)
+        if n <= step:
             return u1(w, b, R, x)
-        parts = [u1(w, b, R[:, s : s + chunk], x[:, s : s + chunk]) for s in range(0, n, chunk)]
+        parts = [u1(w, b, R[:, s : s + step], x[:, s : s + step]) for s in range(0, n, step)]
         return torch.cat([p[0] for p in parts], 1), torch.cat([p[1] for p in parts], 1)
 
     return u
