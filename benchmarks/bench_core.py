@@ -124,16 +124,20 @@ def scenario(
         model.sample(_cloud(1), 100, precision=pr)
         out["seconds"] = time.perf_counter() - t0
     elif name.startswith("sample"):
-        batch, n, steps = {
-            "sample_100": (1, 100, 20),
-            "sample_100_steps12": (1, 100, 12),
-            "sample_1000": (1, 1000, 20),
-            "sample_8x100": (8, 100, 20),
+        batch, n, steps, solver = {
+            "sample_100": (1, 100, 20, "rkmk4"),
+            "sample_100_steps12": (1, 100, 12, "rkmk4"),
+            "sample_100_euler20": (1, 100, 20, "euler"),
+            "sample_1000": (1, 1000, 20, "rkmk4"),
+            "sample_8x100": (8, 100, 20, "rkmk4"),
         }[name]
         P = _cloud(batch)
         base = _rss_mb()
-        model.sample(P, n, steps=steps, precision=pr)  # warm-up
-        run = lambda: model.sample(P, n, steps=steps, precision=pr)  # noqa: E731
+
+        def run() -> None:
+            model.sample(P, n, steps=steps, solver=solver, precision=pr)
+
+        run()  # warm-up
         out["seconds"], out["all"] = _median_time(run, repeats)
         out["peak_delta_mb"] = _rss_mb() - base
         if name == "sample_100":
@@ -287,6 +291,7 @@ def main() -> None:
             ("first_call", pr, 1, False),
             ("sample_100", pr, reps, False),
             ("sample_100_steps12", pr, reps, False),
+            ("sample_100_euler20", pr, reps, False),
             ("sample_1000", pr, max(3, reps - 2), False),
             ("sample_8x100", pr, max(3, reps - 2), False),
             ("train_4x1000", pr, 3, False),

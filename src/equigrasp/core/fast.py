@@ -25,7 +25,8 @@ and time parts of both guidance branches in one small matmul.
 
 Everything here is differentiable (training with ``precision="bf16"`` uses the same
 functions); the per-edge work of the encoder goes through the chunked, recomputing
-:class:`~equigrasp.core.vn._DecomposedEdge` in float32.
+:class:`~equigrasp.core.vn._DecomposedEdge` in float32 (with a backward in fewer passes),
+and the VN-LeakyReLUs of the field have a fused backward (:class:`_VNLeakyReLU`).
 """
 
 from __future__ import annotations
@@ -77,8 +78,55 @@ def check_precision(precision: str, dtype: torch.dtype, name: str = "precision")
 
 def activate(h: Tensor, c_out: int, slope: float, eps: float) -> Tensor:
     """VN-LeakyReLU of a stacked float32 pre-activation ``h (..., 3, C + C_dir)``
-    (:func:`equigrasp.core.vn.vn_leaky_relu` of its two parts) -> ``(..., 3, C)``."""
+    (:func:`equigrasp.core.vn.vn_leaky_relu` of its two parts) -> ``(..., 3, C)``.
+
+    With autograd, through :class:`_VNLeakyReLU` (one hand-written backward instead of
+    autograd's dozen kernels, most of them zero-filled gradients of slices).
+    """
+    if torch.is_grad_enabled() and h.requires_grad:
+        return _VNLeakyReLU.apply(h, c_out, slope, eps)
     return vn.vn_leaky_relu(h[..., :c_out], h[..., c_out:], slope, eps)
+
+
+class _VNLeakyReLU(torch.autograd.Function):
+    """VN-LeakyReLU of ``h = [q | d]`` with a fused backward (``d``: ``C`` or 1 channels).
+
+    ``out = q - c s d`` with ``s = min(<q, d>, 0) / (|d|^2 + eps)``, ``c = 1 - slope``;
+    for the gradient ``G`` of ``out``: ``dq = G - c r d``, ``dd = -c (s G + r q - 2 r s d)``
+    with ``r = [<q, d> < 0] <G, d> / (|d|^2 + eps)`` (summed over channels for a shared
+    direction). The same formulas as :class:`~equigrasp.core.vn._DecomposedEdge`.
+    """
+
+    @staticmethod
+    def forward(  # type: ignore[override]
+        ctx: torch.autograd.function.FunctionCtx, h: Tensor, c_out: int, slope: float, eps: float
+    ) -> Tensor:
+        q, d = h[..., :c_out], h[..., c_out:]
+        den = vn._vdot(d, d).add_(eps)
+        s = vn._vdot(q, d).clamp_(max=0.0).div_(den)
+        ctx.save_for_backward(h, s, den)
+        ctx.consts = (c_out, 1.0 - slope)
+        return torch.addcmul(q, s.unsqueeze(-2), d, value=-(1.0 - slope))
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(  # type: ignore[override]
+        ctx: torch.autograd.function.FunctionCtx, grad: Tensor
+    ) -> tuple[Tensor | None, ...]:
+        h, s, den = ctx.saved_tensors
+        c_out, c = ctx.consts
+        q, d = h[..., :c_out], h[..., c_out:]
+        r = vn._vdot(grad, d).div_(den).mul_(s < 0)  # (..., C)
+        dh = torch.empty_like(h)
+        dq, dd = dh[..., :c_out], dh[..., c_out:]
+        torch.addcmul(grad, r.unsqueeze(-2), d, value=-c, out=dq)
+        # -c (s G + r q - 2 r s d), per output channel
+        part = torch.mul(grad, s.unsqueeze(-2)).addcmul_(q, r.unsqueeze(-2))
+        part.addcmul_(d, (r * s).unsqueeze(-2), value=-2.0)
+        if d.shape[-1] != c_out:  # one shared direction
+            part = part.sum(-1, keepdim=True)
+        torch.mul(part, -c, out=dd)
+        return dh, None, None, None
 
 
 # ---------------------------------------------------------------------------------- encoder
@@ -99,6 +147,52 @@ def knn(feat: Tensor, k: int) -> Tensor:
         idx = np.argpartition(dist.numpy(), k - 1, axis=-1)[..., :k]
         return torch.from_numpy(np.ascontiguousarray(idx)).long()
     return dist.topk(k, dim=-1, largest=False, sorted=False).indices
+
+
+def _edge_chunk_backward(
+    src: Tensor, center: Tensor, rows: Tensor, grad: Tensor, c_out: int, c: float, eps: float
+) -> Tensor:
+    """:func:`equigrasp.core.vn._edge_chunk_backward` in fewer passes, halves swapped.
+
+    Returns ``(m, k, 3, 2C)`` holding ``[dd | dq]`` (the gradient w.r.t. ``d`` is written over
+    ``q`` and that w.r.t. ``q`` over ``d``, so neither needs a temporary or a copy).
+    """
+    m, k = rows.shape
+    g = src.index_select(0, rows.reshape(-1)).view(m, k, 3, src.shape[-1])
+    g += center.unsqueeze(1)
+    q, d = g[..., :c_out], g[..., c_out:]
+    gk = (grad * (1.0 / k)).unsqueeze(1)  # (m, 1, 3, C)
+    den = vn._vdot(d, d).add_(eps)
+    sc = vn._vdot(q, d).clamp_(max=0.0).div_(den)  # s
+    rc = vn._vdot(gk, d).div_(den).mul_(sc < 0).mul_(c)  # c r
+    # q <- 2 c r s d - c r q - c s G/k = dd, then d <- G/k - c r d = dq
+    q.mul_(rc.neg().unsqueeze(2))
+    q.addcmul_(d, (2.0 * rc * sc).unsqueeze(2))
+    q.addcmul_(gk, sc.unsqueeze(2), value=-c)
+    torch.addcmul(gk, rc.unsqueeze(2), d, value=-1.0, out=d)
+    return g
+
+
+class _FastEdge(vn._DecomposedEdge):
+    """:class:`~equigrasp.core.vn._DecomposedEdge` with :func:`_edge_chunk_backward`."""
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(  # type: ignore[override]
+        ctx: torch.autograd.function.FunctionCtx, grad: Tensor
+    ) -> tuple[Tensor | None, ...]:
+        src, center, rows = ctx.saved_tensors
+        c_out, slope, eps, step = ctx.consts
+        c = 1.0 - slope
+        d_src = torch.zeros_like(src)  # halves swapped: [d | q]
+        d_center = torch.empty_like(center)
+        for s in range(0, src.shape[0], step):
+            e = min(s + step, src.shape[0])
+            r_c = rows[s:e].reshape(-1)
+            g = _edge_chunk_backward(src, center[s:e], rows[s:e], grad[s:e], c_out, c, eps)
+            d_center[s:e] = g.sum(1).roll(c_out - g.shape[-1], -1)
+            d_src.index_add_(0, r_c, g.view(len(r_c), 3, -1))
+        return d_src.roll(c_out - src.shape[-1], -1), d_center, None, None, None, None, None
 
 
 def edge_conv(
@@ -122,7 +216,7 @@ def edge_conv(
     c_out, slope, eps = layer.c_out, layer.slope, layer.eps
     step = max(1, chunk_elements // (k * 3 * Wab.shape[0]))
     if torch.is_grad_enabled() and center.requires_grad:
-        out = vn._DecomposedEdge.apply(src, center, rows, c_out, slope, eps, step)
+        out = _FastEdge.apply(src, center, rows, c_out, slope, eps, step)
     else:
         out = src.new_empty(B * N, 3, c_out)
         for s in range(0, B * N, step):
