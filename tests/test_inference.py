@@ -253,9 +253,11 @@ def test_large_clouds_are_downsampled_first_in_bounded_memory(gen: GraspGenerato
 
 def test_predict_on_200000_points_in_bounded_memory(tmp_path: Path) -> None:
     """The whole call in a fresh process: its peak RSS stays far from the 320 GB that the
-    model's kNN graph would need for all 200000 points."""
+    model's kNN graph would need for all 200000 points. The peak is the process's own
+    VmHWM: getrusage's ru_maxrss keeps the forking parent's resident size across exec, so
+    inside a large test run it reports pytest's size."""
     code = (
-        "import resource, numpy as np, torch\n"
+        "import re, numpy as np, torch\n"
         "torch.set_num_threads(1)\n"
         "from equigrasp import GraspGenerator\n"
         "from equigrasp.data.objects import make_object\n"
@@ -263,13 +265,14 @@ def test_predict_on_200000_points_in_bounded_memory(tmp_path: Path) -> None:
         "pts = sample_surface(make_object('mug', 3).mesh, 200000, rng=0)\n"
         "g = GraspGenerator.from_pretrained().predict(pts, 4, seed=0, steps=2)\n"
         "assert np.isfinite(g.poses).all() and len(g) == 4\n"
-        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n"
+        "hwm = re.search(r'VmHWM:\\s+(\\d+) kB', open('/proc/self/status').read())\n"
+        "print(hwm.group(1))\n"
     )
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=300
     )
     peak_kb = int(out.stdout.split()[-1])
-    assert peak_kb < 2_000_000, peak_kb  # < 2 GB
+    assert peak_kb < 1_000_000, peak_kb  # < 1 GB (about 0.5 GB measured: torch and the model)
 
 
 def _standin_capture() -> np.ndarray:
