@@ -1,4 +1,4 @@
-# EquiGraspFlow, full point cloud, train augmentation "none" (paper defaults, DESIGN.md §1).
+# EquiGraspFlow, full point cloud, train augmentation "none" (paper defaults).
 # Data: the built-in benchmark (src/equigrasp/assets/benchmark_v1). For ACRONYM set
 #   data.source: acronym and data.acronym.{grasps_dir, mesh_root, split_file}.
 # Shipped as `paper_noaug` (card: src/equigrasp/assets/models/paper_noaug/config.json),

@@ -1,4 +1,4 @@
-# EquiGraspFlow, partial point cloud, train augmentation "none" (paper defaults, DESIGN.md §1).
+# EquiGraspFlow, partial point cloud, train augmentation "none" (paper defaults).
 # Data: the built-in benchmark (src/equigrasp/assets/benchmark_v1). For ACRONYM set
 #   data.source: acronym and data.acronym.{grasps_dir, mesh_root, split_file}.
 # Its 2300-step model is no longer shipped: `partial` continued it with moment channels

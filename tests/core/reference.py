@@ -1,6 +1,6 @@
 """A plain, obviously-correct reference of the encoder, the field and the sampler.
 
-Written from the definitions (DESIGN.md §1) with no fast paths: kNN by broadcasting,
+Written from the definitions with no fast paths: kNN by broadcasting,
 per-edge features ``[x_j - x_i, x_i]`` fed to a VN-Linear on ``2C`` channels, the full
 346-channel field input rebuilt at every call, separate guidance passes. It uses the
 parameters of a live :class:`equigrasp.EquiGraspFlow` so the two can be compared.

@@ -48,7 +48,7 @@ FORMAT = "equigrasp-equigraspflow-v1"
 
 @dataclass
 class EquiGraspFlowConfig:
-    """Architecture and training constants; the defaults are the paper's (DESIGN.md §1).
+    """Architecture and training constants; the defaults are the paper's.
 
     Attributes:
         encoder_widths: EdgeConv output widths (five blocks).

@@ -6,7 +6,7 @@ channel axis, so a VN-Linear map is one matrix product over the last axis and a 
 ``R`` acts as ``R @ V``. (The paper writes features as ``(C, 3)``; ``z`` is returned to
 users in that layout by :meth:`equigrasp.core.model.EquiGraspFlow.encode`.)
 
-Fast paths (DESIGN.md section 1, "Computing the same function faster"):
+Fast paths (the same function, computed faster):
 
 * An EdgeConv's VN maps act on the edge feature ``[x_j - x_i, x_i]`` linearly, so
   ``W [x_j - x_i; x_i] = W_a x_j + (W_b - W_a) x_i``. Both matrices are applied to the

@@ -1,8 +1,8 @@
 """Franka Panda parallel-jaw gripper in the ACRONYM grasp frame.
 
-Frame convention (ACRONYM, DESIGN.md section 4): +z is the approach direction, x is the
-finger closing direction, the origin is at the hand base. All numbers are metres and come
-from the DESIGN numbers (the real collision mesh is only used by the tests to check them):
+Frame convention (ACRONYM's): +z is the approach direction, x is the
+finger closing direction, the origin is at the hand base. All numbers are metres and are
+the Panda hand's (the real collision mesh is only used by the tests to check them):
 
 - palm box: x in [-0.1004, 0.1040], y in [-0.0316, 0.0316], z in [-0.0259, 0.066];
 - fingers (fully open): x in +-[0.0399, 0.0664], y in [-0.0105, 0.0105], z in [0.0585, 0.1122];
@@ -93,7 +93,7 @@ GRASP_CENTER_Z = 0.1034
 
 def finger_boxes(opening: float | None = None) -> tuple[Box, Box]:
     """The (+x, -x) finger boxes for a pad-to-pad ``opening`` in [0, 0.08] m (default: the
-    open pose of the DESIGN numbers, pads 0.0798 m apart)."""
+    open pose, pads 0.0798 m apart)."""
     if opening is None:
         return FINGER_BOX, FINGER_BOX.mirrored_x()
     if not 0.0 <= opening <= MAX_OPENING + 1e-9:

@@ -1,6 +1,6 @@
 """Grasp-and-shake evaluation in MuJoCo with a floating Franka Panda hand.
 
-Scene (DESIGN.md section 4): a floating hand (free body with gravity compensation, welded
+Scene: a floating hand (free body with gravity compensation, welded
 to a mocap target that follows the scripted motion; driving the mocap body directly
 fails because MuJoCo gives mocap bodies zero velocity, so friction would not carry the
 object), two prismatic fingers (0-0.04 m, force actuators, damping, armature), and a
@@ -70,12 +70,12 @@ REASONS = ("success", "initial_collision", "empty", "slipped", "dropped")
 @dataclass(frozen=True)
 class SimConfig:
     """Simulator settings. The defaults are the labelling defaults, calibrated against
-    ACRONYM's own labels on the real mug (``python -m equigrasp.sim.agreement``): DESIGN.md
-    section 4's settings plus gravity during the shake, sliding friction 0.25 and the Panda
-    pad geometry. ``SimConfig(gravity=False)`` gives the SE(3)-invariant test.
+    ACRONYM's own labels on the real mug (``python -m equigrasp.sim.agreement``): a
+    grasp-and-shake test like ACRONYM's, plus gravity during the shake, sliding friction
+    0.25 and the Panda pad geometry. ``SimConfig(gravity=False)`` gives the SE(3)-invariant test.
 
     Attributes:
-        timestep: integration step (s). 1 ms, not DESIGN.md's 2 ms: at 2 ms the simulation
+        timestep: integration step (s). 1 ms, not 2 ms: at 2 ms the simulation
             of light objects has not converged in the timestep. A benchmark pencil weighs
             about 1 g at ACRONYM's density, and 16% of its labelled successes fail when moved
             by 1 mm along the closing axis, which a symmetric gripper closing on a floating

@@ -17,7 +17,7 @@ import yaml
 
 __all__ = ["DEFAULTS", "apply_overrides", "check_device", "load_config", "merge", "validate"]
 
-#: Every key a config may set, with its default (the paper's hyper-parameters, DESIGN.md §1).
+#: Every key a config may set, with its default (the paper's hyper-parameters).
 DEFAULTS: dict[str, Any] = {
     "name": "equigraspflow",
     "seed": 0,
