@@ -4,11 +4,13 @@ The task: an asymmetric object (a bar with a side nub) in random rigid poses, wh
 ground-truth grasps are four tight modes fixed to the object. The EMD (exact assignment,
 SE(3) distance in radians and metres) between generated and ground-truth grasps must drop
 at least 3x from the untrained to the trained model, on rotated copies never seen in
-training.
+training. It must do so with either training precision (``full``: float32; ``bf16``: the bfloat16
+fast path of :mod:`equigrasp.core.fast`); the model is evaluated in float32 either way.
 """
 
 from __future__ import annotations
 
+import pytest
 import torch
 from scipy.optimize import linear_sum_assignment
 
@@ -64,7 +66,8 @@ def _evaluate(model: EquiGraspFlow, points: torch.Tensor, grasps: torch.Tensor) 
     return sum(scores) / len(scores)
 
 
-def test_small_model_learns_grasp_modes() -> None:
+@pytest.mark.parametrize("precision", ["full", "bf16"])
+def test_small_model_learns_grasp_modes(precision: str) -> None:
     torch.manual_seed(0)
     g = torch.Generator().manual_seed(0)
     points, grasps = _object(g), _grasps(g)
@@ -78,10 +81,15 @@ def test_small_model_learns_grasp_modes() -> None:
     # ~20-30 s on the 2-core CPU.
     for _ in range(STEPS):
         batch = [_move(points, grasps, g) for _ in range(8)]
-        loss = model.loss(torch.stack([b[0] for b in batch]), [b[1] for b in batch], generator=g)
+        loss = model.loss(
+            torch.stack([b[0] for b in batch]),
+            [b[1] for b in batch],
+            generator=g,
+            precision=precision,
+        )
         opt.zero_grad()
         loss.backward()
         opt.step()
     after = _evaluate(model, points, grasps)
-    print(f"EMD untrained {before:.3f} trained {after:.3f}")
+    print(f"EMD untrained {before:.3f} trained {after:.3f} ({precision})")
     assert after * 3 <= before, (before, after)
