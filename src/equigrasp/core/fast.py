@@ -58,11 +58,20 @@ __all__ = [
 #: ``bf16``: this module (float32 models only).
 PRECISIONS = ("full", "bf16")
 
-#: Per-edge elements per chunk of points in the fast encoder (1 MB of float32: the gathered
-#: edge features of a chunk stay in a core's 2 MB L2 cache through the ~10 passes of the
-#: VN-LeakyReLU and the mean; 4x smaller than the float32 path's default, which measured
-#: 1.5x slower on the encoder; 2x smaller again was no faster).
+#: Per-edge elements per chunk of points in the fast encoder, per thread (1 MB of float32:
+#: the gathered edge features of a thread's share of a chunk stay in its core's 2 MB L2
+#: cache through the ~10 passes of the VN-LeakyReLU and the mean). On one thread the float32
+#: path's 4 MB chunks measured 1.5x slower on the encoder and 0.5 MB chunks no faster; a
+#: chunk grows with the thread count so that every kernel still splits into ~1 MB parts
+#: (smaller ones cost more in thread synchronisation than they save).
 CHUNK_ELEMENTS = 1 << 18
+
+
+def _chunk_elements(chunk_elements: int | None) -> int:
+    if chunk_elements is None:
+        return CHUNK_ELEMENTS * max(1, torch.get_num_threads())
+    return chunk_elements
+
 
 BF16 = torch.bfloat16
 
@@ -196,13 +205,15 @@ class _FastEdge(vn._DecomposedEdge):
 
 
 def edge_conv(
-    block: vn.EdgeConv, feat: Tensor, idx: Tensor, chunk_elements: int = CHUNK_ELEMENTS
+    block: vn.EdgeConv, feat: Tensor, idx: Tensor, chunk_elements: int | None = None
 ) -> Tensor:
     """A VN EdgeConv block in the decomposed form, float32: ``feat (B, N, 3, C)``,
     ``idx (B, N, k)`` -> ``(B, N, 3, C')``.
 
     Unlike :class:`~equigrasp.core.vn.EdgeConv` the first block (one input channel) also
     uses the decomposed form (its per-edge form exists for exact float32 gradients).
+    ``chunk_elements``: per-edge elements per chunk (default :data:`CHUNK_ELEMENTS` per
+    thread).
     """
     B, N, _, C = feat.shape
     k = idx.shape[-1]
@@ -214,7 +225,7 @@ def edge_conv(
     src = flat @ Wa.t()
     center = flat @ (Wb - Wa).t()
     c_out, slope, eps = layer.c_out, layer.slope, layer.eps
-    step = max(1, chunk_elements // (k * 3 * Wab.shape[0]))
+    step = max(1, _chunk_elements(chunk_elements) // (k * 3 * Wab.shape[0]))
     if torch.is_grad_enabled() and center.requires_grad:
         out = _FastEdge.apply(src, center, rows, c_out, slope, eps, step)
     else:
@@ -229,15 +240,15 @@ def encode(
     encoder: vn.VNDGCNNEncoder,
     points: Tensor,
     graphs: Sequence[Tensor] | None = None,
-    chunk_elements: int = CHUNK_ELEMENTS,
+    chunk_elements: int | None = None,
     low: torch.dtype = BF16,
 ) -> tuple[Tensor, list[Tensor]]:
     """:meth:`~equigrasp.core.vn.VNDGCNNEncoder.forward` on the fast path.
 
     ``points (B, N, 3)`` centred and scaled, float32; ``graphs`` optional kNN indices per
-    block; ``low``: the dtype of the final layer's matmul (the parameters' dtype computes
-    the reference function exactly, up to rounding). Returns ``z (B, 3, C)`` in the points'
-    dtype and the graphs used.
+    block; ``chunk_elements`` see :func:`edge_conv`; ``low``: the dtype of the final layer's
+    matmul (the parameters' dtype computes the reference function exactly, up to rounding).
+    Returns ``z (B, 3, C)`` in the points' dtype and the graphs used.
     """
     B, N, _ = points.shape
     feat = points.unsqueeze(-1)
