@@ -57,10 +57,12 @@ def outputs(dtype: torch.dtype) -> dict[str, torch.Tensor]:
 
 
 def kernels() -> dict[str, str]:
-    """What decides bitwise reproducibility: the PyTorch version and its CPU kernel set."""
+    """What decides bitwise reproducibility: the PyTorch version, its CPU kernel set and the
+    thread count (a matmul's reduction order depends on how it is split over threads)."""
     return {
         "torch": str(torch.__version__),
         "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "threads": str(torch.get_num_threads()),
     }
 
 

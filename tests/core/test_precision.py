@@ -54,8 +54,8 @@ def _pose_errors(A: torch.Tensor, B: torch.Tensor) -> tuple[torch.Tensor, torch.
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_full_precision_outputs_unchanged(dtype: torch.dtype) -> None:
     """Sampling, encoding and the loss's gradients equal the saved outputs of the code
-    before the fast path existed: bitwise on the machine type that wrote them (same PyTorch
-    and CPU kernels), to rounding elsewhere."""
+    before the fast path existed: bitwise with the PyTorch version, CPU kernel set and
+    thread count that wrote them (2 threads), to rounding otherwise."""
     from safetensors import safe_open
 
     name = str(dtype).removeprefix("torch.")
