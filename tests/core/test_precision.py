@@ -205,7 +205,6 @@ def test_bf16_field_close_to_float32() -> None:
         assert float((z1 - z).norm() / z.norm()) < 0.015  # measured 0.5%
 
 
-@pytest.mark.slow
 def test_bf16_samples_close_to_float32() -> None:
     """Same prior samples: median distance between the float32 and bf16 grasps (measured
     0.3 mm / 0.07 deg on the shipped model; a few chaotic grasps reach ~3 mm)."""
@@ -219,7 +218,6 @@ def test_bf16_samples_close_to_float32() -> None:
     assert float((dt > 10.0).float().mean()) <= 0.03
 
 
-@pytest.mark.slow
 def test_bf16_equivariance_bounded() -> None:
     """``sample(T P, T T0)`` against ``T sample(P, T0)`` in bf16 (same graph): measured median
     0.16-0.56 mm and 0.06-0.12 deg over three motions (float32: 0.005-0.3 mm)."""
