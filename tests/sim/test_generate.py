@@ -162,6 +162,31 @@ def test_shards_partition_the_objects(tmp_path):
     assert names == [["pencil_000000", "pencil_000002"], ["pencil_000001"]]
 
 
+def test_pack_so_far_packs_a_folder_that_is_still_labelling(tmp_path, capsys):
+    """While labelling runs there is no manifest: plain pack says so and names --so-far;
+    --so-far packs every finished object (an object without its h5 is not finished) with
+    the same grasps the finished folder packs."""
+    counts = {"train": (2,), "val": (0,), "test": (1,)}
+    kw = {"candidates": 16, "min_successes": 1, "progress": False}
+    generate(tmp_path / "done", counts, ("pencil",), pack_to=tmp_path / "full", **kw)
+    generate(tmp_path / "run", counts, ("pencil",), **kw)
+    run = tmp_path / "run"
+    for leftover in (run / "manifest.json", *(run / "splits").iterdir()):
+        leftover.unlink()
+    (run / "grasps" / "pencil_000001.h5").unlink()  # its stats are written, not its labels
+    with pytest.raises(FileNotFoundError, match="--so-far"):
+        pack(run, tmp_path / "p")
+    assert main(["data", "pack", str(run), str(tmp_path / "p"), "--so-far"]) == 0
+    assert "wrote" in capsys.readouterr().out
+    part, full = load_benchmark(tmp_path / "p"), load_benchmark(tmp_path / "full")
+    assert [r.name for r in part["train"]] == ["pencil_000000"]
+    assert [r.name for r in part["test"]] == ["pencil_000002"] and part["val"] == []
+    for split in ("train", "test"):
+        np.testing.assert_array_equal(part[split][0].grasps, full[split][0].grasps)
+    index = json.loads((tmp_path / "p" / "index.json").read_text())
+    assert index["labelling"]["train"]["labelled_so_far"] is True
+
+
 def test_perturb_grasps_keeps_the_grasp_centre_under_rotation():
     from scipy.spatial.transform import Rotation
 

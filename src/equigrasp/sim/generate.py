@@ -506,16 +506,27 @@ def pack(
     dest: str | Path,
     min_successes: int | None = None,
     base: str | Path | None = None,
+    so_far: bool = False,
 ) -> dict[str, int]:
     """Build the compact benchmark (:mod:`equigrasp.sim.benchmark`) from a generated folder.
 
     Objects in the folder's split files are packed; ``min_successes`` can filter further.
+    With ``so_far`` the folder may still be labelling: every object whose stats file is
+    written is packed, in name order, into the split its stats name (``min_successes``
+    defaults to 1 there, as no manifest holds the setting).
     With ``base`` (a compact benchmark folder) ``dest`` becomes an overlay: loading it gives
     ``base`` with the categories generated in ``src`` replaced. Returns ``{file: bytes}``.
     """
     from equigrasp.data.acronym import read_acronym_grasps, read_split
 
     src = Path(src)
+    if so_far:
+        return _pack_so_far(src, dest, min_successes, base)
+    if not (src / "manifest.json").is_file():
+        raise FileNotFoundError(
+            f"{src}: no manifest.json (the labelling has not finished); pack the objects "
+            "labelled so far with --so-far"
+        )
     table = read_split(src / "splits" / "all.json")
     manifest = json.loads((src / "manifest.json").read_text())
     ms = int(min_successes if min_successes is not None else manifest["settings"]["min_successes"])
@@ -543,6 +554,38 @@ def pack(
     return write_benchmark(
         dest, objects, {s: info for s in SPLITS if objects[s] is not None}, base=base
     )
+
+
+def _pack_so_far(
+    src: Path, dest: str | Path, min_successes: int | None, base: str | Path | None
+) -> dict[str, int]:
+    """:func:`pack` of the objects labelled so far (see there)."""
+    from equigrasp.data.acronym import read_acronym_grasps
+
+    if not (src / "stats").is_dir():
+        raise FileNotFoundError(f"{src}: no stats/ folder, so no object is labelled yet")
+    ms = 1 if min_successes is None else int(min_successes)
+    objects: dict[str, list[dict[str, Any]] | None] = {s: [] for s in SPLITS}
+    for path in sorted((src / "stats").glob("*.json")):
+        st = json.loads(path.read_text())
+        h5 = src / "grasps" / f"{st['name']}.h5"
+        if not h5.is_file() or int(st["successes"]) < ms:
+            continue
+        tf, ok = read_acronym_grasps(h5)
+        objects[st["split"]].append(  # type: ignore[union-attr]
+            {
+                "category": st["category"],
+                "seed": st["seed"],
+                "params": st["params"],
+                "grasps": tf[ok],
+                "num_candidates": len(tf),
+            }
+        )
+    info: dict[str, Any] = {"labelled_so_far": True, "min_successes": ms}
+    for name in ("generator.json", "sim.json"):
+        if (src / name).is_file():
+            info[name.removesuffix(".json")] = json.loads((src / name).read_text())
+    return write_benchmark(dest, objects, {s: info for s in SPLITS}, base=base)
 
 
 def _counts(text: str) -> tuple[int, ...]:
@@ -628,7 +671,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 
 
 def _cmd_pack(args: argparse.Namespace) -> int:
-    sizes = pack(args.src, args.dest, args.min_successes, base=args.base)
+    sizes = pack(args.src, args.dest, args.min_successes, base=args.base, so_far=args.so_far)
     print(f"wrote {args.dest}: " + ", ".join(f"{k} {v / 1e6:.2f} MB" for k, v in sizes.items()))
     return 0
 
@@ -740,5 +783,11 @@ def add_parser(subparsers: Any) -> None:
         default=None,
         help="an existing compact benchmark: write DEST as an overlay on it, in which the "
         "categories of SRC replace the base's (e.g. relabelled pencils)",
+    )
+    p.add_argument(
+        "--so-far",
+        action="store_true",
+        help="pack every object labelled so far, while SRC is still labelling (e.g. to "
+        "start training early); --min-successes defaults to 1 here",
     )
     p.set_defaults(func=_cmd_pack)
