@@ -29,11 +29,11 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_core.py --reference
 	@if [ -f benchmarks/bench_sim.py ]; then $(PY) benchmarks/bench_sim.py; fi
 
-# The end-to-end demo (equigrasp/demo.py): the full-cloud model (MODEL, default full) on the
+# The end-to-end demo (equigrasp demo): the full-cloud model (MODEL, default full) on the
 # built-in benchmark's test objects and the real ACRONYM mug, the partial-view model
 # (CAPTURE_MODEL, default partial) on the real camera captures; report in demo_out/.
 demo: $(STAMP)
-	$(PY) -m equigrasp.demo $(if $(MODEL),--model $(MODEL)) $(if $(CAPTURE_MODEL),--capture-model $(CAPTURE_MODEL))
+	$(PY) -m equigrasp.cli demo $(if $(MODEL),--model $(MODEL)) $(if $(CAPTURE_MODEL),--capture-model $(CAPTURE_MODEL))
 
 # The README's results table: equigrasp evaluate on the shipped models (OBJECTS per
 # category of the test split, default 5), written to docs/results/

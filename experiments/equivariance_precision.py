@@ -18,7 +18,8 @@ import copy
 import torch
 
 from equigrasp import EquiGraspFlow
-from equigrasp.demo import _pick, equivariance_check
+from equigrasp.data.names import pick_per_category
+from equigrasp.demo import equivariance_check
 from equigrasp.pretrained import resolve_model
 from equigrasp.sim.benchmark import load_benchmark
 from equigrasp.train.sources import benchmark_root
@@ -33,7 +34,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     model = EquiGraspFlow.from_pretrained(resolve_model(args.model)).eval()
-    records = _pick(load_benchmark(benchmark_root("v1"), splits=("test",))["test"], 1)
+    records = pick_per_category(load_benchmark(benchmark_root("v1"), splits=("test",))["test"], 1)
     rows = {
         "float32": equivariance_check(model, records, args.grasps, args.seed),
         "float64": equivariance_check(

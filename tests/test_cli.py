@@ -35,9 +35,29 @@ def test_commands_registered_and_dispatched_to_their_modules() -> None:
         assert funcs and {f.__module__ for f in funcs} == {module}, name
     # data's own sub-commands
     assert list(_subparsers(commands["data"])) == ["generate", "pack"]
-    gen = importlib.import_module("equigrasp.sim.generate")
+    data = importlib.import_module("equigrasp.cli.data")
     args = build_parser().parse_args(["data", "pack", "a", "b"])
-    assert args.func is gen._cmd_pack and (args.src, args.dest) == ("a", "b")
+    assert args.func is data._cmd_pack and (args.src, args.dest) == ("a", "b")
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["data", "generate", "--help"], ["label", "-h"]])
+def test_help_loads_no_simulator_model_or_mesh_library(argv: list[str]) -> None:
+    """``--help`` of the CLI and of its commands builds every parser without importing
+    MuJoCo, PyTorch or trimesh (each command imports its library only when it runs)."""
+    code = (
+        "import sys\n"
+        "from equigrasp.cli import main\n"
+        "try:\n"
+        f"    main({argv!r})\n"
+        "except SystemExit:\n"
+        "    pass\n"
+        "print(sorted(m for m in ('mujoco', 'torch', 'trimesh') if m in sys.modules))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    ).stdout
+    assert out.splitlines()[-1] == "[]"
+    assert "usage: equigrasp" in out
 
 
 def test_train_options_parse() -> None:
@@ -59,7 +79,7 @@ def test_train_options_parse() -> None:
 
 
 def test_sample_and_evaluate_options_parse() -> None:
-    from equigrasp.sample_cli import DEFAULT_MODEL_NAME
+    from equigrasp.cli.sample import DEFAULT_MODEL_NAME
 
     p = build_parser()
     args = p.parse_args(["sample", "--points", "c.npy"])

@@ -8,12 +8,12 @@ import pytest
 import torch
 
 from equigrasp import EquiGraspFlow, EquiGraspFlowConfig
+from equigrasp.cli import main as cli_main
+from equigrasp.data.names import pick_per_category
 from equigrasp.demo import (
     DEFAULT_CAPTURE_MODEL,
     DEFAULT_MODEL,
-    _pick,
     equivariance_check,
-    main,
     real_captures,
 )
 from equigrasp.sim.benchmark import load_benchmark
@@ -37,8 +37,9 @@ def tiny(tmp_path_factory):
 
 def test_demo_writes_report(tiny, capsys) -> None:
     out = tiny / "out"
-    rc = main(
+    rc = cli_main(
         [
+            "demo",
             "--model",
             str(tiny / "model"),
             "--benchmark",
@@ -76,7 +77,7 @@ def test_demo_writes_report(tiny, capsys) -> None:
 def test_equivariance_check_float64_is_exact(tiny) -> None:
     """The demo's check, on a float64 copy of the model: the same draws, exact rotations."""
     model = EquiGraspFlow.from_pretrained(tiny / "model").eval()
-    recs = _pick(load_benchmark(tiny / "bench", splits=("test",))["test"], 1)[:2]
+    recs = pick_per_category(load_benchmark(tiny / "bench", splits=("test",))["test"], 1)[:2]
     f32 = equivariance_check(model, recs, 6, 0)
     f64 = equivariance_check(model.double(), recs, 6, 0)
     assert [e["name"] for e in f32] == [e["name"] for e in f64]
@@ -86,7 +87,7 @@ def test_equivariance_check_float64_is_exact(tiny) -> None:
 
 
 def test_demo_without_model_says_so(tmp_path, capsys) -> None:
-    assert main(["--model", str(tmp_path / "none"), "--out", str(tmp_path / "o")]) == 2
+    assert cli_main(["demo", "--model", str(tmp_path / "none"), "--out", str(tmp_path / "o")]) == 2
     assert "no trained model" in capsys.readouterr().err
 
 

@@ -25,8 +25,8 @@ from equigrasp.data.pointcloud import (
     sample_partial,
     sample_surface,
 )
+from equigrasp.gripper import FINGER_BOX, GRASP_CENTER_Z, MAX_OPENING, PALM_BOX
 from equigrasp.inference import FAR_TCP_DISTANCE, GraspGenerationError
-from equigrasp.sim.gripper import FINGER_BOX, GRASP_CENTER_Z, MAX_OPENING, PALM_BOX
 
 ROOT = Path(__file__).resolve().parents[1]
 

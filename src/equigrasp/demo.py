@@ -1,23 +1,5 @@
-"""The end-to-end demo behind ``make demo`` (``python -m equigrasp.demo``).
-
-With a trained full-cloud model (by default the shipped ``full``,
-``src/equigrasp/assets/models/full``) and the built-in benchmark's test split, for a few
-objects of each category in several Super-Fibonacci rotations it
-
-1. samples grasps, measures the EMD to the ground-truth successful grasps and the simulated
-   success rate (MuJoCo grasp-and-shake, :mod:`equigrasp.evaluate.experiments`);
-2. checks equivariance: grasps of the rotated and translated object (from the rotated
-   prior samples, one shared kNN graph) equal the rotated grasps;
-3. runs the partial-view model (``--capture-model``, by default the shipped ``partial``) on
-   the real depth-camera captures (``../shared/fixtures/realsense/*.npy``: one camera's view,
-   so not the full-cloud model) through ``GraspGenerator.predict`` (the checks and
-   down-sampling of :mod:`equigrasp.inference`), and the full-cloud model on the real
-   ACRONYM mug (EMD against its 1290 real successful grasps, simulated success), when the
-   fixtures are present;
-
-and writes ``report.md``, ``report.html``, ``results.json`` and PNGs into ``--out``
-(``demo_out``), printing a short summary table.
-"""
+"""The end-to-end demo behind ``make demo`` and ``equigrasp demo`` (its options and output
+are described in :mod:`equigrasp.cli.demo`): :func:`run` and the equivariance check."""
 
 from __future__ import annotations
 
@@ -25,7 +7,6 @@ import argparse
 import html
 import json
 import os
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -33,10 +14,13 @@ from typing import Any
 import numpy as np
 import torch
 
+from equigrasp.data.names import pick_per_category
+from equigrasp.pretrained import DEFAULT_MODEL_NAME, DEFAULT_PARTIAL_MODEL_NAME, MODELS_DIR
+
 PACKAGE = Path(__file__).resolve().parent
-DEFAULT_MODEL = PACKAGE / "assets" / "models" / "full"
+DEFAULT_MODEL = MODELS_DIR / DEFAULT_MODEL_NAME
 #: The model for the real camera captures (partial views).
-DEFAULT_CAPTURE_MODEL = "partial"
+DEFAULT_CAPTURE_MODEL = DEFAULT_PARTIAL_MODEL_NAME
 #: The real captures of ``fixtures/realsense`` (a pickled dict each, trusted fixtures).
 CAPTURES = ("blue_mug", "red_mug", "white_bowl")
 
@@ -49,14 +33,6 @@ def _fixtures(path: str | None) -> Path | None:
     else:
         p = PACKAGE.parents[2] / "shared" / "fixtures"  # a checkout with ../shared beside it
     return p if p.is_dir() else None
-
-
-def _pick(records: list[Any], per_category: int) -> list[Any]:
-    picked: dict[str, list[Any]] = {}
-    for r in records:
-        if len(picked.setdefault(r.category, [])) < per_category:
-            picked[r.category].append(r)
-    return [r for rs in picked.values() for r in rs]
 
 
 def equivariance_check(model: Any, records: list[Any], grasps: int, seed: int) -> list[dict]:
@@ -337,7 +313,7 @@ def run(args: argparse.Namespace) -> int:
         )
     torch.manual_seed(args.seed)
     model = EquiGraspFlow.from_pretrained(model_dir).eval()
-    records = _pick(load_benchmark(bench, splits=("test",))["test"], args.objects)
+    records = pick_per_category(load_benchmark(bench, splits=("test",))["test"], args.objects)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     settings = EvalSettings(grasps=args.grasps, sim_grasps=args.sim_grasps, seed=args.seed)
@@ -358,7 +334,7 @@ def run(args: argparse.Namespace) -> int:
         name = f"{item['name']}_rot1.png"
         save_png(out / name, item["points"].numpy(), gen, f"{item['name']}, rotated")
         pictures.append(name)
-    first = _pick(records, 1)
+    first = pick_per_category(records, 1)
     res: dict[str, Any] = {
         "model": str(model_dir),
         "rotations": args.rotations,
@@ -386,45 +362,3 @@ def run(args: argparse.Namespace) -> int:
         print(f"real ACRONYM mug: EMD {a['emd']:.4f}, simulated success {a['success']:.1f}%")
     print(f"report: {out / 'report.md'} and {out / 'report.html'} ({res['seconds']:.0f} s)")
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Command-line entry point."""
-    ap = argparse.ArgumentParser(
-        prog="python -m equigrasp.demo",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    ap.add_argument(
-        "--model",
-        default=str(DEFAULT_MODEL),
-        help="model folder or a shipped model's name (default: full)",
-    )
-    ap.add_argument(
-        "--capture-model",
-        default=DEFAULT_CAPTURE_MODEL,
-        help="partial-view model folder or shipped name for the real camera captures "
-        f"(default: {DEFAULT_CAPTURE_MODEL})",
-    )
-    ap.add_argument(
-        "--benchmark",
-        default="v1",
-        help="benchmark: a built-in name (v1, v2, v3) or a folder (default v1)",
-    )
-    ap.add_argument("--out", default="demo_out")
-    ap.add_argument("--objects", type=int, default=2, help="test objects per category")
-    ap.add_argument("--rotations", type=int, default=3)
-    ap.add_argument("--grasps", type=int, default=50, help="grasps per object-rotation (EMD)")
-    ap.add_argument("--sim-grasps", type=int, default=20, help="of those, simulated")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--fixtures", default=None, help="real-data fixtures folder")
-    args = ap.parse_args(argv)
-    try:
-        return run(args)
-    except (FileNotFoundError, ValueError) as exc:
-        print(f"equigrasp demo: error: {exc}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -42,7 +42,7 @@ from equigrasp.data.pointcloud import (
     PreparedCloud,
     prepare_cloud,
 )
-from equigrasp.sim.gripper import (
+from equigrasp.gripper import (
     FINGER_BOX,
     GRASP_CENTER_Z,
     MAX_OPENING,
@@ -106,7 +106,7 @@ class Grasps:
             object, so it can be underestimated.
         points_between: ``(G,)`` cloud points between the open fingers.
         collision_points: ``(G,)`` cloud points inside the open hand's collision boxes
-            (``sim.gripper``), or ``None`` when not asked for.
+            (``equigrasp.gripper``), or ``None`` when not asked for.
         table_clearance: ``(G,)`` the lowest hand-box corner's height above the table plane
             (m, negative below it), or ``None`` without a table.
         valid: ``(G,)`` passed every filter asked for (all ``True`` without filters).
@@ -378,7 +378,7 @@ class GraspGenerator:
             steps: ODE steps (default 20).
             solver: ``"rkmk4"`` or ``"euler"``.
             filter_collisions: mark grasps whose open hand (palm and fingers, the boxes of
-                ``sim.gripper`` grown by ``collision_margin``) contains cloud points.
+                ``equigrasp.gripper`` grown by ``collision_margin``) contains cloud points.
             table_plane: ``(a, b, c, d)`` of the table ``a x + b y + c z + d = 0`` with the
                 normal towards the object: mark grasps with a hand-box corner below it.
             keep_invalid: return the marked grasps too (see ``Grasps.valid``).

@@ -24,6 +24,7 @@ from typing import Any
 
 __all__ = [
     "DEFAULT_MODEL_NAME",
+    "DEFAULT_PARTIAL_MODEL_NAME",
     "MODELS_DIR",
     "PRETRAINED",
     "RENAMED",
@@ -36,6 +37,8 @@ MODELS_DIR = Path(__file__).resolve().parent / "assets" / "models"
 #: The shipped models, the default first.
 PRETRAINED = ("full", "full_noaug", "partial", "paper_so3", "paper_noaug")
 DEFAULT_MODEL_NAME = "full"
+#: The shipped partial-view model (clouds of one camera view, e.g. depth captures).
+DEFAULT_PARTIAL_MODEL_NAME = "partial"
 #: Earlier names of the shipped models -> their names now (``None``: no longer shipped).
 RENAMED: dict[str, str | None] = {
     "full_so3_moments": "full",

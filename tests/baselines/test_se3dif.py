@@ -19,7 +19,7 @@ from equigrasp.core.lie import (
     so3_log,
     to_homogeneous,
 )
-from equigrasp.sim.gripper import FINGER_BOX, PALM_BOX
+from equigrasp.gripper import FINGER_BOX, PALM_BOX
 
 D = torch.float64
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"

@@ -11,10 +11,10 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from equigrasp.cli import main
+from equigrasp.cli.sample import pregrasp_poses
 from equigrasp.data.objects import make_object
 from equigrasp.data.pointcloud import sample_partial, sample_surface, save_point_cloud
-from equigrasp.sample_cli import pregrasp_poses
-from equigrasp.sim.gripper import GRASP_CENTER_Z
+from equigrasp.gripper import GRASP_CENTER_Z
 
 SHIFT = np.array([0.3, -0.1, 0.5])
 

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from equigrasp.cli import main
+from equigrasp.cli.data import add_parser
 from equigrasp.sim.benchmark import grasps_to_quat_pos, load_benchmark, quat_pos_to_grasps
-from equigrasp.sim.generate import DEFAULT_COUNTS, add_parser, generate, pack
+from equigrasp.sim.generate import DEFAULT_COUNTS, generate, pack
 from equigrasp.sim.mujoco_sim import SimConfig
 
 
@@ -190,8 +191,8 @@ def test_pack_so_far_packs_a_folder_that_is_still_labelling(tmp_path, capsys):
 def test_perturb_grasps_keeps_the_grasp_centre_under_rotation():
     from scipy.spatial.transform import Rotation
 
+    from equigrasp.gripper import GRASP_CENTER_Z
     from equigrasp.sim.generate import perturb_grasps
-    from equigrasp.sim.gripper import GRASP_CENTER_Z
 
     T = np.tile(np.eye(4), (5, 1, 1))
     T[:, :3, :3] = Rotation.random(5, random_state=1).as_matrix()

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from equigrasp.sim.generate import add_parser
+from equigrasp.cli.data import add_parser
 from equigrasp.sim.validate import check_generate_args
 
 

@@ -180,16 +180,16 @@ def test_scheduled_run_resumes_exactly_and_logs_the_rate(tmp_path: Path) -> None
 
 
 def test_training_curves_png(tmp_path: Path) -> None:
-    from equigrasp.train.plot import main as plot_main
+    from equigrasp.cli import main as cli_main
     from equigrasp.train.plot import read_chain, read_log
 
     run = tmp_path / "run"
     train(tiny_config("train.steps=4", "val.every=2"), run, progress=False)
     assert list(read_log(run / "val_log.csv")["step"]) == [2.0, 4.0]
     out = tmp_path / "curves.png"
-    assert plot_main([str(run), "--out", str(out)]) == 0
+    assert cli_main(["plot", str(run), "--out", str(out)]) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert plot_main([str(tmp_path / "missing"), "--out", str(out)]) == 2
+    assert cli_main(["plot", str(tmp_path / "missing"), "--out", str(out)]) == 2
     # a continued run (train.init_from) joins its first run's curve, steps shifted
     more = tmp_path / "more"
     cfg = tiny_config("train.steps=2", "val.every=2", f"train.init_from={run / 'latest'}")
@@ -200,7 +200,7 @@ def test_training_curves_png(tmp_path: Path) -> None:
         tr["step"][-1] == 6.0
         and len(tr["step"]) == len(read_log(run / "train_log.csv")["step"]) + 2
     )
-    assert plot_main([f"{run}+{more}", "--out", str(out)]) == 0
+    assert cli_main(["plot", f"{run}+{more}", "--out", str(out)]) == 0
 
 
 def test_init_from_starts_a_new_run_from_trained_weights(tmp_path: Path) -> None:

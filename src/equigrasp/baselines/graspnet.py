@@ -12,7 +12,7 @@ grasp's translation is predicted relative to that centre.
   quaternion (``w, x, y, z``, normalised), a translation and a confidence (sigmoid).
 - Loss (per (cloud, grasp) pair, averaged): ``conf * L1 + w_c * (-log conf) + w_kl * KL``,
   with ``L1`` the mean over GraspNet's six control points
-  (:func:`equigrasp.sim.gripper.control_points`) of the L1 distance between the predicted
+  (:func:`equigrasp.gripper.control_points`) of the L1 distance between the predicted
   and the ground-truth grasp's points. The original's sampler uses the plain (not the
   symmetric) control points for the reconstruction. Defaults ``w_c = 1``, ``w_kl = 0.01``.
 - Sampling: ``z ~ N(0, I)``, decode.
@@ -45,7 +45,7 @@ from torch import Tensor, nn
 
 from equigrasp import _io
 from equigrasp.baselines.pointnet2 import PointNet2Backbone
-from equigrasp.sim.gripper import control_points
+from equigrasp.gripper import control_points
 
 __all__ = ["FORMAT", "MODEL_TYPE", "GraspNetConfig", "GraspNetVAE", "quaternion_to_matrix"]
 

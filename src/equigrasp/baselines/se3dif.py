@@ -77,7 +77,7 @@ from equigrasp._io import atomic_write
 from equigrasp.core.flow import sample_prior
 from equigrasp.core.lie import from_homogeneous, randn, so3_exp, to_homogeneous
 from equigrasp.core.vn import VNLinear, VNLinearLeakyReLU, knn, vn_leaky_relu
-from equigrasp.sim.gripper import FINGER_BOX, PALM_BOX
+from equigrasp.gripper import FINGER_BOX, PALM_BOX
 
 __all__ = ["SE3DiF", "SE3DiFConfig", "gripper_points"]
 
@@ -92,7 +92,7 @@ def gripper_points(n: int = 30) -> np.ndarray:
     """``n`` fixed points on the Panda gripper's fork, metres, gripper frame: ``(n, 3)``.
 
     The fork is four segments in the x-z plane (the drawing of
-    :func:`equigrasp.sim.gripper.gripper_marker`): the stem from the hand base to the palm
+    :func:`equigrasp.gripper.gripper_marker`): the stem from the hand base to the palm
     top, the bar between the finger bases, and the two fingers to their tips (finger x at
     the centre of the open finger box). Each finger gets ``round(n / 5)`` points, the bar
     ``round(2 n / 5)`` and the stem the rest (30: 6, 12, 6 + 6), at the midpoints of equal

@@ -28,6 +28,8 @@ import h5py
 import numpy as np
 import trimesh
 
+from equigrasp.data.names import SPLITS
+
 __all__ = [
     "SPLITS",
     "SUCCESS_KEY",
@@ -45,7 +47,6 @@ __all__ = [
 
 SUCCESS_KEY = "grasps/qualities/flex/object_in_gripper"
 TRANSFORMS_KEY = "grasps/transforms"
-SPLITS: tuple[str, ...] = ("train", "val", "test")
 
 
 @dataclass

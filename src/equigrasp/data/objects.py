@@ -37,6 +37,8 @@ import numpy as np
 import trimesh
 from scipy.spatial import ConvexHull
 
+from equigrasp.data.names import CATEGORIES
+
 __all__ = [
     "CATEGORIES",
     "INT_PARAMS",
@@ -47,8 +49,6 @@ __all__ = [
     "sample_params",
 ]
 
-#: The four benchmark categories (the paper's ACRONYM categories, lower case).
-CATEGORIES: tuple[str, ...] = ("laptop", "mug", "bowl", "pencil")
 
 #: Uniform sampling range ``(low, high)`` of every continuous parameter, per category
 #: (metres, degrees for ``lid_angle_deg``, dimensionless ratios otherwise).

@@ -1,11 +1,10 @@
 """Headless pictures of procedural objects (matplotlib, Agg backend).
 
-``python -m equigrasp.data.render docs/objects.png`` regenerates the README picture.
+``equigrasp render docs/objects.png --generator 2 --seeds ...`` regenerates the README picture.
 """
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import manifold3d
@@ -109,17 +108,3 @@ def render_objects(
     fig.savefig(out, dpi=dpi)
     plt.close(fig)
     return out
-
-
-def main(argv: list[str] | None = None) -> None:
-    """Command line: ``python -m equigrasp.data.render OUT.png [--seeds 0 1 2] [--generator 2]``."""
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("out", nargs="?", default="docs/objects.png")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--generator", type=int, choices=(1, 2), default=1)
-    args = parser.parse_args(argv)
-    print(render_objects(args.out, tuple(args.seeds), generator=args.generator))
-
-
-if __name__ == "__main__":
-    main()

@@ -13,7 +13,7 @@ labeller of :mod:`equigrasp.sim`. It is a geometric heuristic, not ground truth:
    or finger centre is inside the object, are rejected.
 
 Gripper frame as in ACRONYM (+z approach, x closing, origin at the hand base); boxes from
-:mod:`equigrasp.sim.gripper`.
+:mod:`equigrasp.gripper`.
 """
 
 from __future__ import annotations

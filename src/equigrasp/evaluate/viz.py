@@ -2,7 +2,7 @@
 
 Grippers are drawn as the usual ACRONYM / GraspNet "fork" (stem from the hand base to the
 palm, bar between the fingers, two fingers to the tips), in the gripper frame of
-:mod:`equigrasp.sim.gripper` (+z approach, x closing).
+:mod:`equigrasp.gripper` (+z approach, x closing).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from equigrasp.sim.gripper import FINGER_BOX, PALM_BOX
+from equigrasp.gripper import FINGER_BOX, PALM_BOX
 
 __all__ = ["gripper_segments", "save_html", "save_png"]
 

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import trimesh
 
-from equigrasp.sim import gripper as gr
+from equigrasp import gripper as gr
 from equigrasp.sim.convex import validate_mesh
 
 __all__ = ["AntipodalConfig", "CandidateSet", "prefilter", "sample_antipodal", "surface_points"]

@@ -37,6 +37,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from equigrasp._io import atomic_write
+from equigrasp.data.names import SPLITS
 
 __all__ = [
     "BENCHMARK_FORMAT",
@@ -50,7 +51,6 @@ __all__ = [
 BENCHMARK_FORMAT = "equigrasp-benchmark"
 BENCHMARK_VERSION = 2
 READABLE_VERSIONS = (1, 2)
-SPLITS = ("train", "val", "test")
 
 
 def grasps_to_quat_pos(grasps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -38,8 +38,9 @@ def _names(option: str, text: str, known: tuple[str, ...], what: str) -> tuple[s
 
 def check_generate_args(args: argparse.Namespace) -> None:
     """Check the parsed options of ``equigrasp data generate`` (see its ``--help``)."""
-    from equigrasp.sim.generate import CATEGORIES, DEFAULT_COUNTS, SPLITS
+    from equigrasp.data.names import CATEGORIES, SPLITS
     from equigrasp.sim.mujoco_sim import SimConfig, parse_sim_overrides
+    from equigrasp.sim.settings import DEFAULT_COUNTS
 
     for option, value in (("--out", args.out), ("--pack", args.pack)):
         if value is not None and Path(value).exists() and not Path(value).is_dir():

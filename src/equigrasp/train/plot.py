@@ -1,4 +1,4 @@
-"""Training curves of one or more run folders: ``python -m equigrasp.train.plot RUN... --out PNG``.
+"""Training curves of one or more run folders: ``equigrasp plot RUN... --out PNG``.
 
 Reads each run's ``train_log.csv`` (loss per logged step, smoothed by a running mean over
 ``--smooth`` rows) and ``val_log.csv`` (validation loss and EMD) and draws three panels:
@@ -10,9 +10,7 @@ with ``train.init_from`` = FIRST's model) continues FIRST, its steps shifted by 
 
 from __future__ import annotations
 
-import argparse
 import csv
-import sys
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
@@ -120,28 +118,3 @@ def plot_runs(
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Command-line entry point."""
-    ap = argparse.ArgumentParser(prog="python -m equigrasp.train.plot", description=__doc__)
-    ap.add_argument(
-        "runs",
-        nargs="+",
-        help="run folders (equigrasp train --out); FIRST+THEN joins a continued run",
-    )
-    ap.add_argument("--out", required=True, help="PNG to write")
-    ap.add_argument("--labels", nargs="+", default=None)
-    ap.add_argument("--smooth", type=int, default=10)
-    args = ap.parse_args(argv)
-    try:
-        path = plot_runs(args.runs, args.out, args.labels, args.smooth)
-    except (FileNotFoundError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    print(f"wrote {path}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -1,8 +1,9 @@
 """Command-line entry point: ``equigrasp <command> ...``.
 
-Each sub-command lives in the module that implements it and registers itself through an
-``add_parser(subparsers)`` function; this file only wires them together, importing each
-lazily so that ``equigrasp --help`` stays fast.
+Every sub-command has a module in this package that builds its parser
+(``add_parser(subparsers)``) and imports the library that does the work only when the
+command runs, so ``equigrasp --help`` (and any ``<command> --help``) loads neither MuJoCo,
+PyTorch nor trimesh.
 """
 
 from __future__ import annotations
@@ -15,11 +16,15 @@ from collections.abc import Sequence
 # (command name, module path). Each module defines ``add_parser(subparsers) -> None`` and
 # sets ``func`` on its parser via ``set_defaults(func=...)``; ``func(args) -> int``.
 _COMMANDS: list[tuple[str, str]] = [
-    ("data", "equigrasp.sim.generate"),
-    ("label", "equigrasp.sim.label_mesh"),
-    ("train", "equigrasp.train.cli"),
-    ("sample", "equigrasp.sample_cli"),
+    ("sample", "equigrasp.cli.sample"),
     ("evaluate", "equigrasp.evaluate.cli"),
+    ("train", "equigrasp.cli.train"),
+    ("data", "equigrasp.cli.data"),
+    ("label", "equigrasp.cli.label"),
+    ("demo", "equigrasp.cli.demo"),
+    ("plot", "equigrasp.cli.plot"),
+    ("render", "equigrasp.cli.render"),
+    ("agreement", "equigrasp.cli.agreement"),
 ]
 
 
@@ -55,6 +60,3 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"equigrasp: error: {exc}", file=sys.stderr)
         return 2
 
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from equigrasp.sim import gripper as gr
+from equigrasp import gripper as gr
 from tests.standins import write_gripper_files
 
 
