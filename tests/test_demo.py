@@ -118,8 +118,12 @@ def test_real_captures_on_standins(tmp_path) -> None:
     out = tmp_path / "out"
     out.mkdir()
     torch.set_num_threads(1)
-    rows = real_captures(GraspGenerator.from_pretrained("partial"), fx, out, 6, 0)
+    partial = GraspGenerator.from_pretrained("partial")
+    rows = real_captures(partial, fx, out, 6, 0)
     assert [r["name"] for r in rows] == ["blue_mug", "red_mug"]
     assert rows[0]["returned"] == 6 and rows[0]["model_points"] == 512
-    assert 0 <= rows[0]["collision_free"] <= 6 and (out / rows[0]["png"]).is_file()
+    # the collision-free count is that of predict's own collision filter on the same draw
+    same = partial.predict(good["smoothed_object_pc"], 6, seed=0, filter_collisions=True,
+                           keep_invalid=True)  # fmt: skip
+    assert rows[0]["collision_free"] == int(same.valid.sum()) and (out / rows[0]["png"]).is_file()
     assert "only 1 distinct point" in rows[1]["error"]

@@ -77,7 +77,18 @@ def test_predict_returns_checked_numpy_grasps(gen: GraspGenerator, mug: np.ndarr
     # a trained model grasps the mug: the pads' centre near its surface, the mug between them
     assert _near_cloud(g, mug).max() < 0.03
     assert (g.points_between > 0).mean() >= 0.75
-    assert ((g.width > 0) & (g.width <= MAX_OPENING)).all()
+    # width and points between the fingers against a plain per-grasp computation
+    for pose, width, count in zip(g.poses, g.width, g.points_between, strict=True):
+        local = (np.linalg.inv(pose) @ np.c_[mug, np.ones(len(mug))].T).T[:, :3]
+        gap = (
+            (np.abs(local[:, 0]) <= FINGER_BOX.lo[0])
+            & (np.abs(local[:, 1]) <= FINGER_BOX.hi[1])
+            & (local[:, 2] >= FINGER_BOX.lo[2])
+            & (local[:, 2] <= FINGER_BOX.hi[2])
+        )
+        assert count == gap.sum()
+        want = min(2 * np.abs(local[gap, 0]).max(), MAX_OPENING) if gap.any() else MAX_OPENING
+        assert width == pytest.approx(want, abs=1e-12)
     assert g.valid.all() and g.collision_points is None and g.table_clearance is None
     np.testing.assert_array_equal(g.points, mug)  # 1024 distinct points: used as given
 

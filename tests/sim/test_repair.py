@@ -41,7 +41,9 @@ def test_punched_mug_simulates_like_the_intact_mug(tmp_path, monkeypatch):
     ref = evaluate_grasps(obj, cs.grasps)  # the exact convex parts of the generator
     got = evaluate_grasps(holed, cs.grasps)  # repaired inside, then decomposed
     assert got.success.any()
-    assert (got.success == ref.success).mean() >= 0.75
+    # the repair is within 0.02 mm of the intact mug: every outcome is the same
+    np.testing.assert_array_equal(got.success, ref.success)
+    np.testing.assert_array_equal(got.reason, ref.reason)
     # a non-watertight mesh also goes through the repair in the decomposition itself
     assert len(convex_decomposition(holed)) == len(convex_decomposition(ensure_watertight(holed)))
 
