@@ -1,7 +1,9 @@
 """Training configuration: YAML files merged over defaults, with ``--set a.b=value`` overrides.
 
 Unknown keys are an error (a typo must not silently train the wrong model). The ``model``
-section is passed to :class:`equigrasp.core.model.EquiGraspFlowConfig` (paper defaults).
+section's ``type`` picks the model (:func:`equigrasp.baselines.build_model`): absent or
+``equigraspflow``, the other keys are :class:`equigrasp.core.model.EquiGraspFlowConfig`
+fields (paper defaults); ``graspnet`` or ``se3dif``, the fields of that baseline's config.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ __all__ = ["DEFAULTS", "apply_overrides", "check_device", "load_config", "merge"
 DEFAULTS: dict[str, Any] = {
     "name": "equigraspflow",
     "seed": 0,
-    "model": {},  # EquiGraspFlowConfig fields; empty = the paper's architecture
+    "model": {},  # type (equigraspflow | graspnet | se3dif) + its config's fields; {} = paper
     "data": {
         "source": "benchmark",  # benchmark | acronym | synthetic
         "root": None,  # benchmark folder, or a shipped one by name: v1 (None) | v2 | v3
@@ -238,9 +240,75 @@ def check_device(name: Any, option: str, auto: bool = True) -> None:
         raise ValueError(f"{option}={name!r} but MPS is not available on this machine")
 
 
+def _check_field_types(m: dict[str, Any], fields: dict[str, Any]) -> None:
+    """Types of the ``model`` keys ``m`` by the defaults of a config dataclass's ``fields``
+    (``{name: dataclasses.Field}``): bools, integers, numbers, lists of integers or numbers,
+    lists of lists of integers."""
+    for name, value in m.items():
+        key, default = f"model.{name}", fields[name].default
+        if isinstance(default, bool):
+            _bool(key, value)
+        elif isinstance(default, tuple):
+            if default and all(isinstance(v, tuple) for v in default):
+                ok = isinstance(value, list | tuple) and all(
+                    isinstance(w, list | tuple) and all(_is_int(v) for v in w) for w in value
+                )
+                if not ok:
+                    raise _bad(key, "a list of lists of integers", value)
+            elif default and all(isinstance(v, float) for v in default):
+                ok = isinstance(value, list | tuple) and all(
+                    isinstance(v, int | float) and not isinstance(v, bool) for v in value
+                )
+                if not ok:
+                    raise _bad(key, "a list of numbers", value)
+            elif not isinstance(value, list | tuple) or not all(_is_int(v) for v in value):
+                raise _bad(key, "a list of integers", value)
+        elif isinstance(default, int):
+            if not _is_int(value):
+                raise _bad(key, "an integer", value)
+        elif isinstance(default, float) and (
+            not isinstance(value, int | float) or isinstance(value, bool)
+        ):
+            raise _bad(key, "a number", value)
+
+
+#: A config class's own prefix of its messages (``"se3dif config: k must be ..."``).
+_CONFIG_PREFIX = re.compile(r"^\w+ config: ")
+
+
 def _check_model(m: dict[str, Any]) -> None:
-    """Types of the ``model`` section by :class:`EquiGraspFlowConfig`'s fields, then its
-    own range checks (their messages prefixed with ``model.``)."""
+    """The ``model`` section: ``model.type`` (absent: ``equigraspflow``) picks the config
+    class (:func:`equigrasp.baselines.model_config`); the keys' types by its fields, then
+    its own range checks (their messages prefixed with ``model.``)."""
+    import dataclasses
+
+    from equigrasp.baselines import CONFIG_TYPES, config_class, model_config
+
+    m = dict(m)
+    kind = m.pop("type", "equigraspflow")
+    if kind == "equigraspflow":
+        _check_equigraspflow(m)
+        return
+    if not isinstance(kind, str) or kind not in CONFIG_TYPES:
+        raise _bad("model.type", f"equigraspflow or one of {', '.join(sorted(CONFIG_TYPES))}", kind)
+    fields = {f.name: f for f in dataclasses.fields(config_class(kind))}
+    unknown = sorted(set(m) - set(fields))
+    if unknown:
+        keys = ", ".join("model." + k for k in unknown)
+        raise ValueError(
+            f"{keys}: not {'a key' if len(unknown) == 1 else 'keys'} of the {kind} model "
+            f"(model.type={kind}); known: {sorted(fields)}"
+        )
+    _check_field_types(m, fields)
+    try:
+        model_config({"type": kind, **m})
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"model.{_CONFIG_PREFIX.sub('', str(exc))}") from None
+
+
+def _check_equigraspflow(m: dict[str, Any]) -> None:
+    """Types of an EquiGraspFlow ``model`` section by :class:`EquiGraspFlowConfig`'s fields,
+    then its own range checks (their messages prefixed with ``model.``)."""
     import dataclasses
 
     from equigrasp.core.model import EquiGraspFlowConfig
@@ -252,20 +320,7 @@ def _check_model(m: dict[str, Any]) -> None:
             f"unknown EquiGraspFlow config keys {['model.' + k for k in unknown]}; "
             f"known: {sorted(fields)}"
         )
-    for name, value in m.items():
-        key, default = f"model.{name}", fields[name].default
-        if isinstance(default, bool):
-            _bool(key, value)
-        elif isinstance(default, tuple):
-            if not isinstance(value, list | tuple) or not all(_is_int(v) for v in value):
-                raise _bad(key, "a list of integers", value)
-        elif isinstance(default, int):
-            if not _is_int(value):
-                raise _bad(key, "an integer", value)
-        elif isinstance(default, float) and (
-            not isinstance(value, int | float) or isinstance(value, bool)
-        ):
-            raise _bad(key, "a number", value)
+    _check_field_types(m, fields)
     try:
         EquiGraspFlowConfig.from_dict(dict(m))
     except ValueError as exc:
@@ -339,6 +394,13 @@ def validate(cfg: dict[str, Any], sections: Sequence[str] | None = None) -> dict
     for section, check in _SECTIONS.items():
         if section in todo:
             check(cfg[section])
+    kind = (cfg.get("model") or {}).get("type", "equigraspflow")
+    precision = cfg["train"]["precision"] if "train" in todo else "full"
+    if "model" in todo and kind != "equigraspflow" and precision != "full":
+        raise ValueError(
+            f"train.precision={precision} is EquiGraspFlow's fast path; "
+            f"model.type={kind} trains at train.precision=full"
+        )
     return cfg
 
 

@@ -1,5 +1,11 @@
 """The training loop: flow matching on grasp sets, data-parallel, exactly resumable.
 
+The model is built from the config's ``model`` section by
+:func:`equigrasp.baselines.build_model`: EquiGraspFlow (flow matching), or a baseline
+(``model.type``: ``graspnet``, ``se3dif``), which trains with its own loss. ``train_log.csv``
+has a column per part of the model's loss (its ``loss(..., return_parts=True)`` names:
+``rotation``, ``translation`` for EquiGraspFlow).
+
 Randomness is keyed, not streamed. The global batch of step ``s`` has ``B =
 train.batch_clouds`` slots; slot ``j`` takes object ``perm_e[(s B + j) mod n]`` (a seeded
 permutation per epoch ``e``), draws its cloud, rotation and grasp subset from its own
@@ -48,14 +54,17 @@ import torch.distributed as dist
 import yaml
 
 from equigrasp import _io
+from equigrasp.baselines import build_model, load_model, model_type_of
 from equigrasp.train.config import check_device, validate
 from equigrasp.train.sources import load_records
 from equigrasp.train.state import STATE_NAME, load_state, save_state
 
-__all__ = ["Trainer", "learning_rate", "recover_run_folder", "train"]
+__all__ = ["Trainer", "learning_rate", "recover_run_folder", "train", "train_fields"]
 
 TRAIN_LOG = "train_log.csv"
 VAL_LOG = "val_log.csv"
+#: ``train_log.csv`` columns of an EquiGraspFlow run; other models' loss parts replace
+#: ``rotation`` and ``translation`` (:func:`train_fields`).
 TRAIN_FIELDS = ["step", "loss", "rotation", "translation", "grad_norm", "lr", "elapsed_s"]
 VAL_FIELDS = ["step", "val_loss", "val_emd", "best_emd"]
 
@@ -64,6 +73,15 @@ def _key(*parts: int) -> int:
     """A 63-bit seed from integers (numpy SeedSequence hashing)."""
     s = np.random.SeedSequence([int(p) % (2**63) for p in parts]).generate_state(2, np.uint32)
     return (int(s[0]) << 31 | int(s[1]) >> 1) & (2**63 - 1)
+
+
+def train_fields(parts: list[str]) -> list[str]:
+    """``train_log.csv`` columns for a model whose loss has the parts ``parts``."""
+    fixed = ["step", "loss", "grad_norm", "lr", "elapsed_s"]
+    clash = sorted(set(parts) & set(fixed))
+    if clash:
+        raise ValueError(f"loss part names {clash} clash with the train log's own columns")
+    return [*fixed[:2], *parts, *fixed[2:]]
 
 
 def learning_rate(t: dict[str, Any], step: int) -> float:
@@ -121,7 +139,6 @@ class Trainer:
     """
 
     def __init__(self, cfg: dict[str, Any], out_dir: str | Path, progress: bool = True) -> None:
-        from equigrasp.core.model import EquiGraspFlow, EquiGraspFlowConfig
         from equigrasp.data.dataset import GraspDataset
 
         self.cfg = validate(cfg)
@@ -144,24 +161,14 @@ class Trainer:
         torch.manual_seed(self.seed)
         np.random.seed(self.seed % 2**32)
         random.seed(self.seed)
-        self.model = EquiGraspFlow(EquiGraspFlowConfig.from_dict(dict(cfg["model"])))
+        self.model = build_model(dict(cfg["model"]))
+        #: ``equigraspflow``, ``graspnet`` or ``se3dif``
+        self.model_type = model_type_of(self.model)
+        #: the names of the loss parts (train log columns), known after the first step
+        self.loss_parts: list[str] | None = None
+        self._parts_shared = False  # torchrun: the names were sent from rank 0
         if t.get("init_from"):  # e.g. continue a finished schedule with a fresh one
-            init = EquiGraspFlow.from_pretrained(t["init_from"])
-            mine = self.model.config
-            # a paper model may seed a moment-channel model: the moment weights start at zero,
-            # so the new model starts out computing exactly the saved model's function
-            adds_moments = (
-                mine.moment_channels
-                and not init.config.moment_channels
-                and dataclasses.replace(init.config, moment_channels=True) == mine
-            )
-            if init.config != mine and not adds_moments:
-                raise ValueError(
-                    f"train.init_from={t['init_from']!r}: its architecture differs from the "
-                    "config's model section"
-                )
-            # equal configs but for moment_channels: only field.moment_weight is missing
-            self.model.load_state_dict(init.state_dict(), strict=not adds_moments)
+            self._init_from(str(t["init_from"]))
         self.model.to(device=self.device, dtype=self.dtype)
         if self.distributed:
             for p in self.model.parameters():
@@ -197,6 +204,38 @@ class Trainer:
         self.step = 0
         self.best_emd = math.inf
 
+    def _init_from(self, folder: str) -> None:
+        """Copy the weights of the saved model ``folder`` (``train.init_from``) into the
+        model; its type and architecture must be the config's."""
+        init = load_model(folder)
+        kind = model_type_of(init)
+        if kind != self.model_type:
+            raise ValueError(
+                f"train.init_from={folder!r} holds a {kind} model; the config's model section "
+                f"is a {self.model_type} model (model.type)"
+            )
+        mine = self.model.config
+        # a paper model may seed a moment-channel model: the moment weights start at zero,
+        # so the new model starts out computing exactly the saved model's function
+        adds_moments = (
+            kind == "equigraspflow"
+            and mine.moment_channels
+            and not init.config.moment_channels
+            and dataclasses.replace(init.config, moment_channels=True) == mine
+        )
+        if init.config != mine and not adds_moments:
+            raise ValueError(
+                f"train.init_from={folder!r}: its architecture differs from the "
+                "config's model section"
+            )
+        if not getattr(init, "has_encoder", True):
+            raise ValueError(
+                f"train.init_from={folder!r} is a sampler-only {kind} folder (no encoder "
+                "weights), which cannot be trained on; use a run's latest/ or best/ folder"
+            )
+        # equal configs but for moment_channels: only field.moment_weight is missing
+        self.model.load_state_dict(init.state_dict(), strict=not adds_moments)
+
     # ------------------------------------------------------------------ random keys
     @functools.lru_cache(maxsize=4)  # noqa: B019 (a handful of epochs, trainer-lifetime)
     def _perm(self, epoch: int) -> np.ndarray:
@@ -225,23 +264,32 @@ class Trainer:
         """Zero and accumulate this rank's gradients of the global mean loss, all-reduced."""
         self.model.train()
         self.optimizer.zero_grad(set_to_none=True)
-        sums = torch.zeros(3, dtype=torch.float64)
+        extra = {}
+        if self.model_type == "equigraspflow":  # bf16: core.fast (config: EquiGraspFlow only)
+            extra["precision"] = self.cfg["train"].get("precision", "full")
+        sums: torch.Tensor | None = None
         for j in self.slots:
             item = self.slot_item(step, j)
             pts = item["points"].to(self.device).unsqueeze(0)
             grasps = [item["grasps"].to(self.device)]
             loss, parts = self.model.loss(
-                pts,
-                grasps,
-                generator=self.slot_generator(step, j),
-                return_parts=True,
-                precision=self.cfg["train"].get("precision", "full"),  # bf16: core.fast
+                pts, grasps, generator=self.slot_generator(step, j), return_parts=True, **extra
             )
             (loss / self.batch).backward()
-            sums += torch.tensor(
-                [loss.item(), parts["rotation"].item(), parts["translation"].item()],
-                dtype=torch.float64,
-            )
+            if self.loss_parts is None:
+                train_fields(list(parts))  # names that clash with the log's columns fail here
+                self.loss_parts = list(parts)
+            vals = [loss.item(), *(parts[k].item() for k in self.loss_parts)]
+            row_sums = torch.tensor(vals, dtype=torch.float64)
+            sums = row_sums if sums is None else sums + row_sums
+        if self.distributed and not self._parts_shared:
+            names = [self.loss_parts]  # rank 0 has slot 0; a rank without slots learns them
+            dist.broadcast_object_list(names, src=0)
+            self.loss_parts = names[0]
+            self._parts_shared = True
+        assert self.loss_parts is not None
+        if sums is None:
+            sums = torch.zeros(1 + len(self.loss_parts), dtype=torch.float64)
         params = list(self.model.parameters())
         for p in params:
             if p.grad is None:
@@ -257,7 +305,10 @@ class Trainer:
             dist.all_reduce(s)
             sums = s.cpu()
         sums /= self.batch
-        return {"loss": float(sums[0]), "rotation": float(sums[1]), "translation": float(sums[2])}
+        return {
+            "loss": float(sums[0]),
+            **{k: float(v) for k, v in zip(self.loss_parts, sums[1:], strict=True)},
+        }
 
     def train_step(self) -> dict[str, float]:
         """One optimizer step at ``self.step``; returns the logged row."""
@@ -297,14 +348,11 @@ class Trainer:
             g.manual_seed(_key(self.seed, i, 3))
             losses.append(float(self.model.loss(pts[None], [gt.to(self.device)], generator=g)))
             g.manual_seed(_key(self.seed, i, 4))
-            gen = self.model.sample(
-                pts,
-                int(v["grasps"]),
-                steps=int(v["ode_steps"]),
-                guidance=float(v["guidance"]),
-                solver=str(v["solver"]),
-                generator=g,
-            )
+            flow = {}  # the ODE options of EquiGraspFlow; the baselines have their own samplers
+            if self.model_type == "equigraspflow":
+                flow = {"steps": int(v["ode_steps"]), "guidance": float(v["guidance"])}
+                flow["solver"] = str(v["solver"])
+            gen = self.model.sample(pts, int(v["grasps"]), generator=g, **flow)
             emds.append(emd(gen.cpu(), item["grasps"], seed=item["name"]))
         self.model.train()
         return {"val_loss": float(np.mean(losses)), "val_emd": float(np.mean(emds))}
@@ -325,7 +373,10 @@ class Trainer:
     def _publish(self, name: str) -> None:
         """Write the model folder ``out/name`` whole: built aside, flushed, swapped in."""
         stage = _io.staging_dir(self.out / name)
-        self.model.save_pretrained(stage, metadata=self._model_meta())
+        # GraspNet writes its sampler only by default: a run's folders keep the encoder too,
+        # so that train.init_from can start from them
+        extra = {"include_encoder": True} if self.model_type == "graspnet" else {}
+        self.model.save_pretrained(stage, metadata=self._model_meta(), **extra)
         for f in stage.iterdir():
             _io.apply_umask(f)  # safetensors writes 0600
         _io.replace_dir(stage, self.out / name)
@@ -344,8 +395,8 @@ class Trainer:
         self.best_emd = math.inf if meta["best_emd"] is None else float(meta["best_emd"])
         for ds in self.datasets.values():
             ds._calls = self.step
-        if self.rank == 0:
-            for name, fields in ((TRAIN_LOG, TRAIN_FIELDS), (VAL_LOG, VAL_FIELDS)):
+        if self.rank == 0:  # the train log keeps its own header (the model's loss parts)
+            for name, fields in ((TRAIN_LOG, None), (VAL_LOG, VAL_FIELDS)):
                 _truncate_csv(self.out / name, fields, self.step)
 
     # ------------------------------------------------------------------ loop
@@ -373,9 +424,10 @@ class Trainer:
                 row = self.train_step()
                 row["elapsed_s"] = time.perf_counter() - start
                 if self.rank == 0 and (self.step % t["log_every"] == 0 or self.step == total):
-                    _append_csv(self.out / TRAIN_LOG, TRAIN_FIELDS, row)
+                    assert self.loss_parts is not None
+                    _append_csv(self.out / TRAIN_LOG, train_fields(self.loss_parts), row)
                     if writer is not None:
-                        for k in ("loss", "rotation", "translation", "grad_norm"):
+                        for k in ("loss", *self.loss_parts, "grad_norm"):
                             writer.add_scalar(f"train/{k}", row[k], self.step)
                 last = self.step == total
                 if (v["every"] and self.step % v["every"] == 0) or last:
@@ -428,14 +480,18 @@ def _append_csv(path: Path, fields: list[str], row: dict[str, Any]) -> None:
         )
 
 
-def _truncate_csv(path: Path, fields: list[str], step: int) -> None:
+def _truncate_csv(path: Path, fields: list[str] | None, step: int) -> None:
     """Keep the rows up to ``step`` (a killed run logs past its last checkpoint), each step
-    once, in order; a row cut short by a kill is dropped."""
+    once, in order; a row cut short by a kill is dropped. ``fields``: the columns written
+    (``None``: the file's own header)."""
     if not path.exists():
         return
     rows: list[dict[str, Any]] = []
     with path.open(newline="") as f:
-        for r in csv.DictReader(f):
+        reader = csv.DictReader(f)
+        if fields is None:
+            fields = list(reader.fieldnames or [])
+        for r in reader:
             if None in r.values() or None in r or not str(r.get("step", "")).isdigit():
                 continue  # cut short (missing fields) or not a row of this log
             if int(r["step"]) <= step and (not rows or int(r["step"]) > int(rows[-1]["step"])):
