@@ -8,6 +8,11 @@ Examples::
     equigrasp evaluate --model runs/mine/best --experiment timing     # Table 4
     equigrasp evaluate --model full --seeds 0,1,2                     # mean of 3 draws
 
+The model is any saved model folder: EquiGraspFlow, or a baseline trained with
+``equigrasp train`` (``model.type`` graspnet or se3dif). ``--guidance``, ``--steps`` and
+``--solver`` are EquiGraspFlow's ODE options; the baselines sample with their own samplers
+and refuse them.
+
 The test objects come from the data section of the model's training config (saved in its
 ``config.json``), or from ``--config FILE`` / ``--set data.KEY=VALUE``. Each experiment
 writes ``<experiment>.json``, ``.md`` (the paper's table layout, with the paper's numbers
@@ -75,23 +80,25 @@ def _pick(records: list[Any], per_category: int | None) -> list[Any]:
 def _references(
     model: Any, records: list[Any], settings: Any, used: dict[str, Any], progress: bool
 ) -> dict[str, Any]:
-    """Reference rows: the same model without guidance, an untrained model, and the
-    object's own held-out successful grasps (the EMD floor and the simulator's ceiling)."""
+    """Reference rows: the same model without guidance (EquiGraspFlow only), an untrained
+    model of the same class and architecture, and the object's own held-out successful
+    grasps (the EMD floor and the simulator's ceiling)."""
     import dataclasses
 
     import torch
 
-    from equigrasp.core.model import EquiGraspFlow
-    from equigrasp.evaluate.experiments import run_average
+    from equigrasp.evaluate.experiments import is_flow_model, run_average
 
     kw = {"cloud": used["cloud"], "rotations": used["rotations"], "views": used["views"]}
     if used["cloud"] == "partial":
         kw["num_points"] = None
-    plain = dataclasses.replace(settings, guidance=1.0)
-    out = {"no guidance (beta = 1)": run_average(model, records, plain, progress=progress, **kw)}
+    out = {}
+    if is_flow_model(model):
+        plain = dataclasses.replace(settings, guidance=1.0)
+        out["no guidance (beta = 1)"] = run_average(model, records, plain, progress=progress, **kw)
     ref = next(model.parameters())
     torch.manual_seed(settings.seed)
-    fresh = EquiGraspFlow(model.config).to(device=ref.device, dtype=ref.dtype).eval()
+    fresh = type(model)(model.config).to(device=ref.device, dtype=ref.dtype).eval()
     out["untrained (same architecture)"] = run_average(
         fresh, records, settings, progress=progress, **kw
     )
@@ -106,9 +113,25 @@ def _out_dir(args: argparse.Namespace, model_dir: Path) -> Path:
     return Path(args.out) if args.out else Path("eval") / model_dir.parent.name / model_dir.name
 
 
-def _label(args: argparse.Namespace, model_dir: Path) -> str:
-    """``--label``, or ``ours (<parent>/<model folder>)``: the model's name in the tables."""
-    return args.label or f"ours ({model_dir.parent.name}/{model_dir.name})"
+def _label(args: argparse.Namespace, model_dir: Path, kind: str = "equigraspflow") -> str:
+    """``--label``, or ``ours (<parent>/<model folder>)`` (a baseline: ``<type> (...)``):
+    the model's name in the tables."""
+    who = "ours" if kind == "equigraspflow" else kind
+    return args.label or f"{who} ({model_dir.parent.name}/{model_dir.name})"
+
+
+def _check_sampler_args(args: argparse.Namespace, kind: str) -> None:
+    """EquiGraspFlow's ODE options given for a baseline (``kind``): a one-line error."""
+    if kind == "equigraspflow":
+        return
+    given = [
+        f"--{name}" for name in ("guidance", "steps", "solver") if getattr(args, name) is not None
+    ]
+    if given:
+        raise ValueError(
+            f"{', '.join(given)}: EquiGraspFlow's sampler options; the {kind} model in "
+            f"{args.model} samples with its own sampler (leave them out)"
+        )
 
 
 def _parse_seeds(text: str) -> list[int]:
@@ -184,6 +207,7 @@ def _config(args: argparse.Namespace, saved: dict[str, Any] | None) -> dict[str,
 
 def _run_seeds(args: argparse.Namespace, model_dir: Path) -> int:
     """``--seeds``: the experiment once per seed into ``OUT/seed<S>``, then the summary."""
+    from equigrasp.baselines import saved_model_type
     from equigrasp.evaluate.report import combine_seeds, write_seeds_report
 
     if args.experiment not in ("average", "partial"):
@@ -197,7 +221,8 @@ def _run_seeds(args: argparse.Namespace, model_dir: Path) -> int:
         sub = out / f"seed{seed}"
         _run(argparse.Namespace(**{**vars(args), "seeds": None, "seed": seed, "out": str(sub)}))
         results[seed] = json.loads((sub / f"{args.experiment}.json").read_text())
-    paths = write_seeds_report(combine_seeds(results), out, _label(args, model_dir))
+    label = _label(args, model_dir, saved_model_type(model_dir))
+    paths = write_seeds_report(combine_seeds(results), out, label)
     print(paths["md"].read_text())
     print("wrote " + ", ".join(str(p) for p in paths.values()))
     return 0
@@ -206,7 +231,7 @@ def _run_seeds(args: argparse.Namespace, model_dir: Path) -> int:
 def _run(args: argparse.Namespace) -> int:
     import torch
 
-    from equigrasp.core.model import EquiGraspFlow
+    from equigrasp.baselines import load_model, saved_model_type
     from equigrasp.evaluate.experiments import (
         EvalSettings,
         _sim_config,
@@ -224,6 +249,8 @@ def _run(args: argparse.Namespace) -> int:
     sim_overrides = parse_sim_overrides(args.sim_set or [])
     _sim_config(args.sim_gravity, sim_overrides)  # bad settings fail before the model loads
     meta = _model_metadata(model_dir)
+    kind = saved_model_type(model_dir)
+    _check_sampler_args(args, kind)  # ODE options for a baseline fail before it loads
     saved = meta.get("train_config")
     cfg = _config(args, saved)  # bad data settings fail before any experiment runs
     if args.seeds:
@@ -234,7 +261,7 @@ def _run(args: argparse.Namespace) -> int:
             _run(argparse.Namespace(**{**vars(args), "experiment": exp}))
         return 0
     dtype = torch.float64 if args.dtype == "float64" else torch.float32
-    model = EquiGraspFlow.from_pretrained(model_dir, device=args.device, dtype=dtype)
+    model = load_model(model_dir, device=args.device, dtype=dtype)
     model.eval()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -242,19 +269,20 @@ def _run(args: argparse.Namespace) -> int:
     d = cfg["data"]
     aug = d["augmentation"] if saved else "so3"
     paper_key = f"{'partial' if exp == 'partial' else 'full'}_{aug}"
-    label = _label(args, model_dir)
+    label = _label(args, model_dir, kind)
     defaults = {
         "average": (100, 100, 2.0),
         "partial": (100, 100, 2.0),
         "consistency": (100, 25, 2.5),
         "timing": (100, 0, 2.0),
     }[exp]
+    flow = kind == "equigraspflow"  # ODE options: EquiGraspFlow only (None for baselines)
     settings = EvalSettings(
         grasps=args.grasps or defaults[0],
         sim_grasps=min(args.sim_grasps or defaults[1], args.grasps or defaults[0]),
-        guidance=defaults[2] if args.guidance is None else args.guidance,
-        steps=args.steps,
-        solver=args.solver,
+        guidance=(defaults[2] if args.guidance is None else args.guidance) if flow else None,
+        steps=(args.steps or 20) if flow else None,
+        solver=(args.solver or "rkmk4") if flow else None,
         sim=args.sim and exp != "timing",
         seed=args.seed,
         sim_gravity=args.sim_gravity,
@@ -382,10 +410,12 @@ def add_parser(subparsers: Any) -> None:
         "--guidance",
         type=float,
         default=None,
-        help="guidance weight (default 2.0; consistency 2.5)",
+        help="guidance weight (default 2.0; consistency 2.5; EquiGraspFlow only)",
     )
-    p.add_argument("--steps", type=int, default=20, help="ODE steps")
-    p.add_argument("--solver", default="rkmk4", choices=("rkmk4", "euler"))
+    p.add_argument("--steps", type=int, default=None, help="ODE steps (default 20)")
+    p.add_argument(
+        "--solver", default=None, choices=("rkmk4", "euler"), help="ODE solver (default rkmk4)"
+    )
     p.add_argument("--repeats", type=int, default=5, help="timing repeats")
     seed = p.add_mutually_exclusive_group()
     seed.add_argument("--seed", type=int, default=0)

@@ -1,10 +1,15 @@
 """The paper's evaluation experiments (EquiGraspFlow, CoRL 2024, Sec. 5) on a trained model.
 
+The model is EquiGraspFlow or a baseline (:mod:`equigrasp.baselines`); the ODE options of
+:class:`EvalSettings` (``guidance``, ``steps``, ``solver``) reach EquiGraspFlow only, the
+baselines sample with their own samplers.
+
 - :func:`run_average`: per-category EMD and simulated success over Super-Fibonacci rotations
   (Table 1; with ``cloud="partial"`` and views, Table 5).
-- :func:`run_consistency`: 10 rotations with the prior samples fixed and rotated with the
-  object (guidance 2.5), mean and std over rotations averaged over objects (Fig. 5), plus
-  the 2/4/6/8-rotation study (Fig. 9).
+- :func:`run_consistency`: 10 rotations with the random draws fixed (the prior samples,
+  rotated with the object, and the sampler's own noise; GraspNet: the same latents), mean
+  and std over rotations averaged over objects (Fig. 5; guidance 2.5), plus the
+  2/4/6/8-rotation study (Fig. 9).
 - :func:`run_timing`: 100 grasps from a 1024-point cloud (Table 4).
 
 Aggregation: a value is averaged over an object's rotations (and views), then over the
@@ -15,6 +20,7 @@ same ground-truth subset (rotated).
 
 from __future__ import annotations
 
+import inspect
 import platform
 import time
 from collections.abc import Sequence
@@ -29,9 +35,11 @@ from equigrasp.evaluate.metrics import emd
 __all__ = [
     "PAPER",
     "EvalSettings",
+    "is_flow_model",
     "run_average",
     "run_consistency",
     "run_timing",
+    "sampler_options",
     "summarise",
 ]
 
@@ -62,8 +70,9 @@ class EvalSettings:
     Attributes:
         grasps: generated grasps per object-rotation (EMD set size).
         sim_grasps: of those, how many are simulated for the success rate.
-        guidance: classifier-free guidance weight beta.
-        steps / solver: ODE integration.
+        guidance: classifier-free guidance weight beta (EquiGraspFlow; ``None`` where the
+            model has no guidance).
+        steps / solver: ODE integration (EquiGraspFlow; ``None`` for the baselines).
         sim: run the simulator (else success is not reported).
         seed: base seed of the sampling.
         sim_gravity: ``object`` (gravity turns with the object, as when labelled),
@@ -75,9 +84,9 @@ class EvalSettings:
 
     grasps: int = 100
     sim_grasps: int = 100
-    guidance: float = 2.0
-    steps: int = 20
-    solver: str = "rkmk4"
+    guidance: float | None = 2.0
+    steps: int | None = 20
+    solver: str | None = "rkmk4"
     sim: bool = True
     seed: int = 0
     sim_gravity: str = "object"
@@ -91,6 +100,21 @@ class EvalSettings:
 def _ordered(cats: Sequence[str]) -> list[str]:
     known = [c for c in CATEGORY_ORDER if c in cats]
     return known + sorted(c for c in set(cats) if c not in CATEGORY_ORDER)
+
+
+def is_flow_model(model: Any) -> bool:
+    """Whether ``model`` is EquiGraspFlow (ODE sampler with guidance), not a baseline."""
+    from equigrasp.core.model import EquiGraspFlow
+
+    return isinstance(model, EquiGraspFlow)
+
+
+def sampler_options(model: Any, settings: EvalSettings) -> dict[str, Any]:
+    """The keyword arguments of ``model.sample`` from ``settings``: EquiGraspFlow's ODE
+    options (steps, guidance, solver), none for the baselines (their own samplers)."""
+    if not is_flow_model(model):
+        return {}
+    return {"steps": settings.steps, "guidance": settings.guidance, "solver": settings.solver}
 
 
 def _generator(model: Any, *key: int) -> torch.Generator:
@@ -236,10 +260,8 @@ def run_average(
                 model.sample(
                     item["points"].to(ref.device),
                     settings.grasps,
-                    steps=settings.steps,
-                    guidance=settings.guidance,
-                    solver=settings.solver,
                     generator=_generator(model, settings.seed, i, 11),
+                    **sampler_options(model, settings),
                 )
                 .double()
                 .cpu()
@@ -299,7 +321,9 @@ def _rotated_runs(
     key: int,
     sim: bool,
 ) -> list[dict[str, Any]]:
-    """Sample with fixed prior samples rotated with the object, for each rotation."""
+    """Sample with the same random draws for each rotation: the prior samples rotated with
+    the object and (SE(3)-DiF's Langevin noise) the same generator seed; GraspNet: the same
+    latents ``z``."""
     from equigrasp.core.flow import sample_prior
     from equigrasp.core.lie import to_homogeneous
     from equigrasp.data.dataset import object_pose
@@ -307,27 +331,39 @@ def _rotated_runs(
     ref = next(model.parameters())
     p0 = item["points"].to(device=ref.device, dtype=ref.dtype)  # canonical (identity) item
     c = np.asarray(record.mesh.centroid, dtype=np.float64)
-    s = model.config.position_scale
-    R0, x0 = sample_prior(
-        (settings.grasps,), ref.dtype, ref.device, _generator(model, settings.seed, key, 13)
-    )
-    T0 = to_homogeneous(R0, x0 / s + p0.mean(0))  # prior around the canonical cloud, metres
-    _, graphs = model.encode(p0[None], return_graphs=True)  # one kNN graph for all rotations
+    kind = _fixed_draws(model)
+    fixed: dict[str, Any] = {}
+    T0 = None
+    if kind == "latent":  # a cVAE: the same latent draw z (n, L) for every rotation
+        g = _generator(model, settings.seed, key, 13)
+        L = int(model.config.latent_size)
+        fixed["latent"] = torch.randn(
+            settings.grasps, L, generator=g, device=ref.device, dtype=ref.dtype
+        )
+    else:
+        s = model.config.position_scale
+        R0, x0 = sample_prior(
+            (settings.grasps,), ref.dtype, ref.device, _generator(model, settings.seed, key, 13)
+        )
+        T0 = to_homogeneous(R0, x0 / s + p0.mean(0))  # prior around the canonical cloud, metres
+    if _shares_graph(model):
+        _, fixed["graphs"] = model.encode(p0[None], return_graphs=True)  # one kNN graph
     gt = item["grasps"].double().numpy()
     out = []
     for k, R in enumerate(rotations):
         pose = object_pose(R, c)
         P = torch.as_tensor(pose, dtype=ref.dtype, device=ref.device)
         pts = p0 @ P[:3, :3].T + P[:3, 3]
+        if T0 is not None:
+            fixed["initial"] = (P @ T0)[None]
         gen = (
             model.sample(
                 pts[None],
                 settings.grasps,
-                steps=settings.steps,
-                guidance=settings.guidance,
-                solver=settings.solver,
-                initial=(P @ T0)[None],
-                graphs=graphs,
+                # the sampler's own noise (SE(3)-DiF's Langevin steps): the same seed each time
+                generator=_generator(model, settings.seed, key, 14),
+                **fixed,
+                **sampler_options(model, settings),
             )[0]
             .double()
             .cpu()
@@ -350,6 +386,26 @@ def _rotated_runs(
             )
         out.append(row)
     return out
+
+
+def _fixed_draws(model: Any) -> str:
+    """How ``model.sample`` takes fixed random draws: ``"initial"`` (prior poses) or
+    ``"latent"`` (a cVAE's latents)."""
+    params = inspect.signature(model.sample).parameters
+    if "initial" in params:
+        return "initial"
+    if "latent" in params:
+        return "latent"
+    raise ValueError(
+        f"{type(model).__name__}.sample takes neither initial= nor latent=: its random draws "
+        "cannot be fixed across rotations"
+    )
+
+
+def _shares_graph(model: Any) -> bool:
+    """Whether one kNN graph (``model.encode(..., return_graphs=True)``) can be reused by
+    ``model.sample(..., graphs=)`` for every rotation of a cloud."""
+    return hasattr(model, "encode") and "graphs" in inspect.signature(model.sample).parameters
 
 
 def _spread_stats(rows: list[dict[str, Any]], key: str) -> dict[str, Any]:
@@ -407,7 +463,8 @@ def run_consistency(
             "sim_timestep": settings.sim_config().timestep,
             "rotations": rotations,
             "study": list(study_rows),
-            "shared_knn_graph": True,
+            "shared_knn_graph": _shares_graph(model),
+            "fixed_draws": _fixed_draws(model),
         },
         "rows": rows,
         "stats": stats,
@@ -423,7 +480,9 @@ def run_timing(
     repeats: int = 5,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Wall time of ``settings.grasps`` grasps from ``points (N, 3)`` (median of ``repeats``)."""
+    """Wall time of ``settings.grasps`` grasps from ``points (N, 3)`` (median of ``repeats``);
+    the encoder alone too for models with an ``encode`` method (else ``encoder_ms_median``
+    is ``None``)."""
     from tqdm.auto import tqdm
 
     ref = next(model.parameters())
@@ -433,36 +492,39 @@ def run_timing(
         if ref.device.type == "cuda":
             torch.cuda.synchronize(ref.device)
 
-    def once() -> tuple[float, float]:
+    encodes = hasattr(model, "encode")
+
+    def once() -> tuple[float | None, float]:
         sync()
         t0 = time.perf_counter()
-        with torch.no_grad():
-            model.encode(pts[None])
-        sync()
-        t1 = time.perf_counter()
+        if encodes:
+            with torch.no_grad():
+                model.encode(pts[None])
+            sync()
+        t1 = time.perf_counter() if encodes else t0
         model.sample(
             pts,
             settings.grasps,
-            steps=settings.steps,
-            guidance=settings.guidance,
-            solver=settings.solver,
             generator=_generator(model, settings.seed, 17),
+            **sampler_options(model, settings),
         )
         sync()
-        return t1 - t0, time.perf_counter() - t1
+        return (t1 - t0 if encodes else None), time.perf_counter() - t1
 
     once()  # warm-up (allocations, lazy initialisation)
-    enc, tot = [], []
+    enc: list[float] = []
+    tot: list[float] = []
     for _ in tqdm(range(repeats), desc="timing", disable=not progress):
         e, t = once()
-        enc.append(e)
+        if e is not None:
+            enc.append(e)
         tot.append(t)
     return {
         "experiment": "timing",
         "settings": {**asdict(settings), "points": len(points), "repeats": repeats},
         "sample_ms_median": 1e3 * float(np.median(tot)),
         "sample_ms_min": 1e3 * float(np.min(tot)),
-        "encoder_ms_median": 1e3 * float(np.median(enc)),
+        "encoder_ms_median": 1e3 * float(np.median(enc)) if enc else None,
         "device": str(ref.device)
         if ref.device.type != "cuda"
         else torch.cuda.get_device_name(ref.device),

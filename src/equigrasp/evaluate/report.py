@@ -19,6 +19,14 @@ def _fmt(x: Any, digits: int = 4) -> str:
     return f"{x:.{digits}f}"
 
 
+def _sampler(settings: dict[str, Any]) -> str:
+    """``guidance g, n solver steps`` (EquiGraspFlow's ODE options), or ``the model's own
+    sampler`` (a baseline: the options are ``None``)."""
+    if settings.get("steps") is None:
+        return "the model's own sampler"
+    return f"guidance {settings['guidance']}, {settings['steps']} {settings['solver']} steps"
+
+
 def _cats(per_category: dict[str, Any]) -> list[str]:
     return list(per_category)
 
@@ -70,8 +78,7 @@ def _average_md(res: dict[str, Any], label: str, paper_key: str | None) -> str:
     lines.append(
         f"Objects per category: {n_obj}. Grasps per object-rotation: "
         f"{res['settings']['grasps']} (EMD), {res['settings']['sim_grasps']} simulated; "
-        f"guidance {res['settings']['guidance']}, {res['settings']['steps']} "
-        f"{res['settings']['solver']} steps.{_sim_note(res['settings'])}"
+        f"{_sampler(res['settings'])}.{_sim_note(res['settings'])}"
     )
     return "\n".join(lines) + "\n"
 
@@ -90,9 +97,15 @@ def _sim_note(settings: dict[str, Any]) -> str:
 def _consistency_md(res: dict[str, Any], label: str) -> str:
     st = res["stats"]
     cats = list(st["emd"])
+    fixed = (
+        "the same latents"
+        if res["settings"].get("fixed_draws") == "latent"
+        else "prior samples rotated with the object"
+    )
+    guidance = res["settings"]["guidance"]
     lines = [
-        f"# consistency ({res['settings']['rotations']} rotations, prior samples rotated "
-        f"with the object, guidance {res['settings']['guidance']})",
+        f"# consistency ({res['settings']['rotations']} rotations, {fixed}"
+        + (f", guidance {guidance})" if guidance is not None else ")"),
         "",
         "| model | metric | " + " | ".join(c.capitalize() for c in cats) + " |",
         "|" + "---|" * (len(cats) + 2),
@@ -129,14 +142,17 @@ def _consistency_md(res: dict[str, Any], label: str) -> str:
 def _timing_md(res: dict[str, Any], label: str) -> str:
     s = res["settings"]
     lines = [
-        f"# timing ({s['grasps']} grasps from {s['points']} points, {s['steps']} "
-        f"{s['solver']} steps, guidance {s['guidance']})",
+        f"# timing ({s['grasps']} grasps from {s['points']} points, {_sampler(s)})",
         "",
         "| model | device | time (ms) |",
         "|---|---|---|",
         f"| {label} | {res['device']} ({res['threads']} threads) | "
-        f"{res['sample_ms_median']:.2f} (median of {s['repeats']}; encoder "
-        f"{res['encoder_ms_median']:.2f}) |",
+        f"{res['sample_ms_median']:.2f} (median of {s['repeats']}"
+        + (
+            f"; encoder {res['encoder_ms_median']:.2f}) |"
+            if res.get("encoder_ms_median") is not None
+            else ") |"
+        ),
     ]
     for name, ms in res["paper_ms"].items():
         lines.append(f"| {name} (paper) | RTX 3090 | {ms:.2f} |")
