@@ -142,18 +142,19 @@ def main(argv: list[str] | None = None) -> None:
 
     import torch
 
+    from equigrasp.cli.evaluate import _model_metadata
+    from equigrasp.config import DEFAULTS, apply_overrides, merge
     from equigrasp.core.model import EquiGraspFlow
-    from equigrasp.evaluate.cli import _model_metadata, _pick
+    from equigrasp.data.names import pick_per_category
+    from equigrasp.data.sources import load_records
     from equigrasp.evaluate.experiments import EvalSettings, run_average
-    from equigrasp.train.config import DEFAULTS, apply_overrides, merge
-    from equigrasp.train.sources import load_records
 
     torch.set_num_threads(args.threads)
     model_dir = Path(args.model) if args.model else Path(_default_model())
     saved = _model_metadata(model_dir).get("train_config") or {}
     cfg = apply_overrides(merge(copy.deepcopy(DEFAULTS), saved), [f"data.root={args.data_root}"])
     d = cfg["data"]
-    records = _pick(load_records(d, ["test"])["test"], args.objects)
+    records = pick_per_category(load_records(d, ["test"])["test"], args.objects)
     model = EquiGraspFlow.from_pretrained(model_dir).eval()
 
     args.out.mkdir(parents=True, exist_ok=True)

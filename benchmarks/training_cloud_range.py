@@ -20,8 +20,8 @@ import numpy as np
 
 from equigrasp.data.pointcloud import cloud_spread, sample_partial, sample_surface
 from equigrasp.data.rotations import random_unit_vectors
+from equigrasp.data.sources import benchmark_root
 from equigrasp.sim.benchmark import load_benchmark
-from equigrasp.train.sources import benchmark_root
 
 
 def main() -> None:

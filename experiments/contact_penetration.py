@@ -20,9 +20,9 @@ import dataclasses
 import mujoco
 import numpy as np
 
+from equigrasp.data.sources import DEFAULT_BENCHMARK_ROOT
 from equigrasp.sim.benchmark import load_benchmark
 from equigrasp.sim.mujoco_sim import GraspSimulator, SimConfig, as_sim_object
-from equigrasp.train.sources import DEFAULT_BENCHMARK_ROOT
 
 
 def penetration_mm(record, config: SimConfig, n: int) -> tuple[float, float]:

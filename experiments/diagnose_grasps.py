@@ -33,10 +33,10 @@ from scipy.spatial.transform import Rotation
 
 from equigrasp.core.model import EquiGraspFlow
 from equigrasp.data.pointcloud import sample_surface
+from equigrasp.data.sources import DEFAULT_BENCHMARK_ROOT
 from equigrasp.pretrained import resolve_model
 from equigrasp.sim.benchmark import load_benchmark
 from equigrasp.sim.mujoco_sim import SimConfig, as_sim_object, evaluate_grasps
-from equigrasp.train.sources import DEFAULT_BENCHMARK_ROOT
 
 FAR = 0.015  # metres
 

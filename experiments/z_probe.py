@@ -18,9 +18,9 @@ import torch
 
 from equigrasp.core.model import EquiGraspFlow
 from equigrasp.data.pointcloud import sample_surface
+from equigrasp.data.sources import DEFAULT_BENCHMARK_ROOT
 from equigrasp.pretrained import resolve_model
 from equigrasp.sim.benchmark import load_benchmark
-from equigrasp.train.sources import DEFAULT_BENCHMARK_ROOT
 
 
 def main() -> None:

@@ -304,7 +304,7 @@ def run(args: argparse.Namespace) -> int:
             "model folder (e.g. RUN/best of equigrasp train) or a shipped model's name: "
             + ", ".join(PRETRAINED)
         )
-    from equigrasp.train.sources import benchmark_root
+    from equigrasp.data.sources import benchmark_root
 
     bench = benchmark_root(args.benchmark)
     if not (bench / "index.json").is_file():

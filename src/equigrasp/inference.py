@@ -314,9 +314,9 @@ class GraspGenerator:
         ``"cuda:1"``, ``"mps"`` or ``"auto"``) in ``dtype`` (default ``torch.float32``)."""
         import torch
 
+        from equigrasp.config import check_device
         from equigrasp.core.model import EquiGraspFlow
         from equigrasp.pretrained import resolve_model
-        from equigrasp.train.config import check_device
 
         check_device(device, "device")
         if device == "auto":

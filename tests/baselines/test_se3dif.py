@@ -346,7 +346,7 @@ def test_full_size_parameter_count_and_checkpoint_size(tmp_path: Path) -> None:
 # ---------------------------------------------------------------------------- configs
 @pytest.mark.parametrize("name", ["se3dif_so3", "se3dif_none"])
 def test_configs_build_the_baseline(name: str) -> None:
-    from equigrasp.train.config import DEFAULTS, merge, validate
+    from equigrasp.config import DEFAULTS, merge, validate
 
     raw = yaml.safe_load((CONFIGS / f"{name}.yaml").read_text())
     cfg = merge(DEFAULTS, raw)
@@ -360,8 +360,8 @@ def test_configs_build_the_baseline(name: str) -> None:
 # ---------------------------------------------------------------------------- learning
 @pytest.fixture(scope="module")
 def mug():
+    from equigrasp.data.sources import benchmark_root
     from equigrasp.sim.benchmark import load_benchmark
-    from equigrasp.train.sources import benchmark_root
 
     recs = load_benchmark(benchmark_root(None), splits=("train",), categories=("mug",))
     return recs["train"][:2]

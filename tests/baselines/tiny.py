@@ -9,7 +9,7 @@ from typing import Any
 
 import yaml
 
-from equigrasp.train.config import DEFAULTS, apply_overrides, merge, validate
+from equigrasp.config import DEFAULTS, apply_overrides, merge, validate
 from tests.train.helpers import TINY
 
 #: Small model sections (a few thousand weights; clouds of 128 points).

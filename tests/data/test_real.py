@@ -21,8 +21,8 @@ from equigrasp.data.real import (
     prepare_object,
     write_real_labels,
 )
+from equigrasp.data.sources import load_records
 from equigrasp.sim.antipodal import AntipodalConfig, sample_antipodal
-from equigrasp.train.sources import load_records
 from tests.sim._punched import punched_mug
 
 

@@ -140,8 +140,8 @@ def test_consistency_of_graspnet_uses_the_same_latents(
 
 def test_graspnet_rotated_runs_with_fixed_latents_repeat_exactly(runs: dict[str, Path]) -> None:
     from equigrasp.baselines import load_model
+    from equigrasp.data.sources import load_records
     from equigrasp.evaluate.experiments import EvalSettings, _canonical, _rotated_runs
-    from equigrasp.train.sources import load_records
 
     model = load_model(runs["graspnet"]).eval()
     rec = load_records(tiny_baseline_config("graspnet")["data"], ["test"])["test"][:1]

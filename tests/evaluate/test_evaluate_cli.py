@@ -222,9 +222,9 @@ def test_sim_gravity_modes_are_consistent_under_rotation() -> None:
 
     from equigrasp.data.dataset import object_pose
     from equigrasp.data.rotations import super_fibonacci_rotations
+    from equigrasp.data.sources import load_records
     from equigrasp.evaluate.experiments import _sim_success
     from equigrasp.sim.mujoco_sim import as_sim_object, evaluate_grasps
-    from equigrasp.train.sources import load_records
     from tests.train.helpers import tiny_config
 
     rec = load_records(tiny_config()["data"], ["test"])["test"][0]
@@ -246,7 +246,7 @@ def test_sim_gravity_modes_are_consistent_under_rotation() -> None:
 
 
 def test_provenance_names_the_benchmark_and_all_stages() -> None:
-    from equigrasp.evaluate.cli import _provenance
+    from equigrasp.cli.evaluate import _provenance
 
     meta = {"step": 4500, "total_steps": 20150, "train_config": {}}
     p = _provenance(meta, {"source": "benchmark", "root": None}, "m")

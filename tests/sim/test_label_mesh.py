@@ -9,8 +9,8 @@ import trimesh
 from equigrasp.cli import main
 from equigrasp.data.acronym import read_acronym_grasps
 from equigrasp.data.real import is_real_root
+from equigrasp.data.sources import load_records
 from equigrasp.sim.label_mesh import spec_from_path
-from equigrasp.train.sources import load_records
 from tests.sim._punched import punched_mug
 
 

@@ -208,7 +208,7 @@ def test_standin_acronym_mesh_decomposes(tmp_path, monkeypatch):
 def test_defaults_are_the_labelling_defaults():
     import json
 
-    from equigrasp.train.sources import BUILTIN_BENCHMARKS
+    from equigrasp.data.sources import BUILTIN_BENCHMARKS
 
     c = SimConfig()
     assert c.gravity and c.pad_geometry and c.friction == (0.25, 0.005, 1e-4)
@@ -293,9 +293,9 @@ def test_parse_sim_overrides():
 def _shifted_pencil_success(config: SimConfig, n: int = 80) -> float:
     """Labelled successes of the first val pencil of benchmark v1 (1 g at ACRONYM's density)
     that still hold when moved by 1 mm along their closing axis."""
+    from equigrasp.data.sources import DEFAULT_BENCHMARK_ROOT
     from equigrasp.sim.benchmark import load_benchmark
     from equigrasp.sim.mujoco_sim import as_sim_object
-    from equigrasp.train.sources import DEFAULT_BENCHMARK_ROOT
 
     val = load_benchmark(DEFAULT_BENCHMARK_ROOT)["val"]
     rec = next(r for r in val if r.category == "pencil")

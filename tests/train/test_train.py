@@ -12,8 +12,8 @@ import pytest
 import yaml
 
 from equigrasp.cli import main
+from equigrasp.config import DEFAULTS, load_config
 from equigrasp.core.model import EquiGraspFlow, EquiGraspFlowConfig
-from equigrasp.train.config import DEFAULTS, load_config
 from equigrasp.train.state import STATE_NAME
 from equigrasp.train.trainer import train
 from tests.train.helpers import ROOT, TINY, tiny_config

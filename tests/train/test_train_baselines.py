@@ -14,7 +14,7 @@ from equigrasp.baselines import load_model
 from equigrasp.baselines.graspnet import GraspNetVAE
 from equigrasp.baselines.se3dif import SE3DiF
 from equigrasp.cli import main
-from equigrasp.train.config import load_config
+from equigrasp.config import load_config
 from equigrasp.train.state import STATE_NAME
 from equigrasp.train.trainer import TRAIN_FIELDS, train
 from tests.baselines.tiny import MODELS, tiny_baseline_config, write_config

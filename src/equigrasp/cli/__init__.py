@@ -17,7 +17,7 @@ from collections.abc import Sequence
 # sets ``func`` on its parser via ``set_defaults(func=...)``; ``func(args) -> int``.
 _COMMANDS: list[tuple[str, str]] = [
     ("sample", "equigrasp.cli.sample"),
-    ("evaluate", "equigrasp.evaluate.cli"),
+    ("evaluate", "equigrasp.cli.evaluate"),
     ("train", "equigrasp.cli.train"),
     ("data", "equigrasp.cli.data"),
     ("label", "equigrasp.cli.label"),
@@ -59,4 +59,3 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as exc:
         print(f"equigrasp: error: {exc}", file=sys.stderr)
         return 2
-

@@ -82,9 +82,9 @@ def _table_plane(text: str | None) -> tuple[float, ...] | None:
 
 def _check_args(args: argparse.Namespace) -> None:
     """One-line errors for bad options, before any file is read or model loaded."""
+    from equigrasp.config import check_device
     from equigrasp.data.pointcloud import MAX_MODEL_POINTS
     from equigrasp.inference import MAX_GRASPS
-    from equigrasp.train.config import check_device
 
     if not 1 <= args.num <= MAX_GRASPS:
         raise ValueError(

@@ -31,7 +31,7 @@ __all__ = ["add_parser"]
 
 
 def _run(args: argparse.Namespace) -> int:
-    from equigrasp.train.config import DEFAULTS, apply_overrides, load_config, merge, validate
+    from equigrasp.config import DEFAULTS, apply_overrides, load_config, merge, validate
     from equigrasp.train.state import STATE_NAME
     from equigrasp.train.trainer import _saved_config, train
 

@@ -572,7 +572,7 @@ def per_object_table(result: dict[str, Any], kinds: dict[str, str] | None = None
         kinds = {o.name: o.kind for o in REAL_V1}
         root = (result.get("provenance") or {}).get("data_root")
         if root:
-            from equigrasp.train.sources import benchmark_root
+            from equigrasp.data.sources import benchmark_root
 
             folder = benchmark_root(root)
             if is_real_root(folder):

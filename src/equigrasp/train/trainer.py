@@ -55,8 +55,8 @@ import yaml
 
 from equigrasp import _io
 from equigrasp.baselines import build_model, load_model, model_type_of
-from equigrasp.train.config import check_device, validate
-from equigrasp.train.sources import load_records
+from equigrasp.config import check_device, validate
+from equigrasp.data.sources import load_records
 from equigrasp.train.state import STATE_NAME, load_state, save_state
 
 __all__ = ["Trainer", "learning_rate", "recover_run_folder", "train", "train_fields"]
@@ -133,7 +133,7 @@ class Trainer:
     """Holds the model, optimizer, data and logs of one run (see the module docstring).
 
     Args:
-        cfg: a validated config (:func:`equigrasp.train.config.load_config`).
+        cfg: a validated config (:func:`equigrasp.config.load_config`).
         out_dir: run folder (``state.safetensors``, ``latest/``, ``best/``, CSV logs).
         progress: show a tqdm bar (rank 0 only).
     """

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from equigrasp.cli import main
-from equigrasp.train.config import DEFAULTS, check_device, load_config
+from equigrasp.config import DEFAULTS, check_device, load_config
 from tests.train.helpers import TINY
 
 
@@ -81,7 +81,7 @@ def test_the_shipped_models_configs_still_validate() -> None:
     import copy
     import json
 
-    from equigrasp.train.config import merge, validate
+    from equigrasp.config import merge, validate
     from tests.train.helpers import ROOT
 
     models = sorted((ROOT / "src" / "equigrasp" / "assets" / "models").glob("*/config.json"))

@@ -65,18 +65,6 @@ def _provenance(meta: dict[str, Any], data: dict[str, Any], model: str) -> dict[
     }
 
 
-def _pick(records: list[Any], per_category: int | None) -> list[Any]:
-    if not per_category:
-        return records
-    seen: dict[str, int] = {}
-    out = []
-    for r in records:
-        if seen.get(r.category, 0) < per_category:
-            out.append(r)
-            seen[r.category] = seen.get(r.category, 0) + 1
-    return out
-
-
 def _references(
     model: Any, records: list[Any], settings: Any, used: dict[str, Any], progress: bool
 ) -> dict[str, Any]:
@@ -154,7 +142,7 @@ def _check_args(args: argparse.Namespace) -> None:
     option, its value and what is allowed."""
     import math
 
-    from equigrasp.train.config import check_device
+    from equigrasp.config import check_device
 
     for name, lo in (
         ("objects", 1),
@@ -197,7 +185,7 @@ def _check_args(args: argparse.Namespace) -> None:
 def _config(args: argparse.Namespace, saved: dict[str, Any] | None) -> dict[str, Any]:
     """The config whose data section names the test objects: ``--config`` or the model's
     training config, with the ``--set data.*`` overrides; the data section validated."""
-    from equigrasp.train.config import DEFAULTS, apply_overrides, load_config, merge, validate
+    from equigrasp.config import DEFAULTS, apply_overrides, load_config, merge, validate
 
     if args.config:
         return load_config(args.config, args.set or [])
@@ -232,6 +220,8 @@ def _run(args: argparse.Namespace) -> int:
     import torch
 
     from equigrasp.baselines import load_model, saved_model_type
+    from equigrasp.data.names import pick_per_category
+    from equigrasp.data.sources import load_records
     from equigrasp.evaluate.experiments import (
         EvalSettings,
         _sim_config,
@@ -242,7 +232,6 @@ def _run(args: argparse.Namespace) -> int:
     from equigrasp.evaluate.report import write_report
     from equigrasp.pretrained import resolve_model
     from equigrasp.sim.mujoco_sim import parse_sim_overrides
-    from equigrasp.train.sources import load_records
 
     model_dir = resolve_model(args.model)
     _check_args(args)
@@ -299,7 +288,7 @@ def _run(args: argparse.Namespace) -> int:
         pts = sample_surface(rec.mesh, 1024, np.random.default_rng(args.seed))
         res = run_timing(model, pts, settings, repeats=args.repeats, progress=progress)
     else:
-        records = _pick(load_records(d, [args.split])[args.split], args.objects)
+        records = pick_per_category(load_records(d, [args.split])[args.split], args.objects)
         if exp == "consistency":
             res = run_consistency(
                 model,

@@ -1,4 +1,5 @@
-"""Training configuration: YAML files merged over defaults, with ``--set a.b=value`` overrides.
+"""The run configuration (model, data, train, val) that training writes and evaluation reads:
+YAML files merged over defaults, with ``--set a.b=value`` overrides; device checks.
 
 Unknown keys are an error (a typo must not silently train the wrong model). The ``model``
 section's ``type`` picks the model (:func:`equigrasp.baselines.build_model`): absent or
@@ -329,7 +330,7 @@ def _check_equigraspflow(m: dict[str, Any]) -> None:
 
 def _check_data(d: dict[str, Any]) -> None:
     from equigrasp.data.objects import CATEGORIES
-    from equigrasp.train.sources import SOURCES
+    from equigrasp.data.sources import SOURCES
 
     _choice("data.source", d["source"], SOURCES)
     _optional_str("data.root", d["root"])

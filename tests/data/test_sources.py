@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from equigrasp.cli import main
-from equigrasp.train.sources import load_records
+from equigrasp.data.sources import load_records
 from tests.standins import write_acronym_mug
 from tests.train.helpers import tiny_config, tiny_model_dir
 
@@ -29,7 +29,7 @@ def test_synthetic_records_have_sim_parts() -> None:
 
 
 def test_benchmark_root_names() -> None:
-    from equigrasp.train.sources import BUILTIN_BENCHMARKS, DEFAULT_BENCHMARK_ROOT, benchmark_root
+    from equigrasp.data.sources import BUILTIN_BENCHMARKS, DEFAULT_BENCHMARK_ROOT, benchmark_root
 
     assert benchmark_root(None) == DEFAULT_BENCHMARK_ROOT == BUILTIN_BENCHMARKS["v1"]
     assert benchmark_root("v2") == BUILTIN_BENCHMARKS["v2"]
