@@ -18,10 +18,10 @@ import json
 
 import numpy as np
 
+from equigrasp.data.benchmark import load_benchmark
 from equigrasp.data.pointcloud import cloud_spread, sample_partial, sample_surface
 from equigrasp.data.rotations import random_unit_vectors
 from equigrasp.data.sources import benchmark_root
-from equigrasp.sim.benchmark import load_benchmark
 
 
 def main() -> None:

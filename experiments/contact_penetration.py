@@ -20,8 +20,8 @@ import dataclasses
 import mujoco
 import numpy as np
 
+from equigrasp.data.benchmark import load_benchmark
 from equigrasp.data.sources import DEFAULT_BENCHMARK_ROOT
-from equigrasp.sim.benchmark import load_benchmark
 from equigrasp.sim.mujoco_sim import GraspSimulator, SimConfig, as_sim_object
 
 

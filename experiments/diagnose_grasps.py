@@ -32,10 +32,10 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from equigrasp.core.model import EquiGraspFlow
+from equigrasp.data.benchmark import load_benchmark
 from equigrasp.data.pointcloud import sample_surface
 from equigrasp.data.sources import DEFAULT_BENCHMARK_ROOT
 from equigrasp.pretrained import resolve_model
-from equigrasp.sim.benchmark import load_benchmark
 from equigrasp.sim.mujoco_sim import SimConfig, as_sim_object, evaluate_grasps
 
 FAR = 0.015  # metres

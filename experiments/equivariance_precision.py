@@ -18,11 +18,11 @@ import copy
 import torch
 
 from equigrasp import EquiGraspFlow
+from equigrasp.data.benchmark import load_benchmark
 from equigrasp.data.names import pick_per_category
 from equigrasp.data.sources import benchmark_root
 from equigrasp.demo import equivariance_check
 from equigrasp.pretrained import resolve_model
-from equigrasp.sim.benchmark import load_benchmark
 
 
 def main() -> None:

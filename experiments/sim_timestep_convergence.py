@@ -22,8 +22,8 @@ import time
 
 import numpy as np
 
+from equigrasp.data.benchmark import load_benchmark
 from equigrasp.data.sources import DEFAULT_BENCHMARK_ROOT
-from equigrasp.sim.benchmark import load_benchmark
 from equigrasp.sim.mujoco_sim import GraspSimulator, SimConfig, as_sim_object
 
 TIMESTEPS = (0.002, 0.001, 0.0005)

@@ -17,10 +17,10 @@ import numpy as np
 import torch
 
 from equigrasp.core.model import EquiGraspFlow
+from equigrasp.data.benchmark import load_benchmark
 from equigrasp.data.pointcloud import sample_surface
 from equigrasp.data.sources import DEFAULT_BENCHMARK_ROOT
 from equigrasp.pretrained import resolve_model
-from equigrasp.sim.benchmark import load_benchmark
 
 
 def main() -> None:

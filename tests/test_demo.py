@@ -9,6 +9,7 @@ import torch
 
 from equigrasp import EquiGraspFlow, EquiGraspFlowConfig
 from equigrasp.cli import main as cli_main
+from equigrasp.data.benchmark import load_benchmark
 from equigrasp.data.names import pick_per_category
 from equigrasp.demo import (
     DEFAULT_CAPTURE_MODEL,
@@ -16,7 +17,6 @@ from equigrasp.demo import (
     equivariance_check,
     real_captures,
 )
-from equigrasp.sim.benchmark import load_benchmark
 from equigrasp.sim.generate import generate
 
 

@@ -226,8 +226,8 @@ def test_unknown_model_and_missing_device() -> None:
 
 def test_training_objects_pass_without_warnings() -> None:
     """Test-split clouds of every category, full and partial, are inside the cards' ranges."""
+    from equigrasp.data.benchmark import load_benchmark
     from equigrasp.data.sources import DEFAULT_BENCHMARK_ROOT
-    from equigrasp.sim.benchmark import load_benchmark
 
     test = load_benchmark(DEFAULT_BENCHMARK_ROOT, splits=("test",))["test"]
     full = json.loads((ROOT / "src/equigrasp/assets/models/full/config.json").read_text())
@@ -538,8 +538,8 @@ if given is not None:
 def test_collision_filter_keeps_labelled_grasps_and_flags_pushed_ones() -> None:
     """Labelled successful grasps of test objects (simulated, so collision-free) pass the
     filter; the same grasps pushed 3 cm further along their approach axis do not."""
+    from equigrasp.data.benchmark import load_benchmark
     from equigrasp.data.sources import DEFAULT_BENCHMARK_ROOT
-    from equigrasp.sim.benchmark import load_benchmark
 
     test = load_benchmark(DEFAULT_BENCHMARK_ROOT, splits=("test",))["test"]
     for cat in ("laptop", "mug", "bowl", "pencil"):

@@ -16,7 +16,7 @@ import torch
 from equigrasp import EquiGraspFlow
 from equigrasp.data.sources import DEFAULT_BENCHMARK_ROOT
 from equigrasp.demo import DEFAULT_MODEL
-from equigrasp.evaluate.metrics import emd
+from equigrasp.metrics import emd
 
 MODELS = DEFAULT_MODEL.parent
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,8 +61,8 @@ def test_every_shipped_folder_is_registered() -> None:
 
 
 def test_shipped_full_model_beats_an_untrained_one() -> None:
+    from equigrasp.data.benchmark import load_benchmark
     from equigrasp.data.dataset import GraspDataset
-    from equigrasp.sim.benchmark import load_benchmark
 
     test = load_benchmark(DEFAULT_BENCHMARK_ROOT)["test"]
     rec = next(r for r in test if r.category == "mug")
@@ -118,8 +118,8 @@ def test_shipped_benchmark_v2_relabels_only_the_pencils() -> None:
     untouched, and every robust pencil success one of v1's (its exact pose succeeds too)."""
     import numpy as np
 
+    from equigrasp.data.benchmark import load_benchmark
     from equigrasp.data.sources import BUILTIN_BENCHMARKS
-    from equigrasp.sim.benchmark import load_benchmark
 
     root = BUILTIN_BENCHMARKS["v2"]
     index = json.loads((root / "index.json").read_text())
@@ -146,8 +146,8 @@ def test_shipped_benchmark_v3_relabels_the_pencils_at_1_ms() -> None:
     simulator that ``equigrasp evaluate`` uses."""
     import numpy as np
 
+    from equigrasp.data.benchmark import load_benchmark
     from equigrasp.data.sources import BUILTIN_BENCHMARKS
-    from equigrasp.sim.benchmark import load_benchmark
     from equigrasp.sim.mujoco_sim import SimConfig
 
     root = BUILTIN_BENCHMARKS["v3"]
@@ -173,8 +173,8 @@ def test_shipped_benchmark_v3_labels_hold_in_the_default_simulator() -> None:
     simulator's defaults that the labels no longer match fails here)."""
     import numpy as np
 
+    from equigrasp.data.benchmark import load_benchmark
     from equigrasp.data.sources import BUILTIN_BENCHMARKS
-    from equigrasp.sim.benchmark import load_benchmark
     from equigrasp.sim.mujoco_sim import GraspSimulator, SimConfig, as_sim_object
 
     test = load_benchmark(BUILTIN_BENCHMARKS["v3"], splits=("test",), categories=("pencil",))

@@ -148,8 +148,8 @@ def acronym_mug(
     """EMD against the real ACRONYM mug's successful grasps and simulated success."""
     from equigrasp.data.acronym import read_acronym
     from equigrasp.data.pointcloud import sample_surface
-    from equigrasp.evaluate.metrics import emd
     from equigrasp.evaluate.viz import save_png
+    from equigrasp.metrics import emd
     from equigrasp.sim.mujoco_sim import SimConfig, as_sim_object, evaluate_grasps
 
     h5 = next((fixtures / "acronym" / "grasps").glob("*.h5"), None)
@@ -291,10 +291,10 @@ def write_report(res: dict[str, Any], out: Path) -> str:
 def run(args: argparse.Namespace) -> int:
     """Run the demo; returns the exit code."""
     from equigrasp.core.model import EquiGraspFlow
+    from equigrasp.data.benchmark import load_benchmark
     from equigrasp.evaluate.experiments import EvalSettings, run_average
     from equigrasp.evaluate.viz import save_png
     from equigrasp.pretrained import PRETRAINED, resolve_model
-    from equigrasp.sim.benchmark import load_benchmark
 
     t0 = time.perf_counter()
     model_dir = resolve_model(args.model)

@@ -340,7 +340,7 @@ def _learning_run(steps: int, n_grasps: int, seed: int = 0) -> dict[str, float]:
     """Train the small model on two procedural objects with synthetic antipodal grasps."""
     from equigrasp.data.pointcloud import sample_surface
     from equigrasp.data.synthetic import synthetic_record
-    from equigrasp.evaluate.metrics import emd
+    from equigrasp.metrics import emd
 
     recs = [synthetic_record("mug", 0, n_grasps), synthetic_record("bowl", 1, n_grasps)]
     pts = torch.tensor(

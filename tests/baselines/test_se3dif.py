@@ -360,8 +360,8 @@ def test_configs_build_the_baseline(name: str) -> None:
 # ---------------------------------------------------------------------------- learning
 @pytest.fixture(scope="module")
 def mug():
+    from equigrasp.data.benchmark import load_benchmark
     from equigrasp.data.sources import benchmark_root
-    from equigrasp.sim.benchmark import load_benchmark
 
     recs = load_benchmark(benchmark_root(None), splits=("train",), categories=("mug",))
     return recs["train"][:2]
@@ -371,7 +371,7 @@ def _learn(records, steps: int, n_points: int = 128, batch: int = 32, lr: float 
     """Train a small model on ``records`` (fixed poses); return the held-out loss and the
     EMD of a short sampler, before and after."""
     from equigrasp.data.pointcloud import sample_surface
-    from equigrasp.evaluate.metrics import emd
+    from equigrasp.metrics import emd
 
     clouds = [
         torch.tensor(sample_surface(r.mesh, n_points, i), dtype=torch.float32)
@@ -422,7 +422,7 @@ def test_learning_lowers_loss_and_emd(mug) -> None:
 
 @pytest.mark.slow
 def test_learning_two_objects_reaches_near_the_emd_floor(mug) -> None:
-    from equigrasp.evaluate.metrics import emd
+    from equigrasp.metrics import emd
 
     (loss0, emd0), (loss1, emd1) = _learn(mug, steps=1200)
     g = torch.Generator().manual_seed(0)

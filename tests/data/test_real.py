@@ -219,3 +219,24 @@ def test_shipped_real_labels_load():
     pts = g[:, :3, :3] @ np.array([0.0, 0.0, 0.1034]) + g[:, :3, 3]
     _c, d, _t = trimesh.proximity.ProximityQuery(recs[0].mesh).on_surface(pts[:200])
     assert np.median(d) < 0.01
+
+
+def test_evaluate_on_a_real_label_folder_writes_the_per_object_table(
+    tmp_path, tmp_path_factory, standin, monkeypatch
+):
+    """``equigrasp evaluate --set data.root=<real labels>`` also writes one row per object."""
+    from equigrasp.cli import main
+    from tests.train.helpers import tiny_model_dir
+
+    monkeypatch.setenv("EQUIGRASP_CACHE", str(tmp_path / "cache"))
+    dest = tmp_path / "labels"
+    write_real_labels(dest, [_fake_labels(prepare_object(standin))], {"candidates_per_object": 12})
+    out = tmp_path / "eval"
+    argv = ["evaluate", "--model", str(tiny_model_dir(tmp_path_factory)), "--out", str(out),
+            "--grasps", "4", "--steps", "2", "--no-sim", "--rotations", "1", "--no-progress",
+            "--set", "data.source=benchmark", f"data.root={dest}"]  # fmt: skip
+    assert main(argv) == 0
+    table = (out / "average_per_object.md").read_text().splitlines()
+    res = json.loads((out / "average.json").read_text())
+    emd = res["summary"]["per_object"][0]["emd"]
+    assert len(table) == 4 and table[2].startswith(f"| standin_mug | mug | mug | - | {emd:.4f} |")

@@ -42,10 +42,10 @@ def _run(model_dir: Path, out: Path, *extra: str) -> dict:
 
 def _plain_emd(gen: np.ndarray, gt: np.ndarray, seed: str) -> float:
     """The EMD by brute force over every one-to-one matching, with scipy's rotation angle:
-    a reference for :func:`equigrasp.evaluate.metrics.emd` on small sets."""
+    a reference for :func:`equigrasp.metrics.emd` on small sets."""
     from scipy.spatial.transform import Rotation
 
-    from equigrasp.evaluate.metrics import subsample_indices
+    from equigrasp.metrics import subsample_indices
 
     sub = gt[subsample_indices(len(gt), len(gen), seed)]  # the metric's own subset
     n = len(gen)
@@ -125,7 +125,7 @@ def test_held_out_grasps_avoid_the_emd_subset() -> None:
     import numpy as np
 
     from equigrasp.evaluate.experiments import _held_out
-    from equigrasp.evaluate.metrics import subsample_indices
+    from equigrasp.metrics import subsample_indices
 
     gt = np.tile(np.eye(4), (40, 1, 1))
     gt[:, 0, 3] = np.arange(40)  # row j is identified by its x

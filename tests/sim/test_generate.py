@@ -9,7 +9,7 @@ import pytest
 
 from equigrasp.cli import main
 from equigrasp.cli.data import add_parser
-from equigrasp.sim.benchmark import grasps_to_quat_pos, load_benchmark, quat_pos_to_grasps
+from equigrasp.data.benchmark import grasps_to_quat_pos, load_benchmark, quat_pos_to_grasps
 from equigrasp.sim.generate import DEFAULT_COUNTS, generate, pack
 from equigrasp.sim.mujoco_sim import SimConfig
 

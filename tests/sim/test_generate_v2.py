@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
+from equigrasp.data.benchmark import load_benchmark
 from equigrasp.data.objects import make_object
-from equigrasp.sim.benchmark import load_benchmark
 from equigrasp.sim.generate import generate, interleave, make_jobs
 
 

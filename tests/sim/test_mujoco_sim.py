@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import trimesh
 
+from equigrasp.data.convex import convex_decomposition
 from equigrasp.sim.antipodal import sample_antipodal
-from equigrasp.sim.convex import convex_decomposition
 from equigrasp.sim.mujoco_sim import GraspSimulator, SimConfig, SimObject, evaluate_grasps
 from tests.standins import write_acronym_mug
 
@@ -134,7 +134,7 @@ def test_bad_input_errors():
         evaluate_grasps([np.zeros((4, 3))], good)
     with pytest.raises(ValueError, match="empty"):
         evaluate_grasps(trimesh.Trimesh(), good)
-    # a mesh with holes is repaired (equigrasp.sim.repair); a sheet without inside is not
+    # a mesh with holes is repaired (equigrasp.data.repair); a sheet without inside is not
     sheet = trimesh.Trimesh([[0, 0, 0], [0.04, 0, 0], [0, 0.04, 0]], [[0, 1, 2]])
     with pytest.raises(ValueError, match="repair failed"):
         evaluate_grasps(sheet, good)
@@ -293,8 +293,8 @@ def test_parse_sim_overrides():
 def _shifted_pencil_success(config: SimConfig, n: int = 80) -> float:
     """Labelled successes of the first val pencil of benchmark v1 (1 g at ACRONYM's density)
     that still hold when moved by 1 mm along their closing axis."""
+    from equigrasp.data.benchmark import load_benchmark
     from equigrasp.data.sources import DEFAULT_BENCHMARK_ROOT
-    from equigrasp.sim.benchmark import load_benchmark
     from equigrasp.sim.mujoco_sim import as_sim_object
 
     val = load_benchmark(DEFAULT_BENCHMARK_ROOT)["val"]

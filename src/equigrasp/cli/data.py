@@ -12,7 +12,7 @@ simulated (:mod:`equigrasp.sim.mujoco_sim`), and written as::
     OUT/splits/all.json
     OUT/manifest.json               settings + per-category statistics
     OUT/benchmark/                  (with --pack) the compact benchmark, see
-                                    :mod:`equigrasp.sim.benchmark`
+                                    :mod:`equigrasp.data.benchmark`
 
 Robust labels (``--robust-trials K``, off by default; the built-in benchmark v1 was made
 without them): a candidate that succeeds is simulated again ``K`` times, each copy moved by

@@ -327,6 +327,14 @@ def _run(args: argparse.Namespace) -> int:
     res["split"] = args.split
     res["provenance"] = _provenance(meta, d, str(args.model))
     paths = write_report(res, _out_dir(args, model_dir), label, paper_key)
+    if args.experiment in ("average", "partial") and all(
+        str(r.source).startswith("real:") for r in records
+    ):  # a real-object set: one row per object too
+        from equigrasp.data.real import per_object_table
+
+        per = paths["md"].with_name(f"{paths['md'].stem}_per_object.md")
+        per.write_text(per_object_table(json.loads(paths["json"].read_text())))
+        paths["per_object"] = per
     print(paths["md"].read_text())
     print("wrote " + ", ".join(str(p) for p in paths.values()))
     return 0

@@ -1,4 +1,5 @@
-"""``equigrasp train``: train EquiGraspFlow from a YAML config (see ``configs/``).
+"""``equigrasp train``: train EquiGraspFlow or a baseline (``model.type``) from a YAML config
+(see ``configs/``).
 
 Examples::
 
@@ -72,7 +73,7 @@ def add_parser(subparsers: Any) -> None:
     """Register ``train``."""
     p = subparsers.add_parser(
         "train",
-        help="train EquiGraspFlow from a YAML config",
+        help="train EquiGraspFlow (or a baseline) from a YAML config",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )

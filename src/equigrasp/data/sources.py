@@ -1,7 +1,7 @@
 """Where training and evaluation data come from: ``data.source`` of a config.
 
 - ``benchmark`` (default): the built-in procedural benchmark, a compact folder read by
-  :func:`equigrasp.sim.benchmark.load_benchmark`. ``data.root`` is a folder, or the name of a
+  :func:`equigrasp.data.benchmark.load_benchmark`. ``data.root`` is a folder, or the name of a
   shipped one (``BUILTIN_BENCHMARKS``: ``v1``, the default, or ``v2``: v1 with the pencils
   relabelled with robust labels, an overlay on v1), so configs do not depend on the
   working directory. ``real`` (or any folder written by ``equigrasp label --pack``) is a
@@ -79,7 +79,7 @@ def load_records(data: dict[str, Any], splits: Sequence[str]) -> dict[str, list[
     cats = data.get("categories")
     out: dict[str, list[Any]] = {}
     if source == "benchmark":
-        from equigrasp.sim.benchmark import load_benchmark
+        from equigrasp.data.benchmark import load_benchmark
 
         root = benchmark_root(data.get("root") or None)
         from equigrasp.data.real import is_real_root, load_real

@@ -13,7 +13,7 @@ baselines sample with their own samplers.
 - :func:`run_timing`: 100 grasps from a 1024-point cloud (Table 4).
 
 Aggregation: a value is averaged over an object's rotations (and views), then over the
-objects of a category. EMD uses :func:`equigrasp.evaluate.metrics.emd` with the object name
+objects of a category. EMD uses :func:`equigrasp.metrics.emd` with the object name
 as the ground-truth subsampling seed, so every rotation of an object compares against the
 same ground-truth subset (rotated).
 """
@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from equigrasp.evaluate.metrics import emd
+from equigrasp.metrics import emd
 
 __all__ = [
     "PAPER",
@@ -207,7 +207,7 @@ def summarise(rows: list[dict[str, Any]], keys: Sequence[str] = ("emd", "success
 
 def _held_out(gt: np.ndarray, n: int, name: str, index: int) -> np.ndarray:
     """``n`` of ``gt (G, 4, 4)`` outside the EMD's own subset (same ``name`` seed)."""
-    from equigrasp.evaluate.metrics import subsample_indices
+    from equigrasp.metrics import subsample_indices
 
     rest = np.setdiff1d(np.arange(len(gt)), subsample_indices(len(gt), n, name))
     if len(rest) == 0:

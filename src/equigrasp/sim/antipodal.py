@@ -26,7 +26,7 @@ import numpy as np
 import trimesh
 
 from equigrasp import gripper as gr
-from equigrasp.sim.convex import validate_mesh
+from equigrasp.data.convex import validate_mesh
 
 __all__ = ["AntipodalConfig", "CandidateSet", "prefilter", "sample_antipodal", "surface_points"]
 

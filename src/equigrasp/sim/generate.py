@@ -14,10 +14,10 @@ from typing import Any
 import numpy as np
 
 from equigrasp._io import atomic_write, remove_stale_temps
+from equigrasp.data.benchmark import write_benchmark
 from equigrasp.data.names import CATEGORIES, SPLITS
 from equigrasp.gripper import GRASP_CENTER_Z
 from equigrasp.sim.antipodal import AntipodalConfig, sample_antipodal
-from equigrasp.sim.benchmark import write_benchmark
 from equigrasp.sim.mujoco_sim import GraspSimulator
 from equigrasp.sim.settings import (
     DEFAULT_COUNTS,
@@ -444,7 +444,7 @@ def pack(
     base: str | Path | None = None,
     so_far: bool = False,
 ) -> dict[str, int]:
-    """Build the compact benchmark (:mod:`equigrasp.sim.benchmark`) from a generated folder.
+    """Build the compact benchmark (:mod:`equigrasp.data.benchmark`) from a generated folder.
 
     Objects in the folder's split files are packed; ``min_successes`` can filter further.
     With ``so_far`` the folder may still be labelling: every object whose stats file is

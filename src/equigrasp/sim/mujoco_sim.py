@@ -47,7 +47,7 @@ from scipy.spatial import ConvexHull, QhullError
 from scipy.spatial.transform import Rotation
 
 from equigrasp import gripper as gr
-from equigrasp.sim.convex import convex_decomposition, validate_mesh
+from equigrasp.data.convex import convex_decomposition, validate_mesh
 from equigrasp.sim.settings import REASONS, SimConfig, config_to_dict, parse_sim_overrides
 
 __all__ = [
@@ -188,8 +188,8 @@ def as_sim_object(obj: Any, decomposition: str = "auto") -> SimObject:
 
     Accepts a :class:`SimObject`; anything with a ``parts`` attribute (a procedural object);
     a list of (V, 3) arrays (convex parts); or a ``trimesh.Trimesh`` (convex-decomposed and
-    the result cached, see :mod:`equigrasp.sim.convex`; a mesh that is not a closed volume
-    is first repaired by :func:`equigrasp.sim.repair.ensure_watertight`, within 1 mm).
+    the result cached, see :mod:`equigrasp.data.convex`; a mesh that is not a closed volume
+    is first repaired by :func:`equigrasp.data.repair.ensure_watertight`, within 1 mm).
     """
     if isinstance(obj, SimObject):
         return obj
@@ -199,7 +199,7 @@ def as_sim_object(obj: Any, decomposition: str = "auto") -> SimObject:
     if isinstance(obj, trimesh.Trimesh):
         validate_mesh(obj, need_watertight=False)
         if not obj.is_volume:  # holes, slivers, flipped faces: repaired within 1 mm
-            from equigrasp.sim.repair import ensure_watertight
+            from equigrasp.data.repair import ensure_watertight
 
             obj = ensure_watertight(obj)
         if obj.is_convex:

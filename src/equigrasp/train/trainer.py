@@ -333,7 +333,7 @@ class Trainer:
     @torch.no_grad()
     def validate(self) -> dict[str, float]:
         """Validation loss and EMD on the fixed val items (rank 0; fixed RNG keys)."""
-        from equigrasp.evaluate.metrics import emd, subsample_ground_truth
+        from equigrasp.metrics import emd, subsample_ground_truth
 
         ds, v = self.val_dataset, self.cfg["val"]
         if ds is None:

@@ -9,7 +9,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from equigrasp.evaluate.metrics import cost_matrix, emd, subsample_indices
+from equigrasp.metrics import cost_matrix, emd, subsample_indices
 
 
 def _poses(n: int, seed: int) -> np.ndarray:

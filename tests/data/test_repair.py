@@ -4,16 +4,16 @@ import numpy as np
 import pytest
 import trimesh
 
+from equigrasp.data.convex import convex_decomposition
 from equigrasp.data.objects import make_object
-from equigrasp.sim.antipodal import AntipodalConfig, sample_antipodal
-from equigrasp.sim.convex import convex_decomposition
-from equigrasp.sim.mujoco_sim import as_sim_object, evaluate_grasps
-from equigrasp.sim.repair import (
+from equigrasp.data.repair import (
     RepairConfig,
     deviation_stats,
     ensure_watertight,
     repair_mesh,
 )
+from equigrasp.sim.antipodal import AntipodalConfig, sample_antipodal
+from equigrasp.sim.mujoco_sim import as_sim_object, evaluate_grasps
 from tests.sim._punched import punched_mug
 
 FAST = RepairConfig(deviation_samples=4000)

@@ -1,7 +1,7 @@
 """Convex decomposition of a watertight mesh for the simulator (cached).
 
 A mesh that is not a closed volume (holes, slivers, flipped faces: most scans) is first
-repaired by :mod:`equigrasp.sim.repair` (watertight, within 1 mm of the original).
+repaired by :mod:`equigrasp.data.repair` (watertight, within 1 mm of the original).
 
 MuJoCo collides mesh geoms through their convex hulls, so a concave object (a mug, an
 ACRONYM mesh, a user scan) must be given as a union of convex parts. Procedural objects
@@ -56,7 +56,7 @@ def validate_mesh(mesh: trimesh.Trimesh, need_watertight: bool = True) -> None:
     if need_watertight and not mesh.is_watertight:
         raise ValueError(
             "mesh is not watertight; a closed surface is needed (repair it with "
-            "equigrasp.sim.repair.repair_mesh, or pass convex parts instead)"
+            "equigrasp.data.repair.repair_mesh, or pass convex parts instead)"
         )
 
 
@@ -155,7 +155,7 @@ def convex_decomposition(
 
     Args:
         mesh: mesh, metres; one that is not a closed volume is first repaired
-            (:func:`equigrasp.sim.repair.ensure_watertight`, within 1 mm).
+            (:func:`equigrasp.data.repair.ensure_watertight`, within 1 mm).
         method: ``"auto"``, ``"coacd"`` or ``"split"`` (see the module docstring).
         concavity: ``split``: a piece is kept when its hull adds at most this fraction.
         max_depth: ``split``: maximum recursion depth (at most 2**max_depth cuts).
@@ -169,7 +169,7 @@ def convex_decomposition(
     """
     validate_mesh(mesh, need_watertight=False)
     if not mesh.is_volume:
-        from equigrasp.sim.repair import ensure_watertight
+        from equigrasp.data.repair import ensure_watertight
 
         mesh = ensure_watertight(mesh)
     if method == "auto":

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from equigrasp.data.benchmark import write_benchmark
 from equigrasp.data.objects import sample_params
-from equigrasp.sim.benchmark import write_benchmark
 
 
 def test_packed_files_get_the_umask_mode(tmp_path: Path) -> None:
