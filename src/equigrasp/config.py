@@ -18,6 +18,8 @@ from typing import Any
 
 import yaml
 
+from equigrasp._typed import parse_text
+
 __all__ = ["DEFAULTS", "apply_overrides", "check_device", "load_config", "merge", "validate"]
 
 #: Every key a config may set, with its default (the paper's hyper-parameters).
@@ -94,20 +96,6 @@ def merge(base: dict[str, Any], update: dict[str, Any], where: str = "") -> dict
     return out
 
 
-def _parse_value(text: str) -> Any:
-    """A ``--set`` value as YAML; ``3e-3`` (a string in YAML 1.1) becomes a float."""
-    try:
-        value = yaml.safe_load(text)
-    except yaml.YAMLError:
-        return text
-    if isinstance(value, str):
-        try:
-            return float(value)
-        except ValueError:
-            return value
-    return value
-
-
 def apply_overrides(cfg: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
     """Apply ``["train.steps=10", "data.source=synthetic", ...]`` (values parsed as YAML)."""
     for item in overrides:
@@ -117,7 +105,7 @@ def apply_overrides(cfg: dict[str, Any], overrides: Sequence[str]) -> dict[str, 
         parts = key.strip().split(".")
         if not all(parts):
             raise ValueError(f"--set: bad key {key!r}")
-        update: dict[str, Any] = {parts[-1]: _parse_value(text)}
+        update: dict[str, Any] = {parts[-1]: parse_text(text)}
         for p in reversed(parts[:-1]):
             update = {p: update}
         cfg = merge(cfg, update)

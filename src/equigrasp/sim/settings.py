@@ -7,10 +7,12 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import numpy as np
+
+from equigrasp._typed import parse_assignments
 
 __all__ = [
     "DEFAULT_COUNTS",
@@ -209,36 +211,6 @@ def config_to_dict(config: SimConfig) -> dict[str, Any]:
     return asdict(config)
 
 
-_TRUE = ("1", "true", "yes", "on")
-_FALSE = ("0", "false", "no", "off")
-
-
-def _parse_field(name: str, kind: str, text: str) -> Any:
-    """``text`` as a value of the :class:`SimConfig` field ``name`` whose annotation is
-    ``kind`` (a string, as written in the class)."""
-    s = text.strip()
-    if "None" in kind and s.lower() in ("none", "null"):
-        return None
-    try:
-        if kind.startswith("tuple"):
-            vals = tuple(float(v) for v in s.strip("()[] ").split(","))
-            n = kind.split("|")[0].count("float")
-            if len(vals) != n:
-                raise ValueError(f"expected {n} comma-separated numbers")
-            return vals
-        if kind.startswith("bool"):
-            if s.lower() not in _TRUE + _FALSE:
-                raise ValueError("expected true or false")
-            return s.lower() in _TRUE
-        if kind.startswith("int"):
-            return int(s)
-        if kind.startswith("float"):
-            return float(s)
-    except ValueError as exc:
-        raise ValueError(f"simulator setting {name}={text!r}: {exc}") from None
-    return s
-
-
 def parse_sim_overrides(items: Sequence[str]) -> dict[str, Any]:
     """``KEY=VALUE`` strings -> a dict of :class:`SimConfig` fields with typed values.
 
@@ -246,17 +218,6 @@ def parse_sim_overrides(items: Sequence[str]) -> dict[str, Any]:
     field (``object_mass=none``). The result is checked by building the config, so a bad
     key or value raises ``ValueError`` naming it.
     """
-    kinds = {f.name: str(f.type) for f in fields(SimConfig)}
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, value = str(item).partition("=")
-        key = key.strip()
-        if not sep:
-            raise ValueError(f"simulator setting {item!r} is not KEY=VALUE")
-        if key not in kinds:
-            raise ValueError(
-                f"unknown simulator setting {key!r}; known: {', '.join(sorted(kinds))}"
-            )
-        out[key] = _parse_field(key, kinds[key], value)
+    out = parse_assignments(items, SimConfig, "simulator setting")
     replace(SimConfig(), **out).validate()
     return out
