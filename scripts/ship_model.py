@@ -8,7 +8,9 @@ Usage: ``python scripts/ship_model.py RUN START DEST``
 
 The copied ``config.json`` keeps the run's own metadata (config, step, best EMD) and adds
 ``continued_from`` (START's step, training config, ``total_steps`` and, nested, its own
-``continued_from``) and ``total_steps`` (START's total plus this run's steps).
+``continued_from``) and ``total_steps`` (START's total plus this run's steps). START's model
+``card`` is kept with its ``training_steps`` set to the new total; the card's other entries
+(training data, results) are for the shipper to update.
 """
 
 from __future__ import annotations
@@ -34,6 +36,10 @@ def ship(run: Path, start: Path, dest: Path) -> int:
         **({"continued_from": prev["continued_from"]} if "continued_from" in prev else {}),
     }
     m["total_steps"] = prev_total + int(m["step"])
+    card = json.loads((start / "config.json").read_text()).get("card")
+    if isinstance(card, dict):
+        head = {k: meta_new[k] for k in ("format",) if k in meta_new}  # the card after it
+        meta_new = {**head, "card": {**card, "training_steps": m["total_steps"]}, **meta_new}
     tmp = dest.with_name(dest.name + ".new")
     shutil.rmtree(tmp, ignore_errors=True)
     shutil.copytree(run / "latest", tmp)

@@ -45,6 +45,19 @@ def test_three_stages_add_up_and_nest(tmp_path: Path) -> None:
     assert not (tmp_path / "shipped3.new").exists()
 
 
+def test_the_start_models_card_is_kept_with_the_new_total(tmp_path: Path) -> None:
+    ship = _load().ship
+    start = _model(tmp_path / "start", 100, None)
+    cfg = json.loads((start / "config.json").read_text())
+    card = {"name": "full", "training_steps": 100, "purpose": "p"}
+    (start / "config.json").write_text(json.dumps({**cfg, "card": card}))
+    _model(tmp_path / "run" / "latest", 30, str(start))
+    assert ship(tmp_path / "run", start, tmp_path / "out") == 130
+    shipped = json.loads((tmp_path / "out" / "config.json").read_text())
+    assert shipped["card"] == {"name": "full", "training_steps": 130, "purpose": "p"}
+    assert shipped["metadata"]["total_steps"] == 130
+
+
 def test_a_run_from_scratch_is_refused(tmp_path: Path) -> None:
     ship = _load().ship
     stage1 = _model(tmp_path / "stage1", 10, None)
