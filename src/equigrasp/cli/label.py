@@ -12,7 +12,7 @@ Each mesh is repaired if it is not watertight (:mod:`equigrasp.data.repair`, wit
 ``--repair-tolerance`` of the original), moved into our object frame (``--frame canonical``,
 the default: upright on z = 0, mug/bowl axis on z, a pencil along x; see
 :mod:`equigrasp.data.real`), and labelled exactly as the procedural benchmark is
-(:func:`equigrasp.sim.generate.label_object`): ``--candidates`` (800) antipodal candidates
+(:func:`equigrasp.sim.label.label_object`): ``--candidates`` (800) antipodal candidates
 in a ``--cone-deg`` (40) cone, pre-filtered, simulated with ``SimConfig()`` (or
 ``--sim-set`` overrides). Output, resumable (an object whose stats file exists is skipped)::
 

@@ -44,7 +44,7 @@ def label_prepared(
     from equigrasp.data.acronym import write_acronym
     from equigrasp.data.convex import convex_decomposition
     from equigrasp.sim.antipodal import sample_antipodal
-    from equigrasp.sim.generate import _atomic
+    from equigrasp.sim.label import _atomic
     from equigrasp.sim.mujoco_sim import GraspSimulator, SimObject
     from equigrasp.sim.settings import LABEL_CONE_DEG
 
