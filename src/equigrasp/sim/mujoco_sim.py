@@ -1,16 +1,16 @@
 """Grasp-and-shake evaluation in MuJoCo with a floating Franka Panda hand.
 
 Scene (built by :mod:`equigrasp.sim.scene`): a floating hand (free body with gravity
-compensation, welded to a mocap target that follows the scripted motion; driving the
-mocap body directly fails because MuJoCo gives mocap bodies zero velocity, so friction
-would not carry the object), two prismatic fingers (0-0.04 m, force actuators, damping,
-armature), and a floating object made of convex mesh geoms. No table, no obstacles. Each finger is a pad at
-the fingertip plus a receded finger body (``pad_geometry``; the Panda's finger face only
-touches at its rubber pad). Gravity (world -z of the object frame) acts during the shake
-by default, as in ACRONYM, so a label depends on the object's orientation relative to -z.
-With ``gravity=False`` the test is SE(3)-invariant: the motion is scripted in the hand
-frame, so moving the whole scene (object and grasps) by any rigid transform gives the same
-labels.
+compensation, welded to a mocap target that follows the scripted motion; driving the mocap
+body directly fails because MuJoCo gives mocap bodies zero velocity, so friction would not
+carry the object), two prismatic fingers (0-0.04 m, force actuators, damping, armature),
+and a floating object made of convex mesh geoms. No table, no obstacles. Each finger is a
+pad at the fingertip plus a receded finger body (``pad_geometry``; the Panda's finger face
+only touches at its rubber pad). Gravity (world -z of the object frame) acts during the
+shake by default, as in ACRONYM, so a label depends on the object's orientation relative
+to -z. With ``gravity=False`` the test is SE(3)-invariant: the motion is scripted in the
+hand frame, so moving the whole scene (object and grasps) by any rigid transform gives the
+same labels.
 
 Protocol per grasp, starting from the open hand at the grasp pose:
 
