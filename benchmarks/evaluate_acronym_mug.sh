@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The real ACRONYM mug of ../shared/fixtures (not in training): `equigrasp evaluate --experiment
 # average` (3 rotations) with a one-object split file. Writes average.{json,md,png,log} and
-# split.json into DIR. Used by evaluate_shipped.sh and scripts/stages/post_*.sh.
+# split.json into DIR. Used by evaluate_shipped.sh.
 # Usage: benchmarks/evaluate_acronym_mug.sh MODEL DIR LABEL   (env: FIXTURES, PY)
 set -euo pipefail
 cd "$(dirname "$0")/.."
