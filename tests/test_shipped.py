@@ -7,6 +7,7 @@ the same architecture, on a rotated copy of a test object it never saw.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -225,3 +226,32 @@ def test_the_default_model_is_the_best_full_cloud_model() -> None:
     full = [n for n in PRETRAINED if model_card(n)["cloud"] == "full"]
     best = max(full, key=lambda n: model_card(n)["results"]["simulated_success_pct"]["mean"])
     assert best == "full"
+
+
+def test_shipped_benchmark_v4_is_generator_2_labelled_with_the_default_simulator() -> None:
+    """v4: objects of the second generator (rebuilt from their stored parameters), labelled
+    with ``SimConfig()``; re-simulated, the stored successes of a test object of every
+    category hold (the simulator is deterministic, so all of them do)."""
+    import numpy as np
+
+    from equigrasp.data.benchmark import load_benchmark
+    from equigrasp.data.sources import BUILTIN_BENCHMARKS
+    from equigrasp.sim.mujoco_sim import GraspSimulator, SimConfig
+
+    root = BUILTIN_BENCHMARKS["v4"]
+    index = json.loads((root / "index.json").read_text())
+    ours = json.loads(json.dumps(dataclasses.asdict(SimConfig())))
+    for split in ("train", "val", "test"):
+        run = index["labelling"][split]
+        assert run["generator"] == {"generator": 2} and run["sim"] == ours, split
+        assert set(index["counts"][split]["per_category"]) == {"laptop", "mug", "bowl", "pencil"}
+    test = load_benchmark(root, splits=("test",))["test"]
+    firsts = {}
+    for rec in test:
+        firsts.setdefault(rec.category, rec)
+    for cat, rec in firsts.items():
+        assert rec.meta["params"]["generator"] == 2, cat
+        labels = np.asarray(rec.grasps)
+        pick = labels[np.random.default_rng(0).choice(len(labels), 12, replace=False)]
+        ok = GraspSimulator(list(rec.meta["parts"]), SimConfig()).evaluate(pick).success
+        assert ok.all(), (cat, rec.name, ok)

@@ -29,7 +29,7 @@ DEFAULTS: dict[str, Any] = {
     "model": {},  # type (equigraspflow | graspnet | se3dif) + its config's fields; {} = paper
     "data": {
         "source": "benchmark",  # benchmark | acronym | synthetic
-        "root": None,  # benchmark folder, or a shipped one by name: v1 (None) | v2 | v3
+        "root": None,  # benchmark folder, or a shipped one by name: v1 (None) | v2 | v3 | v4
         "categories": None,  # None = all
         "cloud": "full",  # full | partial
         "num_points": None,  # None = 1024 full, 512 partial

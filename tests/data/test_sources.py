@@ -34,6 +34,7 @@ def test_benchmark_root_names() -> None:
     assert benchmark_root(None) == DEFAULT_BENCHMARK_ROOT == BUILTIN_BENCHMARKS["v1"]
     assert benchmark_root("v2") == BUILTIN_BENCHMARKS["v2"]
     assert benchmark_root("v3") == BUILTIN_BENCHMARKS["v3"]
+    assert benchmark_root("v4") == BUILTIN_BENCHMARKS["v4"] != benchmark_root("v3")
     assert benchmark_root("some/dir") == Path("some/dir")
     with pytest.raises(FileNotFoundError, match="no built-in benchmark at some/dir"):
         load_records({"source": "benchmark", "root": "some/dir"}, ["train"])

@@ -57,7 +57,7 @@ def add_parser(subparsers: Any) -> None:
     ap.add_argument(
         "--benchmark",
         default="v1",
-        help="benchmark: a built-in name (v1, v2, v3) or a folder (default v1)",
+        help="benchmark: a built-in name (v1, v2, v3, v4) or a folder (default v1)",
     )
     ap.add_argument("--out", default="demo_out")
     ap.add_argument("--objects", type=int, default=2, help="test objects per category")

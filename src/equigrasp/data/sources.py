@@ -36,6 +36,7 @@ BUILTIN_BENCHMARKS: dict[str, Path] = {
     "v1": _ASSETS / "benchmark_v1",
     "v2": _ASSETS / "benchmark_v2",
     "v3": _ASSETS / "benchmark_v3",
+    "v4": _ASSETS / "benchmark_v4",  # generator 2 (equigrasp.data.objects_v2)
     "real": _ASSETS / "real_v1",  # real meshes (equigrasp.data.real), test split only
 }
 DEFAULT_BENCHMARK_ROOT = BUILTIN_BENCHMARKS["v1"]
