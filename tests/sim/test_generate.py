@@ -65,6 +65,9 @@ def test_generate_end_to_end_with_resume(tmp_path, capsys):
     _, ok = read_acronym_grasps(out / "grasps" / "pencil_000000.h5")
     stats = json.loads((out / "stats" / "pencil_000000.json").read_text())
     assert rec.category == "pencil" and rec.num_grasps == ok.sum() == stats["successes"] >= 5
+    samp = stats["sampling"]
+    assert samp["raw_candidates"] - samp["prefilter_rejected"] >= 24 == stats["candidates"]
+    assert samp["prefilter_pass_rate"] == 1 - samp["prefilter_rejected"] / samp["raw_candidates"]
     split = read_split(out / "splits" / "pencil.json")
     assert split["train"] == ["pencil_000000"] and split["test"] == ["pencil_000001"]
 

@@ -86,6 +86,16 @@ class CandidateSet:
         """Fraction of the raw candidates that passed the pre-filter."""
         return 1.0 - self.n_filtered_out / self.n_raw if self.n_raw else float("nan")
 
+    def sampling_stats(self) -> dict[str, float]:
+        """The sampling counts as the labellers' statistics files store them."""
+        return {
+            "points_drawn": self.n_drawn,
+            "antipodal_pairs": self.n_pairs,
+            "raw_candidates": self.n_raw,
+            "prefilter_rejected": self.n_filtered_out,
+            "prefilter_pass_rate": self.prefilter_pass_rate,
+        }
+
 
 def surface_points(
     mesh: trimesh.Trimesh, spacing: float = 0.002, max_points: int = 60000, seed: int = 0

@@ -150,13 +150,7 @@ def label_object(job: Job) -> dict[str, Any]:
         "successes": int(success.sum()),
         "successes_exact_pose": int(np.asarray(res.success).sum()),
         "reasons": res.counts(),
-        "sampling": {
-            "points_drawn": cs.n_drawn,
-            "antipodal_pairs": cs.n_pairs,
-            "raw_candidates": cs.n_raw,
-            "prefilter_rejected": cs.n_filtered_out,
-            "prefilter_pass_rate": cs.prefilter_pass_rate,
-        },
+        "sampling": cs.sampling_stats(),
         "cpu_s": {
             "sample": cpu1 - cpu0,
             "simulate": cpu2 - cpu1,

@@ -109,13 +109,7 @@ def label_prepared(
         "candidates": len(cs.grasps),
         "successes": int(success.sum()),
         "reasons": res.counts(),
-        "sampling": {
-            "points_drawn": cs.n_drawn,
-            "antipodal_pairs": cs.n_pairs,
-            "raw_candidates": cs.n_raw,
-            "prefilter_rejected": cs.n_filtered_out,
-            "prefilter_pass_rate": cs.prefilter_pass_rate,
-        },
+        "sampling": cs.sampling_stats(),
         "antipodal": dataclasses.asdict(antipodal),
         "cpu_s": {
             "sample": cpu1 - cpu0,
