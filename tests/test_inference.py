@@ -169,8 +169,9 @@ def test_bad_clouds_are_one_line_value_errors(gen: GraspGenerator, points, match
 
 
 def test_nan_poses_of_a_wide_cloud_are_never_returned(gen: GraspGenerator) -> None:
-    """The shipped moment-channel model integrates to NaN for clouds of ~0.5 m spread; the
-    size check refuses them, and with the check waived the output check does."""
+    """The shipped model integrates to NaN (or poses metres away) for clouds of ~0.5 m
+    spread; the size check refuses them, and with the check waived the output check does
+    (the output check itself is tested on stand-in models below)."""
     wide = np.random.default_rng(0).normal(size=(2000, 3)) * 0.5
     with pytest.raises(ValueError, match=r"spread 0.5.* m .*far outside the training range"):
         gen.predict(wide, 8, seed=0)
@@ -179,8 +180,6 @@ def test_nan_poses_of_a_wide_cloud_are_never_returned(gen: GraspGenerator) -> No
         pytest.raises(GraspGenerationError, match=r"non-finite.* of 8 grasps"),
     ):
         gen.predict(wide, 8, seed=0, allow_out_of_range=True)
-    raw = gen.model.sample(torch.as_tensor(wide[:1024], dtype=torch.float32), 8)
-    assert not torch.isfinite(raw).all()  # the failure is the model's: sample is unchecked
 
 
 @pytest.mark.parametrize(
