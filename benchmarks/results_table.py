@@ -71,13 +71,23 @@ def _fmt(v: float | None, fmt: str) -> str:
     return "-" if v is None else format(v, fmt)
 
 
+def _shipped_steps(name: str) -> int | None:
+    """The shipped model's training steps over all its runs (its card), if it is shipped."""
+    cfg = Path(__file__).resolve().parents[1] / "src/equigrasp/assets/models" / name / "config.json"
+    if not cfg.is_file():
+        return None
+    return json.loads(cfg.read_text()).get("card", {}).get("training_steps")
+
+
 def _rows(root: Path) -> list[tuple[str, str, dict[str, Any], dict[str, Any] | None]]:
     """``(label, steps, per-category summary, result)`` of every row, in table order."""
     rows: list[tuple[str, str, dict[str, Any], dict[str, Any] | None]] = []
     for folder, exp, desc in MODELS:
         res = _load(root / folder / f"{exp}.json")
         if res is not None:
-            steps = str((res.get("provenance") or {}).get("model_steps") or "-")
+            steps = str(
+                _shipped_steps(folder) or (res.get("provenance") or {}).get("model_steps") or "-"
+            )
             label = f"`{folder}`: {desc}{_sim_tag(res)}"
             rows.append((label, steps, res["summary"]["per_category"], res))
     for key, label in PAPER_ROWS:
