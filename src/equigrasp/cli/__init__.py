@@ -29,20 +29,14 @@ _COMMANDS: list[tuple[str, str]] = [
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """Build the top-level parser with every available sub-command."""
+    """Build the top-level parser with every sub-command."""
     parser = argparse.ArgumentParser(
         prog="equigrasp",
         description="SE(3)-equivariant 6-DoF grasp generation (EquiGraspFlow).",
     )
     sub = parser.add_subparsers(dest="command", metavar="<command>")
     for _name, module in _COMMANDS:
-        try:
-            mod = importlib.import_module(module)
-        except ModuleNotFoundError as exc:  # a harness module not built yet
-            if exc.name is not None and exc.name.startswith("equigrasp"):
-                continue
-            raise
-        mod.add_parser(sub)
+        importlib.import_module(module).add_parser(sub)
     return parser
 
 

@@ -327,21 +327,24 @@ def pack(
         for name in table[split]:
             st = json.loads(_stats_path(src, name).read_text())
             tf, ok = read_acronym_grasps(src / "grasps" / f"{name}.h5")
-            if ok.sum() < ms:
-                continue
-            objects[split].append(
-                {
-                    "category": st["category"],
-                    "seed": st["seed"],
-                    "params": st["params"],
-                    "grasps": tf[ok],
-                    "num_candidates": len(tf),
-                }
-            )
+            if ok.sum() >= ms:
+                objects[split].append(_packed(st, tf, ok))
     info = {"settings": manifest["settings"], "per_category": manifest["per_category"]}
     return write_benchmark(
         dest, objects, {s: info for s in SPLITS if objects[s] is not None}, base=base
     )
+
+
+def _packed(st: dict[str, Any], tf: np.ndarray, ok: np.ndarray) -> dict[str, Any]:
+    """One object of :func:`~equigrasp.data.benchmark.write_benchmark` from its stats and
+    its labelled candidates (``tf (C, 4, 4)``, ``ok (C,)``): the successes only."""
+    return {
+        "category": st["category"],
+        "seed": st["seed"],
+        "params": st["params"],
+        "grasps": tf[ok],
+        "num_candidates": len(tf),
+    }
 
 
 def _pack_so_far(
@@ -360,15 +363,7 @@ def _pack_so_far(
         if not h5.is_file() or int(st["successes"]) < ms:
             continue
         tf, ok = read_acronym_grasps(h5)
-        objects[st["split"]].append(  # type: ignore[union-attr]
-            {
-                "category": st["category"],
-                "seed": st["seed"],
-                "params": st["params"],
-                "grasps": tf[ok],
-                "num_candidates": len(tf),
-            }
-        )
+        objects[st["split"]].append(_packed(st, tf, ok))  # type: ignore[union-attr]
     info: dict[str, Any] = {"labelled_so_far": True, "min_successes": ms}
     for name in ("generator.json", "sim.json"):
         if (src / name).is_file():
