@@ -167,6 +167,14 @@ def test_per_object_table_lists_every_object_and_reference():
     assert md[2] == "| ycb_025_mug | mug | mug | 50.0 | 0.7000 | 100.0 | 0.4000 |"
     assert md[3].startswith("| ycb_065-a_cups | mug | cup | 90.0")
     assert md[4] == "| **mean over objects** |  |  | 70.0 | 0.6000 | 98.0 | 0.3500 |"
+    # with failure reasons, the model's failed grasps per reason, and their totals
+    res["summary"]["per_object"][0]["failures"] = {
+        "initial_collision": 30, "empty": 5, "slipped": 10, "dropped": 5}  # fmt: skip
+    md = per_object_table(res).splitlines()
+    assert md[0].endswith("| model failures: initial_collision / empty / slipped / dropped |")
+    assert md[2] == "| ycb_025_mug | mug | mug | 50.0 | 0.7000 | 100.0 | 0.4000 | 30 / 5 / 10 / 5 |"
+    assert md[3].endswith("| - |")
+    assert md[4].endswith("| 0.3500 | total 30 / 5 / 10 / 5 |")
 
 
 def test_real_set_lists_the_brief_objects():

@@ -223,7 +223,7 @@ def test_sim_gravity_modes_are_consistent_under_rotation() -> None:
     from equigrasp.data.dataset import object_pose
     from equigrasp.data.rotations import super_fibonacci_rotations
     from equigrasp.data.sources import load_records
-    from equigrasp.evaluate.experiments import _sim_success
+    from equigrasp.evaluate.experiments import _sim_outcome, _sim_success
     from equigrasp.sim.mujoco_sim import as_sim_object, evaluate_grasps
     from tests.train.helpers import tiny_config
 
@@ -243,6 +243,32 @@ def test_sim_gravity_modes_are_consistent_under_rotation() -> None:
         _sim_success(rec, pose, gt, "sideways")
     # Overrides reach the simulator: fingers too weak to close in time hold nothing.
     assert _sim_success(rec, np.eye(4), gt, "object", {"finger_force": 1e-3}) == 0.0
+    # The failure reasons come back per reason, from the same simulation.
+    ok, failures = _sim_outcome(rec, np.eye(4), gt, "object")
+    counts = res.counts()
+    assert ok == float(np.mean(res.success))
+    assert failures == {r: counts[r] for r in ("initial_collision", "empty", "slipped", "dropped")}
+    assert failures["empty"] >= 1 and sum(failures.values()) == 4 - int(res.success.sum())
+
+
+def test_summarise_sums_failure_reasons_per_object() -> None:
+    from equigrasp.evaluate.experiments import summarise
+
+    rows = [
+        {"name": "a", "category": "mug", "emd": 0.5, "success": 90.0,
+         "failures": {"initial_collision": 3, "empty": 0, "slipped": 7, "dropped": 0}},
+        {"name": "a", "category": "mug", "emd": 0.7, "success": 80.0,
+         "failures": {"initial_collision": 1, "empty": 2, "slipped": 0, "dropped": 17}},
+        {"name": "b", "category": "mug", "emd": 0.6, "success": None},
+    ]  # fmt: skip
+    objs = {o["name"]: o for o in summarise(rows)["per_object"]}
+    assert objs["a"]["failures"] == {
+        "initial_collision": 4,
+        "empty": 2,
+        "slipped": 7,
+        "dropped": 17,
+    }
+    assert objs["a"]["success"] == 85.0 and "failures" not in objs["b"]
 
 
 def test_provenance_names_the_benchmark_and_all_stages() -> None:

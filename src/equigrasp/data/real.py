@@ -562,7 +562,8 @@ def load_real(
 def per_object_table(result: dict[str, Any], kinds: dict[str, str] | None = None) -> str:
     """Markdown table, one row per object, of an ``equigrasp evaluate`` result
     (``average.json``): the model's success (%) and EMD, and those of each reference row
-    (``--references``) next to it. ``kinds``: ``{name: kind}`` for the kind column
+    (``--references``) next to it, and the model's failed simulated grasps per failure reason
+    when the result has them. ``kinds``: ``{name: kind}`` for the kind column
     (default: ``REAL_V1``'s and the evaluated label folder's)."""
     refs = result.get("references", {})
     cols = [("model", result["summary"]), *refs.items()]
@@ -580,6 +581,10 @@ def per_object_table(result: dict[str, Any], kinds: dict[str, str] | None = None
     head = ["object", "category", "kind"]
     for label, _s in cols:
         head += [f"{label}: success %", f"{label}: EMD"]
+    reasons = ("initial_collision", "empty", "slipped", "dropped")
+    with_failures = any("failures" in o for o in result["summary"]["per_object"])
+    if with_failures:  # the model's failed grasps by reason, summed over rotations/views
+        head.append("model failures: " + " / ".join(reasons))
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
 
     def fmt(x: Any, d: int) -> str:
@@ -590,6 +595,9 @@ def per_object_table(result: dict[str, Any], kinds: dict[str, str] | None = None
         for label, _s in cols:
             r = per[label].get(o["name"], {})
             cells += [fmt(r.get("success"), 1), fmt(r.get("emd"), 4)]
+        if with_failures:
+            f = o.get("failures")
+            cells.append(" / ".join(str(f.get(k, 0)) for k in reasons) if f else "-")
         lines.append("| " + " | ".join(cells) + " |")
     means = ["**mean over objects**", "", ""]
     for label, _s in cols:
@@ -597,5 +605,11 @@ def per_object_table(result: dict[str, Any], kinds: dict[str, str] | None = None
         for key, d in (("success", 1), ("emd", 4)):
             vals = [r[key] for r in rows if r.get(key) is not None]
             means.append(fmt(float(np.mean(vals)) if vals else None, d))
+    if with_failures:
+        tot = {k: 0 for k in reasons}
+        for o in result["summary"]["per_object"]:
+            for k in reasons:
+                tot[k] += int((o.get("failures") or {}).get(k, 0))
+        means.append("total " + " / ".join(str(tot[k]) for k in reasons))
     lines.append("| " + " | ".join(means) + " |")
     return "\n".join(lines) + "\n"

@@ -150,7 +150,21 @@ def _sim_success(
     gravity: str = "object",
     overrides: dict[str, Any] | None = None,
 ) -> float:
-    """Fraction of ``grasps (n, 4, 4)`` (item frame) that hold ``record`` moved by ``pose``.
+    """Fraction of ``grasps (n, 4, 4)`` (item frame) that hold ``record`` moved by ``pose``
+    (see :func:`_sim_outcome`)."""
+    return _sim_outcome(record, pose, grasps, gravity, overrides)[0]
+
+
+def _sim_outcome(
+    record: Any,
+    pose: np.ndarray,
+    grasps: np.ndarray,
+    gravity: str = "object",
+    overrides: dict[str, Any] | None = None,
+) -> tuple[float, dict[str, int]]:
+    """``(success fraction, {failure reason: count})`` of ``grasps (n, 4, 4)`` (item frame)
+    on ``record`` moved by ``pose``; the reasons are the simulator's failure reasons
+    (``initial_collision``, ``empty``, ``slipped``, ``dropped``).
 
     ``gravity``: ``"object"`` = gravity turns with the object (the labelling conditions:
     simulated in the object's own frame, grasps mapped back by ``pose^-1``); ``"world"`` =
@@ -166,23 +180,36 @@ def _sim_success(
         res = evaluate_grasps(obj, np.linalg.inv(pose)[None] @ grasps, cfg)
     else:
         res = evaluate_grasps(obj.transformed(pose), grasps, cfg)
-    return float(np.mean(res.success))
+    failures = {r: n for r, n in res.counts().items() if r != "success"}
+    return float(np.mean(res.success)), failures
 
 
 def summarise(rows: list[dict[str, Any]], keys: Sequence[str] = ("emd", "success")) -> dict:
     """Per-object means over rotations/views, then per-category means (and std over objects).
 
     Returns ``{"per_category": {cat: {key: mean, key_std_objects: std, "objects": n}},
-    "mean": {key: mean over categories}, "per_object": [...]}``.
+    "mean": {key: mean over categories}, "per_object": [...]}``; a per-object entry has
+    ``"failures"`` (simulated grasps per failure reason, summed over its rows) when its rows
+    have them.
     """
     per_obj: dict[tuple[str, str], dict[str, list[float]]] = {}
+    fails: dict[tuple[str, str], dict[str, int]] = {}
     for r in rows:
         d = per_obj.setdefault((r["category"], r["name"]), {k: [] for k in keys})
         for k in keys:
             if r.get(k) is not None:
                 d[k].append(float(r[k]))
+        if r.get("failures"):
+            f = fails.setdefault((r["category"], r["name"]), {})
+            for reason, n in r["failures"].items():
+                f[reason] = f.get(reason, 0) + int(n)
     objects = [
-        {"category": c, "name": n, **{k: (float(np.mean(v)) if v else None) for k, v in d.items()}}
+        {
+            "category": c,
+            "name": n,
+            **{k: (float(np.mean(v)) if v else None) for k, v in d.items()},
+            **({"failures": fails[(c, n)]} if (c, n) in fails else {}),
+        }
         for (c, n), d in per_obj.items()
     ]
     cats: dict[str, Any] = {}
@@ -276,13 +303,14 @@ def run_average(
             "success": None,
         }
         if settings.sim:
-            row["success"] = 100.0 * _sim_success(
+            ok, row["failures"] = _sim_outcome(
                 rec,
                 item["pose"].double().numpy(),
                 gen[: settings.sim_grasps],
                 settings.sim_gravity,
                 settings.sim_overrides,
             )
+            row["success"] = 100.0 * ok
         rows.append(row)
     return {
         "experiment": "partial" if cloud == "partial" else "average",
@@ -377,13 +405,14 @@ def _rotated_runs(
             "success": None,
         }
         if sim:
-            row["success"] = 100.0 * _sim_success(
+            ok, row["failures"] = _sim_outcome(
                 record,
                 pose,
                 gen[: settings.sim_grasps],
                 settings.sim_gravity,
                 settings.sim_overrides,
             )
+            row["success"] = 100.0 * ok
         out.append(row)
     return out
 
