@@ -1,7 +1,11 @@
 """Why grasps fail, per category: failure reasons, distance to the labels, label tolerance.
 
-Usage: ``python experiments/diagnose_grasps.py [MODEL] [--split val] [--objects 3]
-[--categories laptop,mug,bowl,pencil] [--tolerance]``
+Usage: ``python experiments/diagnose_grasps.py [MODEL] [--root v1] [--split val]
+[--objects 3] [--categories laptop,mug,bowl,pencil] [--names A,B] [--png DIR] [--tolerance]``
+
+``--root`` is a ``data.root`` (``v1``, ``v4``, ``real`` or a folder; the real set has only a
+``test`` split); ``--names`` picks objects by name instead of the first ``--objects``;
+``--png DIR`` draws each object's cloud with its grasps (green: held, red: failed).
 
 For the first ``--objects`` objects of each category of ``--split`` (canonical pose, one
 surface sampling), 100 grasps from ``MODEL`` (guidance 2, 20 RKMK4 steps) are simulated and
@@ -26,15 +30,16 @@ under-fitting (both bad) from over-fitting (train good, val bad).
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
 from equigrasp.core.model import EquiGraspFlow
-from equigrasp.data.benchmark import load_benchmark
 from equigrasp.data.pointcloud import sample_surface
-from equigrasp.data.sources import DEFAULT_BENCHMARK_ROOT
+from equigrasp.data.sources import load_records
+from equigrasp.evaluate.viz import save_png
 from equigrasp.pretrained import resolve_model
 from equigrasp.sim.mujoco_sim import SimConfig, as_sim_object, evaluate_grasps
 
@@ -68,6 +73,12 @@ def _perturbed(
     return out
 
 
+def _sim_object(record: object) -> object:
+    """The simulator's object of a record: its convex parts, or its mesh (real objects)."""
+    parts = record.meta.get("parts")
+    return as_sim_object(list(parts) if parts is not None else record.mesh)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("model", nargs="?", default="full")
@@ -77,17 +88,27 @@ def main() -> None:
     ap.add_argument("--tolerance", action="store_true")
     ap.add_argument("--fine", action="store_true", help="1-2 mm / 1-2 degree tolerance")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--root", default=None, help="data.root: v1 (default), v4, real, a folder")
+    ap.add_argument("--names", default=None, help="comma-separated object names")
+    ap.add_argument("--png", default=None, help="folder for one picture per object")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     model = EquiGraspFlow.from_pretrained(resolve_model(args.model)).eval()
-    records = load_benchmark(DEFAULT_BENCHMARK_ROOT)[args.split]
+    data = {"source": "benchmark", "root": args.root}
+    records = load_records(data, [args.split])[args.split]
+    names = args.names.split(",") if args.names else None
     rng = np.random.default_rng(0)
     for cat in args.categories.split(","):
-        recs = [r for r in records if r.category == cat][: args.objects]
+        if names is not None:
+            recs = [r for r in records if r.category == cat and r.name in names]
+            if not recs:
+                continue
+        else:
+            recs = [r for r in records if r.category == cat][: args.objects]
         if not recs:
             raise SystemExit(f"no {cat!r} objects in the {args.split} split")
         for r in recs:
-            obj = as_sim_object(list(r.meta["parts"]))
+            obj = _sim_object(r)
             pts = np.asarray(sample_surface(r.mesh, 1024, 0), dtype=np.float32)
             with torch.no_grad():
                 gen = model.sample(
@@ -105,6 +126,9 @@ def main() -> None:
                 f"{gf:.0f}% d50 {gd:.0f} mm; held-out labels far {hf:.0f}% d50 {hd:.0f} mm",
                 flush=True,
             )
+            if args.png:
+                title = f"{r.name}: {100 * res.success.mean():.0f}% held; failed {fails}"
+                save_png(Path(args.png) / f"{r.name}.png", pts, gen, title, res.success)
         if args.tolerance:
             cells = []
             for dx, dr in ((0.005, 0), (0.01, 0), (0.02, 0), (0, 5), (0, 10)):
@@ -112,7 +136,7 @@ def main() -> None:
                 for r in recs:
                     labels = np.asarray(r.grasps)
                     pick = labels[rng.choice(len(labels), 50, replace=False)]
-                    obj = as_sim_object(list(r.meta["parts"]))
+                    obj = _sim_object(r)
                     grasps = _perturbed(pick, dx, dr, rng)
                     succ.append(evaluate_grasps(obj, grasps, SimConfig()).success.mean())
                 cells.append(f"{1000 * dx:.0f} mm/{dr} deg: {100 * np.mean(succ):.0f}%")
@@ -131,7 +155,7 @@ def main() -> None:
                 for r in recs:
                     labels = np.asarray(r.grasps)
                     pick = labels[rng.choice(len(labels), 80, replace=False)]
-                    obj = as_sim_object(list(r.meta["parts"]))
+                    obj = _sim_object(r)
                     grasps = _perturbed(pick, dx, dr, rng, closing_shift=cs)
                     succ.append(evaluate_grasps(obj, grasps, SimConfig()).success.mean())
                 cells.append(f"{name}: {100 * np.mean(succ):.0f}%")
