@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import re
 from pathlib import Path
 from typing import Any
@@ -120,3 +121,176 @@ def test_train_cli_refuses_bad_settings_before_any_work(tmp_path: Path, capsys) 
         assert main(argv) == 2
         assert "CUDA is not available" in capsys.readouterr().err
         assert not out.exists()
+
+
+#: The defaults as they were written before the config became dataclasses, literally: the
+#: declarations must give every key, in this order, with this value.
+_PREVIOUS_DEFAULTS: dict[str, Any] = {
+    "name": "equigraspflow",
+    "seed": 0,
+    "model": {},
+    "data": {
+        "source": "benchmark",
+        "root": None,
+        "categories": None,
+        "cloud": "full",
+        "num_points": None,
+        "augmentation": "so3",
+        "acronym": {"grasps_dir": None, "mesh_root": None, "split_file": None, "min_success": 100},
+        "synthetic": {
+            "categories": ["laptop", "mug", "bowl", "pencil"],
+            "train_seeds": [0, 1, 2, 3],
+            "val_seeds": [4],
+            "test_seeds": [5],
+            "n_grasps": 200,
+        },
+    },
+    "train": {
+        "steps": 100000,
+        "batch_clouds": 4,
+        "grasps_per_cloud": 1000,
+        "lr": 1.0e-4,
+        "weight_decay": 1.0e-5,
+        "grad_clip": None,
+        "lr_schedule": "constant",
+        "warmup_steps": 0,
+        "lr_min": 0.0,
+        "log_every": 1,
+        "checkpoint_every": 500,
+        "device": "auto",
+        "dtype": "float32",
+        "precision": "full",
+        "tensorboard": True,
+        "threads": None,
+        "init_from": None,
+    },
+    "val": {
+        "every": 1000,
+        "objects": 8,
+        "rotations": 1,
+        "grasps": 50,
+        "loss_grasps": 200,
+        "ode_steps": 20,
+        "guidance": 2.0,
+        "solver": "rkmk4",
+    },
+}
+
+
+def test_the_declared_defaults_are_the_previous_ones() -> None:
+    import dataclasses
+    import json
+
+    from equigrasp.config import RunConfig
+
+    for got in (DEFAULTS, dataclasses.asdict(RunConfig())):
+        # same keys, values, types (1 is not 1.0 here) and key order (the saved configs' shape)
+        assert json.dumps(got) == json.dumps(_PREVIOUS_DEFAULTS)
+        assert got == _PREVIOUS_DEFAULTS
+    assert type(DEFAULTS["train"]["lr_min"]) is float and type(DEFAULTS["seed"]) is int
+    assert load_config(None) == _PREVIOUS_DEFAULTS
+
+
+#: What each key takes, as its message says (``<key> must be <this>, got ...``).
+_ALLOWED = {
+    "name": "a non-empty string",
+    "seed": "an integer >= 0",
+    "data.source": "one of benchmark, acronym, synthetic",
+    "data.root": "null or a string",
+    "data.categories": "null or a list of names (e.g. [mug, ...])",
+    "data.cloud": "one of full, partial",
+    "data.num_points": "null or an integer >= 1",
+    "data.augmentation": "one of none, so3",
+    "data.acronym.grasps_dir": "null or a string",
+    "data.acronym.mesh_root": "null or a string",
+    "data.acronym.split_file": "null or a string",
+    "data.acronym.min_success": "an integer >= 0",
+    "data.synthetic.categories": "a list of laptop, mug, bowl, pencil (e.g. [laptop, ...])",
+    "data.synthetic.train_seeds": "a list of integers >= 0 (e.g. [0, 1])",
+    "data.synthetic.val_seeds": "a list of integers >= 0 (e.g. [0, 1])",
+    "data.synthetic.test_seeds": "a list of integers >= 0 (e.g. [0, 1])",
+    "data.synthetic.n_grasps": "an integer >= 1",
+    "train.steps": "an integer >= 0",
+    "train.batch_clouds": "an integer >= 1",
+    "train.grasps_per_cloud": "an integer >= 1",
+    "train.lr": "a finite number >= 0",
+    "train.weight_decay": "a finite number >= 0",
+    "train.grad_clip": "null (off) or a finite number > 0",
+    "train.lr_schedule": "one of constant, cosine",
+    "train.warmup_steps": "an integer >= 0",
+    "train.lr_min": "a finite number >= 0",
+    "train.log_every": "an integer >= 1",
+    "train.checkpoint_every": "an integer >= 1",
+    "train.device": "auto, cpu, cuda, cuda:N or mps",
+    "train.dtype": "one of float32, float64",
+    "train.precision": "one of full, bf16",
+    "train.tensorboard": "true or false",
+    "train.threads": "null or an integer >= 1",
+    "train.init_from": "null or a string",
+    "val.every": "an integer >= 0",
+    "val.objects": "an integer >= 0",
+    "val.rotations": "an integer >= 0",
+    "val.grasps": "an integer >= 1",
+    "val.loss_grasps": "an integer >= 1",
+    "val.ode_steps": "an integer >= 1",
+    "val.guidance": "a finite number",
+    "val.solver": "one of euler, rkmk4",
+}
+
+
+def test_every_key_has_its_message() -> None:
+    assert sorted(_ALLOWED) == sorted(_leaves(DEFAULTS))
+
+
+@pytest.mark.parametrize("key", sorted(_ALLOWED))
+def test_each_keys_type_error_says_what_it_takes(key: str) -> None:
+    with pytest.raises(ValueError) as info:
+        load_config(TINY, [f"{key}=[[1]]"])
+    assert str(info.value) == f"{key} must be {_ALLOWED[key]}, got [[1]]"
+
+
+def test_set_on_a_nested_key_changes_that_key_only() -> None:
+    base = load_config(TINY)
+    cfg = load_config(TINY, ["data.synthetic.n_grasps=7", "data.acronym.min_success=0"])
+    assert cfg["data"]["synthetic"]["n_grasps"] == 7 and base["data"]["synthetic"]["n_grasps"] == 64
+    assert cfg["data"]["acronym"]["min_success"] == 0
+    cfg["data"]["synthetic"]["n_grasps"] = 64
+    cfg["data"]["acronym"]["min_success"] = 100
+    assert cfg == base
+    # a mapping for a section merges over it
+    cfg = load_config(TINY, ["data.synthetic={n_grasps: 5}"])
+    assert cfg["data"]["synthetic"] == {**base["data"]["synthetic"], "n_grasps": 5}
+    with pytest.raises(
+        ValueError, match=r"^config key 'data\.synthetic' must be a mapping, got 5$"
+    ):
+        load_config(TINY, ["data.synthetic=5"])
+
+
+def test_an_unknown_key_names_it_and_the_known_keys(tmp_path: Path) -> None:
+    known = "categories, n_grasps, test_seeds, train_seeds, val_seeds"
+    with pytest.raises(ValueError) as info:
+        load_config(TINY, ["data.synthetic.seeds=[1]"])
+    assert str(info.value) == f"unknown config key 'data.synthetic.seeds'; known: {known}"
+    path = tmp_path / "c.yaml"
+    path.write_text("data:\n  synthetic:\n    seeds: [1]\n")
+    with pytest.raises(ValueError) as info:
+        load_config(path)
+    assert str(info.value) == f"{path}: unknown config key 'data.synthetic.seeds'; known: {known}"
+    with pytest.raises(ValueError) as info:
+        load_config(TINY, ["trian.steps=3"])
+    assert str(info.value) == (
+        "unknown config key 'trian'; known: data, model, name, seed, train, val"
+    )
+    with pytest.raises(ValueError, match=r"^--set 'train\.steps' is not KEY=VALUE \(e\.g\."):
+        load_config(TINY, ["train.steps"])
+    with pytest.raises(ValueError, match=r"bad key 'train\.\.steps'"):
+        load_config(TINY, ["train..steps=3"])
+
+
+def test_the_model_section_stays_free_form_here() -> None:
+    from equigrasp.config import apply_overrides, merge
+
+    cfg = apply_overrides(copy.deepcopy(DEFAULTS), ["model.type=se3dif", "model.anything=3"])
+    assert cfg["model"] == {"type": "se3dif", "anything": 3}
+    assert merge(cfg, {"model": None})["model"] == cfg["model"]  # an empty section keeps it
+    assert merge(cfg, {"k": 4}, "model.")["k"] == 4
