@@ -4,7 +4,6 @@ behind ``equigrasp agreement`` (:mod:`equigrasp.cli.agreement` describes its opt
 from __future__ import annotations
 
 import dataclasses
-import os
 import time
 from pathlib import Path
 from typing import Any
@@ -19,9 +18,9 @@ __all__ = ["acronym_agreement", "load_acronym_raw"]
 
 
 def _default_h5() -> Path | None:
-    env = os.environ.get("EQUIGRASP_FIXTURES")
-    root = Path(env) if env else Path(__file__).resolve().parents[3].parent / "shared" / "fixtures"
-    files = sorted((root / "acronym" / "grasps").glob("*.h5"))
+    from equigrasp.data.real import fixtures_dir
+
+    files = sorted((fixtures_dir() / "acronym" / "grasps").glob("*.h5"))
     return files[0] if files else None
 
 
