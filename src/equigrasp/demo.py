@@ -290,6 +290,7 @@ def write_report(res: dict[str, Any], out: Path) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run the demo; returns the exit code."""
+    from equigrasp.baselines import saved_model_type
     from equigrasp.core.model import EquiGraspFlow
     from equigrasp.data.benchmark import load_benchmark
     from equigrasp.evaluate.experiments import EvalSettings, run_average
@@ -303,6 +304,12 @@ def run(args: argparse.Namespace) -> int:
             f"no trained model at {model_dir} (config.json missing). Pass --model with a "
             "model folder (e.g. RUN/best of equigrasp train) or a shipped model's name: "
             + ", ".join(PRETRAINED)
+        )
+    kind = saved_model_type(model_dir)
+    if kind != "equigraspflow":  # the equivariance check and the report are EquiGraspFlow's
+        raise ValueError(
+            f"--model {args.model}: the demo runs EquiGraspFlow models only, this is a {kind} "
+            "baseline (equigrasp evaluate and equigrasp sample take baseline folders)"
         )
     from equigrasp.data.sources import benchmark_root
 

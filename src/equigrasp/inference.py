@@ -17,6 +17,14 @@ output is checked too: no pose is ever non-finite, and grasps far from the cloud
 (or, when most are, refused). :meth:`equigrasp.EquiGraspFlow.sample` stays the exact,
 unchecked low-level call.
 
+Models. ``from_pretrained`` loads a shipped model or any model folder through
+:func:`equigrasp.baselines.load_model`: EquiGraspFlow, or a baseline trained with
+``equigrasp train`` (``model.type`` ``graspnet`` or ``se3dif``). ``guidance``, ``steps`` and
+``solver`` of :meth:`GraspGenerator.predict` are EquiGraspFlow's ODE options: a baseline
+samples with its own sampler (6-DOF GraspNet decodes latents, SE(3)-DiF runs its Langevin
+schedule), so setting any of them for a baseline is a one-line ``ValueError`` (leave them
+``None``), as in ``equigrasp evaluate``.
+
 Frames (those of the training data, ACRONYM's Panda hand): a pose maps hand coordinates to
 the cloud's frame; its origin is at the hand base, +z is the approach direction and x the
 finger-closing direction; the point between the finger pads (the TCP) is at
@@ -52,12 +60,15 @@ from equigrasp.gripper import (
 
 __all__ = [
     "FAR_TCP_DISTANCE",
+    "FLOW_DEFAULTS",
     "MAX_GRASPS",
     "PREGRASP_DISTANCE",
     "TRAINING_SPREAD",
     "GraspGenerationError",
     "GraspGenerator",
     "Grasps",
+    "baseline_type",
+    "min_model_points",
 ]
 
 #: Most grasps per call (about 40 s of CPU time for the default model).
@@ -77,6 +88,8 @@ TRAINING_SPREAD: dict[str, tuple[float, float]] = {
     "partial": (0.0266, 0.1385),
 }
 _TRAINING_POINTS = {"full": 1024, "partial": 512}
+#: EquiGraspFlow's ODE options of :meth:`GraspGenerator.predict` and their defaults.
+FLOW_DEFAULTS: dict[str, Any] = {"guidance": 2.0, "steps": 20, "solver": "rkmk4"}
 # Closing region between the open finger pads, in the hand frame.
 _BETWEEN_X = FINGER_BOX.lo[0]
 _BETWEEN_Y = FINGER_BOX.hi[1]
@@ -248,6 +261,33 @@ def _positive_int(value: Any, name: str, hi: int | None = None) -> int:
     return int(value)
 
 
+def baseline_type(model: Any) -> str | None:
+    """``"graspnet"`` or ``"se3dif"`` for a baseline model object, ``None`` for
+    EquiGraspFlow (and for any other model with EquiGraspFlow's ``sample`` keywords)."""
+    from equigrasp.baselines import model_type_of
+
+    try:
+        kind = model_type_of(model)
+    except ValueError:
+        return None
+    return None if kind == "equigraspflow" else kind
+
+
+def min_model_points(model: Any) -> int:
+    """Fewest distinct points a cloud needs for ``model``: ``MIN_DISTINCT_POINTS``, and
+    ``k + 1`` for a kNN graph of ``k`` neighbours besides the point itself (EquiGraspFlow,
+    SE(3)-DiF), or the first set abstraction's ``npoint`` FPS centres (6-DOF GraspNet:
+    distinct centres; its ball queries pad short neighbourhoods, so need no count)."""
+    cfg = getattr(model, "config", None)
+    k = getattr(cfg, "k", None)
+    if k is not None:
+        return max(MIN_DISTINCT_POINTS, int(k) + 1)
+    npoint = getattr(cfg, "npoint", None)
+    if npoint:
+        return max(MIN_DISTINCT_POINTS, int(npoint[0]))
+    return MIN_DISTINCT_POINTS
+
+
 def _read_model_config(model_dir: Path) -> dict[str, Any]:
     try:
         cfg = json.loads((model_dir / "config.json").read_text())
@@ -257,10 +297,11 @@ def _read_model_config(model_dir: Path) -> dict[str, Any]:
 
 
 class GraspGenerator:
-    """A trained :class:`~equigrasp.EquiGraspFlow` behind checked, numpy-in/numpy-out calls.
+    """A trained grasp model behind checked, numpy-in/numpy-out calls.
 
     Args:
-        model: the model (its device and dtype are used).
+        model: the model (its device and dtype are used): :class:`~equigrasp.EquiGraspFlow`
+            or a baseline of :mod:`equigrasp.baselines` (see the module docstring).
         num_points: points given to the model (default: its training count, from the
             model's card or training config; 1024 without either). ``0`` uses the distinct
             points of a cloud as they are (at most ``MAX_MODEL_POINTS``).
@@ -298,7 +339,14 @@ class GraspGenerator:
         if not (0.0 < lo < hi and math.isfinite(hi)):
             raise ValueError(f"spread_range must be 0 < lo < hi, got {spread_range!r}")
         self.spread_range = (lo, hi)
-        self.min_points = max(MIN_DISTINCT_POINTS, int(model.config.k) + 1)
+        #: ``"graspnet"`` or ``"se3dif"`` for a baseline, ``None`` for EquiGraspFlow.
+        self.baseline = baseline_type(model)
+        self.min_points = min_model_points(model)
+        if 0 < self.num_points < self.min_points:
+            raise ValueError(
+                f"num_points must be at least {self.min_points} for {name} (or 0 = as is), "
+                f"got {self.num_points}"
+            )
 
     @classmethod
     def from_pretrained(
@@ -310,12 +358,18 @@ class GraspGenerator:
         num_points: int | None = None,
     ) -> GraspGenerator:
         """A shipped model by name (``full``, ``partial``, ...; see :mod:`equigrasp.pretrained`)
-        or a model folder (``save_pretrained``), on ``device`` (``"cpu"``, ``"cuda"``,
-        ``"cuda:1"``, ``"mps"`` or ``"auto"``) in ``dtype`` (default ``torch.float32``)."""
+        or a model folder (``save_pretrained`` of EquiGraspFlow or of a baseline), on
+        ``device`` (``"cpu"``, ``"cuda"``, ``"cuda:1"``, ``"mps"`` or ``"auto"``) in ``dtype``
+        (default ``torch.float32``).
+
+        The training point count and cloud spread come from the folder's ``card``; without
+        one (a run's ``best/`` or ``latest/``, any baseline) from the training config saved
+        in its metadata (``data.cloud``, ``data.num_points``), else the full-cloud defaults.
+        """
         import torch
 
+        from equigrasp.baselines import load_model
         from equigrasp.config import check_device
-        from equigrasp.core.model import EquiGraspFlow
         from equigrasp.pretrained import resolve_model
 
         check_device(device, "device")
@@ -325,7 +379,7 @@ class GraspGenerator:
         if dtype not in (torch.float32, torch.float64):
             raise ValueError(f"dtype must be torch.float32 or torch.float64, got {dtype!r}")
         model_dir = resolve_model(name)
-        model = EquiGraspFlow.from_pretrained(model_dir, device=device, dtype=dtype)
+        model = load_model(model_dir, device=device, dtype=dtype)
         cfg = _read_model_config(model_dir)
         card = cfg.get("card") if isinstance(cfg.get("card"), dict) else {}
         card = dict(card)
@@ -358,7 +412,7 @@ class GraspGenerator:
         seed: int | None = None,
         guidance: float | None = None,
         steps: int | None = None,
-        solver: str = "rkmk4",
+        solver: str | None = None,
         filter_collisions: bool = False,
         table_plane: Any = None,
         collision_margin: float = 0.0,
@@ -373,10 +427,12 @@ class GraspGenerator:
                 non-finite or far-off grasp (TCP more than ``FAR_TCP_DISTANCE`` from every
                 cloud point) is dropped with a warning, and filtered ones unless
                 ``keep_invalid``.
-            seed: seed of the prior samples (``None``: torch's global generator).
-            guidance: classifier-free guidance weight (default 2.0).
+            seed: seed of the model's random draws (EquiGraspFlow's and SE(3)-DiF's prior
+                samples, GraspNet's latents; ``None``: torch's global generator).
+            guidance: classifier-free guidance weight (default 2.0). EquiGraspFlow only,
+                like ``steps`` and ``solver``: a baseline refuses them (leave them ``None``).
             steps: ODE steps (default 20).
-            solver: ``"rkmk4"`` or ``"euler"``.
+            solver: ``"rkmk4"`` (default) or ``"euler"``.
             filter_collisions: mark grasps whose open hand (palm and fingers, the boxes of
                 ``equigrasp.gripper`` grown by ``collision_margin``) contains cloud points.
             table_plane: ``(a, b, c, d)`` of the table ``a x + b y + c z + d = 0`` with the
@@ -394,12 +450,7 @@ class GraspGenerator:
         import torch
 
         n = _positive_int(num_grasps, "num_grasps", MAX_GRASPS)
-        guidance = 2.0 if guidance is None else guidance
-        if isinstance(guidance, bool) or not isinstance(guidance, (int, float, np.floating)):
-            raise ValueError(f"guidance must be a number, got {guidance!r}")
-        if not math.isfinite(float(guidance)):
-            raise ValueError(f"guidance must be finite, got {guidance}")
-        steps = _positive_int(20 if steps is None else steps, "steps", 1000)
+        options = self._sampler_options(guidance=guidance, steps=steps, solver=solver)
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
             raise ValueError(f"seed must be an integer or None, got {seed!r}")
         if not (isinstance(pregrasp_distance, (int, float)) and 0.0 <= pregrasp_distance < 10):
@@ -419,9 +470,7 @@ class GraspGenerator:
         if seed is not None:
             gen = torch.Generator(device=ref.device)
             gen.manual_seed(int(seed))
-        out = self.model.sample(
-            pts, n, steps=steps, guidance=float(guidance), solver=solver, generator=gen
-        )
+        out = self.model.sample(pts, n, generator=gen, **options)
         poses = out.detach().to("cpu", torch.float64).numpy().copy()
         poses[:, :3, 3] += centre
         poses = self._check_output(poses, cloud, n)
@@ -458,6 +507,28 @@ class GraspGenerator:
             requested=n,
         )
         return grasps if keep_invalid else grasps.filtered()
+
+    def _sampler_options(self, **given: Any) -> dict[str, Any]:
+        """The keywords of ``model.sample`` besides the generator: EquiGraspFlow's ODE options
+        (checked, defaults filled in); none for a baseline, which refuses any given one."""
+        if self.baseline is not None:
+            bad = [k for k, v in given.items() if v is not None]
+            if bad:
+                raise ValueError(
+                    f"{', '.join(bad)}: EquiGraspFlow's ODE sampler options; {self.name} is a "
+                    f"{self.baseline} baseline, which samples with its own sampler (leave "
+                    "them None)"
+                )
+            return {}
+        opts = {k: FLOW_DEFAULTS[k] if v is None else v for k, v in given.items()}
+        guidance = opts["guidance"]
+        if isinstance(guidance, bool) or not isinstance(guidance, (int, float, np.floating)):
+            raise ValueError(f"guidance must be a number, got {guidance!r}")
+        if not math.isfinite(float(guidance)):
+            raise ValueError(f"guidance must be finite, got {guidance}")
+        opts["guidance"] = float(guidance)
+        opts["steps"] = _positive_int(opts["steps"], "steps", 1000)
+        return opts
 
     def _check_output(self, poses: np.ndarray, cloud: PreparedCloud, n: int) -> np.ndarray:
         """Drop non-finite and far-off poses; refuse when fewer than half are left."""

@@ -46,7 +46,8 @@ def add_parser(subparsers: Any) -> None:
     ap.add_argument(
         "--model",
         default=DEFAULT_MODEL_NAME,
-        help=f"model folder or a shipped model's name (default: {DEFAULT_MODEL_NAME})",
+        help="EquiGraspFlow model folder or a shipped model's name (default: "
+        f"{DEFAULT_MODEL_NAME}); baseline folders are refused",
     )
     ap.add_argument(
         "--capture-model",

@@ -6,20 +6,25 @@ Example::
     equigrasp sample --model partial --points capture.npy --key smoothed_object_pc --num 100
 
 The model is ``full`` (the default, for full clouds of the object) unless ``--model`` names
-another shipped model (``partial`` for one camera's view) or a model folder. The cloud
-(``.ply``, ``.pcd``, ``.xyz``/``.txt``, ``.npy``, ``.npz``; metres) goes through the same
-checks as ``GraspGenerator.predict`` (equigrasp.inference): an ``(N, 3)`` array as stored,
-finite, not degenerate, of an object's size; it is down-sampled to the model's training
-point count (``--points-count``; voxel grid, seed 0) and the grasps are returned in the
-cloud's own frame. A ``.npy`` holding a pickled dict (e.g. a RealSense capture) is only read
-with ``--key NAME``, which is the explicit opt-in to unpickling: pass it only for files you
-trust.
+another shipped model (``partial`` for one camera's view) or a model folder: EquiGraspFlow's,
+or a baseline's trained with ``equigrasp train`` (``model.type`` graspnet or se3dif), which
+writes the same files. ``--guidance``, ``--steps`` and ``--solver`` are EquiGraspFlow's ODE
+options (defaults 2.0, 20, rkmk4); a baseline samples with its own sampler and refuses them.
+The cloud (``.ply``, ``.pcd``, ``.xyz``/``.txt``, ``.npy``, ``.npz``; metres) goes through
+the same checks as ``GraspGenerator.predict`` (equigrasp.inference): an ``(N, 3)`` array as
+stored, finite, not degenerate, of an object's size; it is down-sampled to the model's
+training point count (``--points-count``; voxel grid, seed 0) and the grasps are returned in
+the cloud's own frame. A ``.npy`` holding a pickled dict (e.g. a RealSense capture) is only
+read with ``--key NAME``, which is the explicit opt-in to unpickling: pass it only for files
+you trust.
 
 Outputs: ``.npz`` with ``grasps (n, 4, 4)`` (hand poses: origin at the hand base, +z
 approach, x closing), ``pregrasps (n, 4, 4)`` (moved back by ``--pregrasp`` metres along the
 approach axis), ``tcp (n, 4, 4)`` (the point between the pads), ``position (n, 3)``,
 ``quaternion_xyzw (n, 4)``, ``width (n,)`` (estimated opening, m), ``valid (n,)``, ``points``
-(the cloud given to the model); or ``.json`` with the same as nested lists.
+(the cloud given to the model) and ``meta`` (a JSON string: the model, its ``model_type``, the
+seed, the ODE options used, ``null`` for a baseline); or ``.json`` with the same as nested
+lists.
 """
 
 from __future__ import annotations
@@ -91,9 +96,9 @@ def _check_args(args: argparse.Namespace) -> None:
             f"--num must be in [1, {MAX_GRASPS}], got {args.num} (for more, run again with "
             "another --seed)"
         )
-    if not 1 <= args.steps <= 1000:
+    if args.steps is not None and not 1 <= args.steps <= 1000:
         raise ValueError(f"--steps must be in [1, 1000], got {args.steps}")
-    if not math.isfinite(args.guidance):
+    if args.guidance is not None and not math.isfinite(args.guidance):
         raise ValueError(f"--guidance must be a finite number, got {args.guidance}")
     if not (math.isfinite(args.pregrasp) and 0 <= args.pregrasp < 10):
         raise ValueError(f"--pregrasp must be in [0, 10) metres, got {args.pregrasp}")
@@ -109,6 +114,30 @@ def _check_args(args: argparse.Namespace) -> None:
     if args.device is not None:
         check_device(args.device, "--device")
     _table_plane(args.table_plane)
+    _check_sampler_args(args)
+
+
+def _model_kind(model: str) -> str | None:
+    """``equigraspflow``, ``graspnet`` or ``se3dif`` of ``--model`` from its ``config.json``
+    (``None`` when there is none: loading the model reports that)."""
+    from equigrasp.baselines import saved_model_type
+    from equigrasp.pretrained import resolve_model
+
+    model_dir = resolve_model(model)
+    return saved_model_type(model_dir) if (model_dir / "config.json").is_file() else None
+
+
+def _check_sampler_args(args: argparse.Namespace) -> None:
+    """EquiGraspFlow's ODE options given for a baseline ``--model``: a one-line error."""
+    given = [f"--{k}" for k in ("guidance", "steps", "solver") if getattr(args, k) is not None]
+    if not given:
+        return
+    kind = _model_kind(args.model)
+    if kind not in (None, "equigraspflow"):
+        raise ValueError(
+            f"{', '.join(given)}: EquiGraspFlow's ODE sampler options; the {kind} model in "
+            f"{args.model} samples with its own sampler (leave them out)"
+        )
 
 
 def _read_points(path: Path, key: str | None) -> np.ndarray:
@@ -129,7 +158,7 @@ def _read_points(path: Path, key: str | None) -> np.ndarray:
 def _run(args: argparse.Namespace) -> int:
     import torch
 
-    from equigrasp.inference import GraspGenerator
+    from equigrasp.inference import FLOW_DEFAULTS, GraspGenerator
 
     _check_args(args)
     pts_path = Path(args.points)
@@ -166,13 +195,15 @@ def _run(args: argparse.Namespace) -> int:
         f"cloud centre {np.round(pts.mean(0), 4).tolist()} m"
         + (f"; {int(res.valid.sum())} pass the filters" if filtered else "")
     )
+    flow = {k: getattr(args, k) for k in FLOW_DEFAULTS}
+    if gen.baseline is None:  # EquiGraspFlow: the ODE options used; a baseline has none
+        flow = {k: FLOW_DEFAULTS[k] if v is None else v for k, v in flow.items()}
     meta = {
         "model": str(args.model),
+        "model_type": gen.baseline or "equigraspflow",
         "points_file": str(pts_path),
         "input_points": len(raw),
-        "guidance": args.guidance,
-        "steps": args.steps,
-        "solver": args.solver,
+        **flow,
         "seed": args.seed,
         "pregrasp_offset": args.pregrasp,
         "frame": "input cloud, metres; hand frame: origin at the hand base, +z approach, x closing",
@@ -248,9 +279,17 @@ def add_parser(subparsers: Any) -> None:
         default=0.1,
         help="pre-grasp offset along the gripper's -z (metres)",
     )
-    p.add_argument("--guidance", type=float, default=2.0, help="guidance weight beta")
-    p.add_argument("--steps", type=int, default=20, help="ODE steps")
-    p.add_argument("--solver", default="rkmk4", choices=("rkmk4", "euler"))
+    flow_only = "EquiGraspFlow only; a baseline refuses it"
+    p.add_argument(
+        "--guidance", type=float, default=None, help=f"guidance weight beta (2.0; {flow_only})"
+    )
+    p.add_argument("--steps", type=int, default=None, help=f"ODE steps (20; {flow_only})")
+    p.add_argument(
+        "--solver",
+        default=None,
+        choices=("rkmk4", "euler"),
+        help=f"ODE solver (rkmk4; {flow_only})",
+    )
     p.add_argument(
         "--points-count",
         type=int,
