@@ -20,7 +20,9 @@ from a ``torch.Generator`` seeded by ``(seed, s, j)``. So every draw is a functi
 
 The loss of a step is the mean over slots of each cloud's flow-matching loss (mean over
 its grasps); slots are back-propagated one at a time (gradient accumulation), which bounds
-memory by one cloud. Gradients are all-reduced (sum) manually, one flat buffer per step.
+memory by one cloud. Gradients are all-reduced (sum) manually, one flat buffer per step;
+BatchNorm running statistics (GraspNet) are combined over the ranks in slot order
+(:mod:`equigrasp.train.running_stats`), so every rank holds the single-process values.
 
 A kill at any instant loses at most the steps since the last checkpoint: ``latest/`` and
 ``best/`` are written completely into ``.latest.new/`` (``.best.new/``), flushed and swapped
@@ -57,6 +59,7 @@ from equigrasp import _io
 from equigrasp.baselines import build_model, load_model, model_type_of
 from equigrasp.config import check_device, validate
 from equigrasp.data.sources import load_records
+from equigrasp.train.running_stats import RunningStats
 from equigrasp.train.state import STATE_NAME, load_state, save_state
 
 __all__ = ["Trainer", "learning_rate", "recover_run_folder", "train", "train_fields"]
@@ -178,6 +181,9 @@ class Trainer:
         )
         self.batch = int(t["batch_clouds"])
         self.slots = [j for j in range(self.batch) if j % self.world == self.rank]
+        #: torchrun with BatchNorm (GraspNet): running statistics combined over the ranks
+        stats = RunningStats(self.model, self.batch) if self.distributed else None
+        self.running_stats = stats if stats else None
         common = dict(cloud=d["cloud"], num_points=d["num_points"], dtype=self.dtype)
         self.datasets = {
             j: GraspDataset(
@@ -268,13 +274,20 @@ class Trainer:
         if self.model_type == "equigraspflow":  # bf16: core.fast (config: EquiGraspFlow only)
             extra["precision"] = self.cfg["train"].get("precision", "full")
         sums: torch.Tensor | None = None
+        stats = self.running_stats
+        if stats is not None:
+            stats.begin()
         for j in self.slots:
             item = self.slot_item(step, j)
             pts = item["points"].to(self.device).unsqueeze(0)
             grasps = [item["grasps"].to(self.device)]
+            if stats is not None:
+                stats.start_slot()
             loss, parts = self.model.loss(
                 pts, grasps, generator=self.slot_generator(step, j), return_parts=True, **extra
             )
+            if stats is not None:
+                stats.end_slot(j)
             (loss / self.batch).backward()
             if self.loss_parts is None:
                 train_fields(list(parts))  # names that clash with the log's columns fail here
@@ -304,6 +317,8 @@ class Trainer:
             s = sums.to(self.device)
             dist.all_reduce(s)
             sums = s.cpu()
+            if stats is not None:
+                stats.finish(dist.all_reduce)
         sums /= self.batch
         return {
             "loss": float(sums[0]),
