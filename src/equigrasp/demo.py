@@ -6,7 +6,6 @@ from __future__ import annotations
 import argparse
 import html
 import json
-import os
 import time
 from pathlib import Path
 from typing import Any
@@ -26,12 +25,11 @@ CAPTURES = ("blue_mug", "red_mug", "white_bowl")
 
 
 def _fixtures(path: str | None) -> Path | None:
-    if path:
-        p = Path(path)
-    elif os.environ.get("EQUIGRASP_FIXTURES"):
-        p = Path(os.environ["EQUIGRASP_FIXTURES"])
-    else:
-        p = PACKAGE.parents[2] / "shared" / "fixtures"  # a checkout with ../shared beside it
+    """``path``, else the fixtures folder (:func:`equigrasp.data.real.fixtures_dir`), if it
+    exists."""
+    from equigrasp.data.real import fixtures_dir
+
+    p = Path(path) if path else fixtures_dir()
     return p if p.is_dir() else None
 
 
