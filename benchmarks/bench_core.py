@@ -173,8 +173,9 @@ def scenario(
         ]
         model.train()
         opt = torch.optim.Adam(model.parameters(), lr=1e-4, weight_decay=1e-5)
-        # p_uncond = 0.2 drops a random subset of clouds; a fixed RNG makes each repeat do
-        # the same work; "seconds_no_drop" encodes all 4 clouds.
+        # "seconds": every cloud encoded (p_uncond = 0), the most work a step can do; with the
+        # training p_uncond = 0.2 a step encodes 3.2 clouds on average. "seconds_two_dropped":
+        # the fixed draw of seed 0 at p_uncond = 0.2, which drops 2 of the 4 clouds.
 
         def step(p_uncond: float | None = None) -> None:
             if p_uncond is not None:
@@ -187,8 +188,10 @@ def scenario(
 
         base = _rss_mb()
         step()
-        out["seconds"], out["all"] = _median_time(step, repeats)
-        out["seconds_no_drop"], _ = _median_time(lambda: step(0.0), repeats)
+        p_train = model.config.p_uncond
+        out["seconds"], out["all"] = _median_time(lambda: step(0.0), repeats)
+        out["seconds_two_dropped"], _ = _median_time(lambda: step(p_train), repeats)
+        model.config.p_uncond = p_train
         out["peak_delta_mb"] = _rss_mb() - base
     elif name == "equivariance":
         from equigrasp.core.lie import random_rotations, to_homogeneous
