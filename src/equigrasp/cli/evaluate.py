@@ -18,6 +18,17 @@ The test objects come from the data section of the model's training config (save
 writes ``<experiment>.json``, ``.md`` (the paper's table layout, with the paper's numbers
 next to ours) and ``.png`` into ``--out`` (default ``eval/<model folder>``).
 
+``--compare LABEL=MODEL [LABEL=MODEL ...]`` (instead of ``--model``) evaluates several
+models side by side: the average, consistency and timing experiments of each into
+``OUT/models/<LABEL>/`` (default ``OUT``: ``eval/compare``), then ``OUT/compare.md`` /
+``.json`` with the paper's Table 1 (EMD and success per category), Table 4 (ms per 100
+grasps, with the machine's float32 matmul GFLOP/s measured in the same run) and Fig. 5
+(``compare_fig5.png``: EMD over rotations). A model's average or consistency result already
+in ``OUT/models/<LABEL>/`` with the same settings and the same model files is reused, so an
+interrupted comparison resumes; the timing runs again every time. ``--guidance``, ``--steps``
+and ``--solver`` apply to the EquiGraspFlow models; every model must take its test objects
+from the same data (align them with ``--set data.root=...``).
+
 ``--seeds 0,1,2`` (average and partial) repeats the experiment with each seed, into
 ``OUT/seed<S>/``, and writes ``OUT/<experiment>_seeds.json`` / ``.md``: per category the
 value of every seed and their mean and standard deviation. A seed fixes the rotations, the
@@ -216,6 +227,174 @@ def _run_seeds(args: argparse.Namespace, model_dir: Path) -> int:
     return 0
 
 
+def _check_compare_args(args: argparse.Namespace) -> None:
+    """Options of a one-model evaluation given with ``--compare``: a one-line error."""
+    if args.model:
+        raise ValueError("--compare names every model: leave out --model")
+    if args.experiment != "average":
+        raise ValueError(
+            "--compare runs the average, consistency and timing experiments: leave out "
+            f"--experiment {args.experiment}"
+        )
+    for option, given in (
+        ("--seeds", args.seeds),
+        ("--references", args.references),
+        ("--label", args.label),
+    ):
+        if given:
+            raise ValueError(f"{option} is for one model (--model), not for --compare")
+
+
+def _objects_key(data: dict[str, Any]) -> dict[str, Any]:
+    """The keys of a data section that pick the test objects (not how they are sampled)."""
+    src = str(data.get("source", "benchmark"))
+    key: dict[str, Any] = {"source": src, "categories": data.get("categories")}
+    if src == "benchmark":
+        key["root"] = str(data.get("root") or "v1")
+    else:
+        key[src] = data.get(src)
+    return key
+
+
+def _compare_plan(args: argparse.Namespace) -> list[dict[str, Any]]:
+    """Check everything ``--compare`` needs before any work: the ``LABEL=MODEL`` items, the
+    options, each model's folder, type and data section, and that all models are tested on
+    the same objects. Returns one entry per model (label, model, folder, type, ...)."""
+    from equigrasp.baselines import saved_model_type
+    from equigrasp.evaluate.compare import augmentation_of, model_digest, parse_compare
+    from equigrasp.evaluate.experiments import _sim_config
+    from equigrasp.pretrained import resolve_model
+    from equigrasp.sim.mujoco_sim import parse_sim_overrides
+
+    _check_compare_args(args)
+    pairs = parse_compare(args.compare)
+    _check_args(args)
+    _sim_config(args.sim_gravity, parse_sim_overrides(args.sim_set or []))
+    plan = []
+    for label, name in pairs:
+        try:
+            model_dir = resolve_model(name)
+            meta = _model_metadata(model_dir)
+            kind = saved_model_type(model_dir)
+            cfg = _config(args, meta.get("train_config"))
+        except (ValueError, FileNotFoundError) as exc:
+            raise type(exc)(f"--compare {label}={name}: {exc}") from None
+        saved = json.loads((model_dir / "config.json").read_text())
+        steps = meta.get("total_steps", meta.get("step"))
+        plan.append(
+            {
+                "label": label,
+                "model": name,
+                "model_dir": str(model_dir),
+                "type": kind,
+                "augmentation": augmentation_of(saved),
+                "model_steps": None if steps is None else int(steps),
+                "digest": model_digest(model_dir),
+                "data": cfg["data"],
+            }
+        )
+    given = [f"--{n}" for n in ("guidance", "steps", "solver") if getattr(args, n) is not None]
+    if given and all(e["type"] != "equigraspflow" for e in plan):
+        raise ValueError(
+            f"{', '.join(given)}: EquiGraspFlow's sampler options, and no --compare model is "
+            "EquiGraspFlow (leave them out)"
+        )
+    first = plan[0]
+    for e in plan[1:]:
+        a, b = _objects_key(first["data"]), _objects_key(e["data"])
+        if a != b:
+            diff = ", ".join(
+                f"data.{k}: {a.get(k)!r} vs {b.get(k)!r}" for k in a if a[k] != b.get(k)
+            )
+            raise ValueError(
+                f"--compare: {first['label']} and {e['label']} are tested on different objects "
+                f"({diff}); choose one with --set data.KEY=VALUE"
+            )
+    return plan
+
+
+def _compare_request(args: argparse.Namespace, exp: str, entry: dict[str, Any]) -> dict[str, Any]:
+    """Everything a ``--compare`` result of ``exp`` depends on (as JSON reads it back): the
+    model's files, the test objects, the sampling and simulation settings."""
+    from equigrasp.sim.mujoco_sim import parse_sim_overrides
+
+    flow = entry["type"] == "equigraspflow"
+    req = {
+        "experiment": exp,
+        "model_sha256": entry["digest"],
+        "data": entry["data"],
+        "split": args.split,
+        "objects": args.objects,
+        "rotations": args.rotations,
+        "grasps": args.grasps,
+        "sim": args.sim,
+        "sim_grasps": args.sim_grasps,
+        "sim_gravity": args.sim_gravity,
+        "sim_overrides": parse_sim_overrides(args.sim_set or []),
+        "seed": args.seed,
+        "dtype": args.dtype,
+        "device": args.device,
+        **{n: getattr(args, n) if flow else None for n in ("guidance", "steps", "solver")},
+    }
+    return json.loads(json.dumps(req))
+
+
+def _run_compare(args: argparse.Namespace) -> int:
+    """``--compare``: each model's average and consistency (reused where already written
+    with the same request), the timing of every model one after another and the matmul
+    speed, then ``OUT/compare.md`` / ``.json`` / ``_fig5.png``."""
+    import torch
+
+    from equigrasp.evaluate.compare import matmul_gflops, reusable, write_comparison
+
+    plan = _compare_plan(args)
+    out = Path(args.out or Path("eval") / "compare")
+    if args.threads:
+        torch.set_num_threads(args.threads)
+
+    def one(entry: dict[str, Any], exp: str) -> Path:
+        sub = out / "models" / entry["label"]
+        request = _compare_request(args, exp, entry)
+        path = sub / f"{exp}.json"
+        if exp != "timing" and reusable(path, request):
+            print(f"{entry['label']}: {exp} reused from {path} (same model and settings)")
+            return path
+        flow = entry["type"] == "equigraspflow"
+        _run(
+            argparse.Namespace(
+                **{
+                    **vars(args),
+                    "compare": None,
+                    "model": entry["model"],
+                    "experiment": exp,
+                    "out": str(sub),
+                    "label": entry["label"],
+                    "request": request,
+                    **({} if flow else {"guidance": None, "steps": None, "solver": None}),
+                    **({"grasps": None} if exp == "timing" else {}),  # Table 4: 100 grasps
+                }
+            )
+        )
+        return path
+
+    paths = {e["label"]: {exp: one(e, exp) for exp in ("average", "consistency")} for e in plan}
+    for e in plan:  # the timings together, one model after another
+        paths[e["label"]]["timing"] = one(e, "timing")
+    matmul = matmul_gflops(repeats=args.repeats, device=args.device)
+    models = [
+        {
+            **{k: e[k] for k in ("label", "model", "model_dir", "type", "augmentation")},
+            "model_steps": e["model_steps"],
+            **{exp: json.loads(p.read_text()) for exp, p in paths[e["label"]].items()},
+        }
+        for e in plan
+    ]
+    written = write_comparison(models, matmul, out)
+    print(written["md"].read_text())
+    print("wrote " + ", ".join(str(p) for p in written.values()))
+    return 0
+
+
 def _run(args: argparse.Namespace) -> int:
     import torch
 
@@ -233,6 +412,10 @@ def _run(args: argparse.Namespace) -> int:
     from equigrasp.pretrained import resolve_model
     from equigrasp.sim.mujoco_sim import parse_sim_overrides
 
+    if getattr(args, "compare", None):
+        return _run_compare(args)
+    if not args.model:
+        raise ValueError("evaluate needs --model MODEL (or --compare LABEL=MODEL ...)")
     model_dir = resolve_model(args.model)
     _check_args(args)
     sim_overrides = parse_sim_overrides(args.sim_set or [])
@@ -326,6 +509,8 @@ def _run(args: argparse.Namespace) -> int:
             res["references"] = _references(model, records, settings, res["settings"], progress)
     res["split"] = args.split
     res["provenance"] = _provenance(meta, d, str(args.model))
+    if getattr(args, "request", None) is not None:
+        res["request"] = args.request  # what --compare asked for: it reuses equal requests
     paths = write_report(res, _out_dir(args, model_dir), label, paper_key)
     if args.experiment in ("average", "partial") and all(
         str(r.source).startswith("real:") for r in records
@@ -350,8 +535,16 @@ def add_parser(subparsers: Any) -> None:
     )
     p.add_argument(
         "--model",
-        required=True,
+        default=None,
         help="model folder (save_pretrained) or a shipped model: " + ", ".join(PRETRAINED),
+    )
+    p.add_argument(
+        "--compare",
+        nargs="+",
+        default=None,
+        metavar="LABEL=MODEL",
+        help="instead of --model: several models side by side (Table 1, Table 4, Fig. 5) "
+        "into OUT/compare.md; MODEL as for --model",
     )
     p.add_argument(
         "--experiment",
@@ -360,7 +553,9 @@ def add_parser(subparsers: Any) -> None:
         help="all = average (partial for a partial-cloud model), consistency and timing",
     )
     p.add_argument("--split", default="test", choices=("train", "val", "test"))
-    p.add_argument("--out", default=None, help="output folder (default eval/<model>)")
+    p.add_argument(
+        "--out", default=None, help="output folder (default eval/<model>; --compare: eval/compare)"
+    )
     p.add_argument("--objects", type=int, default=None, help="at most N objects per category")
     p.add_argument(
         "--grasps",
