@@ -24,3 +24,14 @@ def fixtures() -> Path:
     if path is None:
         pytest.skip("real-data fixtures (../shared/fixtures) not present")
     return path
+
+
+@pytest.fixture
+def one_thread():
+    """One intra-op thread for the test (tiny models run faster without thread hand-offs)."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)

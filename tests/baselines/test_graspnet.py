@@ -36,13 +36,7 @@ SMALL = GraspNetConfig(
 )
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """One intra-op thread: these small tensors run far faster without thread hand-offs."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _cloud(n: int, seed: int, batch: int = 1, dtype: torch.dtype = torch.float32) -> torch.Tensor:

@@ -31,12 +31,7 @@ KINDS = ("graspnet", "se3dif")
 SHIFT = np.array([0.4, -0.2, 0.7])  # the cloud's frame is not centred
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _save_tiny(kind: str, folder: Path, metadata: dict[str, Any] | None = None) -> Path:

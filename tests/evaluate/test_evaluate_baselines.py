@@ -19,13 +19,7 @@ from tests.baselines.tiny import tiny_baseline_config
 _RUNS: dict[str, Path] = {}
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """The tiny models run faster on one intra-op thread."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")

@@ -223,9 +223,12 @@ def test_sim_gravity_modes_are_consistent_under_rotation() -> None:
     from equigrasp.data.dataset import object_pose
     from equigrasp.data.rotations import super_fibonacci_rotations
     from equigrasp.data.sources import load_records
-    from equigrasp.evaluate.experiments import _sim_outcome, _sim_success
+    from equigrasp.evaluate.experiments import _sim_outcome
     from equigrasp.sim.mujoco_sim import as_sim_object, evaluate_grasps
     from tests.train.helpers import tiny_config
+
+    def _sim_success(*args):  # the success fraction alone
+        return _sim_outcome(*args)[0]
 
     rec = load_records(tiny_config()["data"], ["test"])["test"][0]
     gt = rec.grasps[:4].copy()

@@ -24,12 +24,7 @@ from tests.baselines.tiny import MODELS, tiny_baseline_config
 D = torch.float64
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _slot(j: int) -> tuple[torch.Tensor, list[torch.Tensor], torch.Generator]:

@@ -30,13 +30,7 @@ GRASPNET_FIELDS = [
 SE3DIF_FIELDS = ["step", "loss", "rotation", "translation", "sdf", "grad_norm", "lr", "elapsed_s"]
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """The tiny models run faster on one intra-op thread."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _log(run: Path) -> tuple[list[str], list[dict[str, str]]]:

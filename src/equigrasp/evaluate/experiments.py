@@ -76,7 +76,7 @@ class EvalSettings:
         sim: run the simulator (else success is not reported).
         seed: base seed of the sampling.
         sim_gravity: ``object`` (gravity turns with the object, as when labelled),
-            ``world`` (world -z at the rotated pose) or ``off`` (see ``_sim_success``).
+            ``world`` (world -z at the rotated pose) or ``off`` (see ``_sim_outcome``).
         sim_overrides: :class:`~equigrasp.sim.mujoco_sim.SimConfig` fields that differ
             from its defaults (e.g. ``{"timestep": 0.002}``); not ``gravity``, which
             ``sim_gravity`` sets.
@@ -141,18 +141,6 @@ def _sim_config(gravity: str = "object", overrides: dict[str, Any] | None = None
     cfg = dataclasses.replace(SimConfig(gravity=gravity != "off"), **overrides)
     cfg.validate()
     return cfg
-
-
-def _sim_success(
-    record: Any,
-    pose: np.ndarray,
-    grasps: np.ndarray,
-    gravity: str = "object",
-    overrides: dict[str, Any] | None = None,
-) -> float:
-    """Fraction of ``grasps (n, 4, 4)`` (item frame) that hold ``record`` moved by ``pose``
-    (see :func:`_sim_outcome`)."""
-    return _sim_outcome(record, pose, grasps, gravity, overrides)[0]
 
 
 def _sim_outcome(
