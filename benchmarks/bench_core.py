@@ -16,7 +16,7 @@ Usage::
 
 ``--reference`` also times the plain per-edge reference of ``tests/core/reference.py``
 (slow: minutes) for the speed-up ratio; ``--compile`` adds timings with the per-edge
-kernels compiled by ``torch.compile`` (:func:`equigrasp.core.vn.compile_kernels`) and, for
+kernels compiled by ``torch.compile`` (:func:`equigrasp.core.fast.compile_encoder`) and, for
 ``bf16``, the field too (:func:`equigrasp.core.fast.compile_field`); each compiled
 scenario's ``first_call`` includes its compilation (minutes).
 """
@@ -113,10 +113,9 @@ def scenario(
     model, label = _model(random)
     out["model"] = label
     if compiled:
-        from equigrasp.core.fast import compile_field
-        from equigrasp.core.vn import compile_kernels
+        from equigrasp.core.fast import compile_encoder, compile_field
 
-        compile_kernels(True)
+        compile_encoder(True)
         if precision == "bf16":
             compile_field(True)
     pr = precision

@@ -157,6 +157,9 @@ class TrainConfig:
         dtype: ``float32`` or ``float64``.
         precision: ``full`` (``dtype`` throughout) or ``bf16`` (bfloat16 matmuls,
             float32 elsewhere; EquiGraspFlow only).
+        compile: ``torch.compile`` the VN encoders' per-edge kernels
+            (:func:`equigrasp.core.fast.compile_encoder`; needs a C++ compiler, the first
+            steps pay a one-off compilation).
         tensorboard: write TensorBoard logs (only if tensorboard is importable).
         threads: ``torch.set_num_threads``; ``None``: leave.
         init_from: model folder (``save_pretrained``) to start from; ``None``: random init.
@@ -176,6 +179,7 @@ class TrainConfig:
     device: str = setting("auto", check=_check_device_name)
     dtype: str = setting("float32", choices=("float32", "float64"))
     precision: str = setting("full", choices=("full", "bf16"))
+    compile: bool = False
     tensorboard: bool = True
     threads: int | None = setting(None, ge=1)
     init_from: str | None = None

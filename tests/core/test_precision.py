@@ -285,6 +285,38 @@ def test_compiled_field_matches_eager() -> None:
         fast.compile_field(False)
 
 
+@pytest.mark.slow
+@pytest.mark.skipif(
+    shutil.which(os.environ.get("CXX", "g++")) is None, reason="torch.compile needs a C++ compiler"
+)
+def test_compiled_encoder_matches_eager_in_float64() -> None:
+    """compile_encoder: the fast encoder's output and its gradients to every encoder
+    parameter and the points are those of the eager kernels, in float64 (``low=D``); the
+    chunks are larger then, so several chunk boundaries move too."""
+    m = _moment_model(D, EquiGraspFlowConfig(k=10))
+    P = cloud(150, 11, batch=2)
+    scaled, _ = m._normalise(P)
+    results = []
+    try:
+        for compiled in (False, True):
+            fast.compile_encoder(compiled)
+            m.zero_grad()
+            x = scaled.clone().requires_grad_(True)
+            z, _ = fast.encode(m.encoder, x, chunk_elements=3000 if compiled else None, low=D)
+            w = torch.randn(z.shape, dtype=D, generator=torch.Generator().manual_seed(5))
+            ((z * w).sum() + (z**2).sum()).backward()
+            grads = {k: p.grad.clone() for k, p in m.encoder.named_parameters()}
+            results.append((z.detach(), x.grad.clone(), grads))
+    finally:
+        fast.compile_encoder(False)
+    (z0, x0, g0), (z1, x1, g1) = results
+    assert fast._EDGE_KERNELS["compiled"] is False
+    assert (z1 - z0).abs().max() < 1e-12 * z0.abs().max()
+    assert (x1 - x0).abs().max() < 1e-10 * x0.abs().max()
+    for k, ref in g0.items():
+        assert (g1[k] - ref).abs().max() <= 1e-10 * (1.0 + ref.abs().max()), k
+
+
 # ------------------------------------------------------------------------------ bad input
 def test_bad_precision_is_a_value_error() -> None:
     m = model(SMALL, dtype=torch.float32)

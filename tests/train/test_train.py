@@ -233,3 +233,15 @@ def test_init_from_starts_a_new_run_from_trained_weights(tmp_path: Path) -> None
     back = tiny_config("train.steps=0", "val.objects=0", f"train.init_from={mom / 'latest'}")
     with pytest.raises(ValueError, match="architecture differs"):
         train(back, tmp_path / "fourth", progress=False)
+
+
+def test_compile_without_a_compiler_is_one_line_before_any_work(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from equigrasp.core import fast
+
+    monkeypatch.setenv("CXX", "no-such-cxx")
+    out = tmp_path / "run"
+    with pytest.raises(ValueError, match=r"train\.compile=true needs a C\+\+ compiler"):
+        train(tiny_config("train.compile=true", "train.steps=1"), out, progress=False)
+    assert not out.exists() and fast._EDGE_KERNELS["compiled"] is False

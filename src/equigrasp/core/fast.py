@@ -33,6 +33,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -45,6 +46,7 @@ __all__ = [
     "PRECISIONS",
     "FieldWeights",
     "check_precision",
+    "compile_encoder",
     "compile_field",
     "encode",
     "field_forward",
@@ -67,9 +69,17 @@ PRECISIONS = ("full", "bf16")
 CHUNK_ELEMENTS = 1 << 18
 
 
+#: The same with :func:`compile_encoder`: a compiled chunk kernel makes one pass over its
+#: edges instead of ~10, so cache size no longer bounds the chunk and fewer, larger chunks
+#: save per-call overhead (a bf16 training step measured 1.3x faster at 4 MB than at 1 MB,
+#: and no faster at 16 MB).
+COMPILED_CHUNK_ELEMENTS = 1 << 20
+
+
 def _chunk_elements(chunk_elements: int | None) -> int:
     if chunk_elements is None:
-        return CHUNK_ELEMENTS * max(1, torch.get_num_threads())
+        per_thread = COMPILED_CHUNK_ELEMENTS if _EDGE_KERNELS["compiled"] else CHUNK_ELEMENTS
+        return per_thread * max(1, torch.get_num_threads())
     return chunk_elements
 
 
@@ -182,6 +192,51 @@ def _edge_chunk_backward(
     return g
 
 
+def _edge_chunk_backward_pure(
+    src: Tensor, center: Tensor, rows: Tensor, grad: Tensor, c_out: int, c: float, eps: float
+) -> tuple[Tensor, Tensor]:
+    """Out-of-place :func:`_edge_chunk_backward` and its sum over the ``k`` neighbours:
+    ``(m, k, 3, 2C)`` and ``(m, 3, 2C)``, halves swapped (what ``torch.compile`` is given)."""
+    m, k = rows.shape
+    g = src.index_select(0, rows.reshape(-1)).view(m, k, 3, src.shape[-1]) + center.unsqueeze(1)
+    q, d = g[..., :c_out], g[..., c_out:]
+    gk = (grad * (1.0 / k)).unsqueeze(1)
+    den = (d * d).sum(2) + eps
+    sc = (q * d).sum(2).clamp(max=0.0) / den
+    rc = (gk * d).sum(2) / den * (sc < 0) * c
+    dd = (2.0 * rc * sc).unsqueeze(2) * d - rc.unsqueeze(2) * q - c * sc.unsqueeze(2) * gk
+    dq = gk - rc.unsqueeze(2) * d
+    out = torch.cat((dd, dq), -1)
+    return out, out.sum(1)
+
+
+def _edge_backward_eager(*args: object) -> tuple[Tensor, Tensor]:
+    g = _edge_chunk_backward(*args)  # type: ignore[arg-type]
+    return g, g.sum(1)
+
+
+# The fast path's backward chunk kernel; :func:`compile_encoder` swaps in a compiled one.
+_EDGE_KERNELS: dict[str, Any] = {"backward": _edge_backward_eager, "compiled": False}
+
+
+def compile_encoder(enable: bool = True) -> None:
+    """Run the encoder's per-edge chunk kernels ``torch.compile``'d (opt-in; both paths).
+
+    Forward and backward, in the reference path (:func:`equigrasp.core.vn.compile_kernels`)
+    and in this module's, with larger chunks (:data:`COMPILED_CHUNK_ELEMENTS`). Each kernel
+    becomes one fused loop over a chunk's edges. The first calls pay a one-off compilation
+    (tens of seconds; cached on disk by PyTorch) and need a C++ compiler. The function is
+    the same up to rounding (the tests check it in float64). ``compile_encoder(False)``
+    returns to eager.
+    """
+    vn.compile_kernels(enable)
+    if enable:
+        _EDGE_KERNELS["backward"] = torch.compile(_edge_chunk_backward_pure, dynamic=True)
+    else:
+        _EDGE_KERNELS["backward"] = _edge_backward_eager
+    _EDGE_KERNELS["compiled"] = bool(enable)
+
+
 class _FastEdge(vn._DecomposedEdge):
     """:class:`~equigrasp.core.vn._DecomposedEdge` with :func:`_edge_chunk_backward`."""
 
@@ -198,8 +253,10 @@ class _FastEdge(vn._DecomposedEdge):
         for s in range(0, src.shape[0], step):
             e = min(s + step, src.shape[0])
             r_c = rows[s:e].reshape(-1)
-            g = _edge_chunk_backward(src, center[s:e], rows[s:e], grad[s:e], c_out, c, eps)
-            d_center[s:e] = g.sum(1).roll(c_out - g.shape[-1], -1)
+            g, g_sum = _EDGE_KERNELS["backward"](
+                src, center[s:e], rows[s:e], grad[s:e], c_out, c, eps
+            )
+            d_center[s:e] = g_sum.roll(c_out - g.shape[-1], -1)
             d_src.index_add_(0, r_c, g.view(len(r_c), 3, -1))
         return d_src.roll(c_out - src.shape[-1], -1), d_center, None, None, None, None, None
 

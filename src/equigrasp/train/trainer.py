@@ -117,6 +117,19 @@ def _device(name: str) -> torch.device:
     return dev
 
 
+def _compile_encoder() -> None:
+    """``train.compile``: compiled per-edge kernels for this process (before any work)."""
+    from equigrasp.core.fast import compile_encoder
+
+    cxx = os.environ.get("CXX", "g++")
+    if shutil.which(cxx) is None:
+        raise ValueError(
+            f"train.compile=true needs a C++ compiler for torch.compile ({cxx!r} not found; "
+            "install g++ or set CXX), or set train.compile=false"
+        )
+    compile_encoder(True)
+
+
 def _spread(records: list[Any], n: int) -> list[Any]:
     """Up to ``n`` records, round-robin over categories (deterministic)."""
     by_cat: dict[str, list[Any]] = {}
@@ -154,6 +167,8 @@ class Trainer:
         if t["threads"]:
             torch.set_num_threads(int(t["threads"]))
         self.device = _device(str(t["device"]))
+        if t.get("compile"):
+            _compile_encoder()
         self.dtype = torch.float64 if t["dtype"] == "float64" else torch.float32
         self.seed = int(cfg["seed"])
         splits = ["train", "val"] if cfg["val"]["objects"] > 0 else ["train"]
