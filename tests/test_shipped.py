@@ -242,8 +242,8 @@ def test_shipped_benchmark_v4_is_generator_2_labelled_with_the_default_simulator
     index = json.loads((root / "index.json").read_text())
     ours = json.loads(json.dumps(dataclasses.asdict(SimConfig())))
     for split in ("train", "val", "test"):
-        run = index["labelling"][split]
-        assert run["generator"] == {"generator": 2} and run["sim"] == ours, split
+        run = index["labelling"][split]["settings"]  # the finished run's manifest
+        assert run["generator"] == 2 and run["sim"] == ours, split
         assert set(index["counts"][split]["per_category"]) == {"laptop", "mug", "bowl", "pencil"}
     test = load_benchmark(root, splits=("test",))["test"]
     firsts = {}
