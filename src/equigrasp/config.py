@@ -158,8 +158,8 @@ class TrainConfig:
         precision: ``full`` (``dtype`` throughout) or ``bf16`` (bfloat16 matmuls,
             float32 elsewhere; EquiGraspFlow only).
         compile: ``torch.compile`` the VN encoders' per-edge kernels
-            (:func:`equigrasp.core.fast.compile_encoder`; needs a C++ compiler, the first
-            steps pay a one-off compilation).
+            (:func:`equigrasp.core.fast.compile_encoder`, for the rest of the process;
+            needs a C++ compiler, the first steps pay a one-off compilation).
         tensorboard: write TensorBoard logs (only if tensorboard is importable).
         threads: ``torch.set_num_threads``; ``None``: leave.
         init_from: model folder (``save_pretrained``) to start from; ``None``: random init.
