@@ -75,13 +75,11 @@ def _model(random: bool) -> tuple[Any, str]:
 def _matmul(dtype_name: str, repeats: int) -> dict[str, Any]:
     import torch
 
+    from equigrasp.evaluate.compare import matmul_gflops
+
     dtype = {"float32": torch.float32, "bfloat16": torch.bfloat16}[dtype_name]
-    g = torch.Generator().manual_seed(0)
-    a = torch.randn(4096, 2048, generator=g).to(dtype)
-    b = torch.randn(2048, 2048, generator=g).to(dtype)
-    a @ b
-    t, _ = _median_time(lambda: a @ b, repeats)
-    return {"gflops": 2 * 4096 * 2048 * 2048 / t / 1e9, "seconds": t}
+    res = matmul_gflops(repeats, dtype=dtype)
+    return {"gflops": res["gflops"], "seconds": res["seconds"]}
 
 
 def _pose_errors(A: Any, B: Any) -> dict[str, float]:

@@ -113,9 +113,11 @@ def matmul_gflops(
     repeats: int = 5,
     device: Any = None,
     shape: tuple[int, int, int] | None = None,
+    dtype: Any = None,
 ) -> dict[str, Any]:
-    """The float32 matmul speed of ``device`` (default CPU): ``(m, k) @ (k, n)`` of
-    ``shape`` (default :data:`MATMUL_SHAPE`), one warm-up, then the median of ``repeats``.
+    """The matmul speed of ``device`` (default CPU) in ``dtype`` (default float32):
+    ``(m, k) @ (k, n)`` of ``shape`` (default :data:`MATMUL_SHAPE`), one warm-up, then the
+    median of ``repeats``.
 
     Returns ``{"gflops", "seconds", "shape", "repeats", "device", "threads"}``.
     """
@@ -124,8 +126,9 @@ def matmul_gflops(
     m, k, n = shape or MATMUL_SHAPE
     dev = torch.device(device or "cpu")
     g = torch.Generator().manual_seed(0)
-    a = torch.randn(m, k, generator=g).to(dev)
-    b = torch.randn(k, n, generator=g).to(dev)
+    dt = dtype or torch.float32
+    a = torch.randn(m, k, generator=g).to(dev, dt)
+    b = torch.randn(k, n, generator=g).to(dev, dt)
 
     def sync() -> None:
         if dev.type == "cuda":
