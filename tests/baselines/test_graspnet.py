@@ -283,7 +283,7 @@ def test_sample_options() -> None:
     m = _model().eval()
     pts = _cloud(64, 0)
     g = torch.Generator().manual_seed(0)
-    out = m.sample(pts, 2, generator=g, steps=20, guidance=2.0, solver="rkmk4", precision="full")
+    out = m.sample(pts, 2, generator=g, steps=20, guidance=2.0, solver="rkmk4", graphs=None)
     assert out.shape == (1, 2, 4, 4)
     with pytest.raises(ValueError, match="initial"):
         m.sample(pts, 2, initial=torch.eye(4).repeat(1, 2, 1, 1))
@@ -291,6 +291,51 @@ def test_sample_options() -> None:
         m.sample(pts, 0)
     with pytest.raises(ValueError, match=r"latent must have shape \(1, 2, 2\)"):
         m.sample(pts, 2, latent=torch.zeros(3, 2))
+
+
+def test_bf16_loss_and_gradients_follow_float32() -> None:
+    """The bfloat16 backbones give the float32 loss to bf16's precision, with the same random
+    draws, and the same gradient of the float32 heads. (Deeper into the backbones the two
+    gradients part more, cosine ~0.6 at the first layer of this small random network:
+    BatchNorm over 21 pairs and the max-pools' arg-max choices amplify bf16's rounding.
+    That they still train alike is :func:`test_learns_on_two_objects_in_bf16`.)"""
+    pts = _cloud(128, 3, batch=2)
+    grasps = [_grasps(12, 4, pts[0].mean(0)), _grasps(9, 5, pts[1].mean(0))]
+    out = {}
+    for precision in ("full", "bf16"):
+        m = _model(7).train()
+        loss, parts = m.loss(
+            pts,
+            grasps,
+            generator=torch.Generator().manual_seed(2),
+            return_parts=True,
+            precision=precision,
+        )
+        loss.backward()
+        grad = torch.cat([p.grad.flatten() for n, p in m.named_parameters() if "head" in n])
+        out[precision] = (loss.detach(), parts, grad)
+        assert loss.dtype == torch.float32
+    (l32, p32, g32), (l16, p16, g16) = out["full"], out["bf16"]
+    assert torch.isclose(l16, l32, rtol=0.03), (l16, l32)
+    assert torch.isclose(p16["control_point_l1"], p32["control_point_l1"], rtol=0.03)
+    cos = torch.nn.functional.cosine_similarity(g16, g32, dim=0)
+    assert cos > 0.98, cos
+    m = _model().eval()
+    a = m.sample(pts, 4, generator=torch.Generator().manual_seed(0))
+    b = m.sample(pts, 4, generator=torch.Generator().manual_seed(0), precision="bf16")
+    assert (a - b).abs().max() < 0.05 and b.dtype == torch.float32
+
+
+def test_bad_precision_is_a_one_line_error() -> None:
+    m = _model()
+    pts = _cloud(64, 0)
+    with pytest.raises(ValueError, match=r"^precision must be one of \('full', 'bf16'\)"):
+        m.loss(pts, [_grasps(4, 0, pts[0].mean(0))], precision="fp8")
+    with pytest.raises(ValueError, match="precision must be one of"):
+        m.sample(pts, 2, precision="half")
+    m64 = _model(dtype=torch.float64)
+    with pytest.raises(ValueError, match="precision='bf16' needs a float32 model"):
+        m64.sample(pts.double(), 2, precision="bf16")
 
 
 # ---------------------------------------------------------------------- config
@@ -330,7 +375,9 @@ def test_build_model_dispatches_on_type() -> None:
 
 
 # ---------------------------------------------------------------------- learning
-def _learning_run(steps: int, n_grasps: int, seed: int = 0) -> dict[str, float]:
+def _learning_run(
+    steps: int, n_grasps: int, seed: int = 0, precision: str = "full"
+) -> dict[str, float]:
     """Train the small model on two procedural objects with synthetic antipodal grasps."""
     from equigrasp.data.pointcloud import sample_surface
     from equigrasp.data.synthetic import synthetic_record
@@ -353,7 +400,7 @@ def _learning_run(steps: int, n_grasps: int, seed: int = 0) -> dict[str, float]:
     g = torch.Generator().manual_seed(1)
     l1, losses = [], []
     for _ in range(steps):
-        loss, parts = m.loss(pts, gts, generator=g, return_parts=True)
+        loss, parts = m.loss(pts, gts, generator=g, return_parts=True, precision=precision)
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -373,8 +420,24 @@ def _learning_run(steps: int, n_grasps: int, seed: int = 0) -> dict[str, float]:
     }
 
 
+def _learning_runs(steps: int, precision: str = "full") -> dict[str, float]:
+    """:func:`_learning_run` averaged over two seeds: one float32 run's final EMD depends on
+    its rounding (runs whose float64 twins agree to 1e-11 end 0.45 to 0.87 of the
+    constant sampler's EMD), so one seed alone sits too close to any threshold."""
+    runs = [_learning_run(steps, 16, seed=s, precision=precision) for s in (0, 1)]
+    return {k: float(np.mean([r[k] for r in runs])) for k in runs[0]}
+
+
 def test_learns_on_two_objects() -> None:
-    r = _learning_run(steps=150, n_grasps=16)
+    r = _learning_runs(steps=150)
+    assert r["loss_last"] < 0.5 * r["loss_first"], r
+    assert r["l1_last"] < 0.8 * r["l1_first"], r
+    assert r["emd_after"] < 0.6 * r["emd_before"], r
+    assert r["emd_after"] < 0.85 * r["emd_constant"], r
+
+
+def test_learns_on_two_objects_in_bf16() -> None:
+    r = _learning_runs(steps=150, precision="bf16")
     assert r["loss_last"] < 0.5 * r["loss_first"], r
     assert r["l1_last"] < 0.8 * r["l1_first"], r
     assert r["emd_after"] < 0.6 * r["emd_before"], r
@@ -383,7 +446,7 @@ def test_learns_on_two_objects() -> None:
 
 @pytest.mark.slow
 def test_learns_on_two_objects_longer() -> None:
-    r = _learning_run(steps=600, n_grasps=16)
+    r = _learning_runs(steps=600)
     assert r["l1_last"] < 0.6 * r["l1_first"], r
     assert r["emd_after"] < 0.5 * r["emd_before"], r
     assert r["emd_after"] < 0.7 * r["emd_constant"], r

@@ -151,10 +151,21 @@ def test_backbone_matches_concatenating_reference(train: bool) -> None:
     xyz = torch.rand(3, 100, 3, dtype=D, generator=g) * 0.1
     rows = torch.tensor([0, 0, 2, 1, 2, 2])
     extra = torch.randn(6, 5, dtype=D, generator=g)
+    extra.requires_grad_(True)
     out = net(xyz, extra, rows)
     ref = _backbone_reference(net, xyz, extra, rows)
     assert out.shape == (6, 48)
     torch.testing.assert_close(out, ref, rtol=1e-10, atol=1e-12)
+    # the same gradients: the max-pool's arg-max backward against amax's shared one, with
+    # ball-query padding (repeated points) in the groups
+    (_, i1), _ = net.geometry(xyz)
+    assert bool((i1[..., 1:] == i1[..., :1]).any()), "no padded group: the check is idle"
+    w = torch.randn(out.shape, dtype=D, generator=g)
+    params = [extra, *net.parameters()]
+    got = torch.autograd.grad((out * w).sum(), params)
+    want = torch.autograd.grad((ref * w).sum(), params)
+    for a, b in zip(got, want, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-12)
     # one cloud (the broadcast path) against the same reference
     one = torch.zeros(4, dtype=torch.long)
     torch.testing.assert_close(

@@ -30,6 +30,7 @@ refuses :meth:`~GraspNetVAE.loss`.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 from collections.abc import Sequence
@@ -56,7 +57,12 @@ WEIGHTS_NAME = "model.safetensors"
 #: State-dict prefixes of the parts only training needs (left out of sampler checkpoints).
 ENCODER_PREFIXES = ("encoder.", "latent.")
 #: :meth:`GraspNetVAE.sample` keywords of other models' samplers, accepted and unused.
-IGNORED_SAMPLE_KEYWORDS = frozenset({"steps", "guidance", "solver", "precision", "graphs"})
+IGNORED_SAMPLE_KEYWORDS = frozenset({"steps", "guidance", "solver", "graphs"})
+#: ``precision`` values: ``full`` (the parameters' dtype throughout, the reference) or
+#: ``bf16`` (the two PointNet++ backbones under bfloat16 autocast: their matrix products
+#: and the BatchNorm/ReLU/max-pool passes over the grouped features in bfloat16, the heads,
+#: the latent, the loss and all geometry in float32).
+PRECISIONS = ("full", "bf16")
 
 
 def _positive_ints(name: str, value: Any, length: int | None = None) -> tuple[int, ...]:
@@ -170,6 +176,17 @@ def quaternion_to_matrix(q: Tensor) -> Tensor:
         torch.stack((2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)), -1),
     )
     return torch.stack(rows, -2)
+
+
+def _backbone_precision(precision: str, ref: Tensor) -> contextlib.AbstractContextManager[Any]:
+    """The context the backbones run in for ``precision`` (one-line error on a bad value)."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    if precision == "full":
+        return contextlib.nullcontext()
+    if ref.dtype != torch.float32:
+        raise ValueError(f"precision='bf16' needs a float32 model, this one is {ref.dtype}")
+    return torch.autocast(ref.device.type, dtype=torch.bfloat16)
 
 
 def _as_float(x: Any, name: str, ref: Tensor) -> Tensor:
@@ -294,23 +311,39 @@ class GraspNetVAE(nn.Module):
             )
 
     def posterior(
-        self, centred: Tensor, rows: Tensor, grasps: Tensor, geometry: Any = None
+        self,
+        centred: Tensor,
+        rows: Tensor,
+        grasps: Tensor,
+        geometry: Any = None,
+        precision: str = "full",
     ) -> tuple[Tensor, Tensor]:
         """Latent mean and log-variance ``(P, L)`` of the pairs ``(centred[rows], grasps)``.
 
         ``centred (B, N, 3)``: clouds minus their means; ``grasps (P, 4, 4)`` in the same
-        centred frame; ``geometry``: :meth:`PointNet2Backbone.geometry` of ``centred``.
+        centred frame; ``geometry``: :meth:`PointNet2Backbone.geometry` of ``centred``;
+        ``precision``: of the backbone (:data:`PRECISIONS`).
         """
         self._require_encoder()
-        code = self.encoder(centred, grasps.reshape(len(grasps), 16), rows, geometry)
+        with _backbone_precision(precision, self._ref):
+            code = self.encoder(centred, grasps.reshape(len(grasps), 16), rows, geometry)
+        code = code.to(centred.dtype)
         return self.latent["mu"](code), self.latent["logvar"](code)
 
     def decode(
-        self, centred: Tensor, rows: Tensor, z: Tensor, geometry: Any = None
+        self,
+        centred: Tensor,
+        rows: Tensor,
+        z: Tensor,
+        geometry: Any = None,
+        precision: str = "full",
     ) -> tuple[Tensor, Tensor, Tensor]:
         """Unit quaternions ``(P, 4)`` (w, x, y, z), translations ``(P, 3)`` in the centred
-        frame and confidences ``(P,)`` for the pairs ``(centred[rows], z (P, L))``."""
-        code = self.decoder(centred, z, rows, geometry)
+        frame and confidences ``(P,)`` for the pairs ``(centred[rows], z (P, L))``
+        (``precision``: of the backbone, :data:`PRECISIONS`)."""
+        with _backbone_precision(precision, self._ref):
+            code = self.decoder(centred, z, rows, geometry)
+        code = code.to(centred.dtype)
         q = torch.nn.functional.normalize(self.head_q(code), p=2, dim=-1)
         conf = torch.sigmoid(self.head_confidence(code))[:, 0]
         return q, self.head_t(code), conf
@@ -322,6 +355,7 @@ class GraspNetVAE(nn.Module):
         grasps: Sequence[Tensor] | Tensor,
         generator: torch.Generator | None = None,
         return_parts: bool = False,
+        precision: str = "full",
     ) -> Tensor | tuple[Tensor, dict[str, Tensor]]:
         """The cVAE loss, mean over (cloud, grasp) pairs (module docstring).
 
@@ -335,8 +369,11 @@ class GraspNetVAE(nn.Module):
             return_parts: also return ``reconstruction`` (confidence-weighted L1),
                 ``confidence`` (the weighted ``-log`` term), ``kl`` (weighted) and
                 ``control_point_l1`` (the unweighted mean L1, metres).
+            precision: ``full`` or ``bf16`` (:data:`PRECISIONS`: the backbones in bfloat16,
+                the same random draws).
         """
         p, _ = self._points(points)
+        _backbone_precision(precision, self._ref)  # a bad value fails before any work
         B = p.shape[0]
         sets = self._grasp_sets(grasps, B)
         self._require_encoder()
@@ -361,11 +398,11 @@ class GraspNetVAE(nn.Module):
         Tc = T.clone()
         Tc[:, :3, 3] = T[:, :3, 3] - mu[r]
         geometry = self.decoder.geometry(centred)  # both backbones sample alike
-        z_mu, z_logvar = self.posterior(centred, r, Tc, geometry)
+        z_mu, z_logvar = self.posterior(centred, r, Tc, geometry, precision)
         L = self.config.latent_size
         eps = torch.randn(P, L, generator=generator, device=device, dtype=dtype)
         z = z_mu + eps * torch.exp(0.5 * z_logvar)
-        q, t, conf = self.decode(centred, r, z, geometry)
+        q, t, conf = self.decode(centred, r, z, geometry, precision)
         pred = self.grasp_control_points(quaternion_to_matrix(q), t)
         target = self.grasp_control_points(Tc[:, :3, :3], Tc[:, :3, 3])
         err = (pred - target).abs().sum(-1).mean(-1)  # (P,)
@@ -391,6 +428,7 @@ class GraspNetVAE(nn.Module):
         generator: torch.Generator | None = None,
         latent: Any = None,
         return_confidence: bool = False,
+        precision: str = "full",
         **unused: Any,
     ) -> Tensor | tuple[Tensor, Tensor]:
         """Generate grasps for ``points (B, N, 3)`` (or ``(N, 3)``) in metres.
@@ -404,8 +442,9 @@ class GraspNetVAE(nn.Module):
             latent: optional latents ``(B, n, L)`` (or ``(n, L)``) instead of random ones,
                 e.g. the same latents for rotated copies of a cloud.
             return_confidence: also return the decoder's confidences ``(B, n)``.
-            **unused: ``steps``, ``guidance``, ``solver``, ``precision``, ``graphs`` (other
-                models' sampler options) are accepted and ignored.
+            precision: ``full`` or ``bf16`` (the decoder's backbone in bfloat16).
+            **unused: ``steps``, ``guidance``, ``solver``, ``graphs`` (other models'
+                sampler options) are accepted and ignored.
 
         Returns:
             ``(B, n, 4, 4)`` grasp poses (``(n, 4, 4)`` for an unbatched cloud), metres.
@@ -417,6 +456,7 @@ class GraspNetVAE(nn.Module):
                 "prior poses: pass latent= to fix its samples)"
             )
         p, batched = self._points(points)
+        _backbone_precision(precision, self._ref)
         B = p.shape[0]
         if isinstance(num_grasps, bool) or not isinstance(num_grasps, int | np.integer):
             raise ValueError(f"num_grasps must be an integer, got {num_grasps!r}")
@@ -442,7 +482,9 @@ class GraspNetVAE(nn.Module):
             qs, ts, cs = [], [], []
             step = self.config.sample_chunk
             for s in range(0, B * n, step):
-                q, t, c = self.decode(centred, rows[s : s + step], zf[s : s + step], geometry)
+                q, t, c = self.decode(
+                    centred, rows[s : s + step], zf[s : s + step], geometry, precision
+                )
                 qs.append(q)
                 ts.append(t)
                 cs.append(c)

@@ -118,6 +118,18 @@ def ball_query(xyz: Tensor, centres: Tensor, radius: float, nsample: int) -> Ten
     return torch.where(first == N, pad, first)
 
 
+def _max_pool(x: Tensor, dim: int, keepdim: bool = False) -> Tensor:
+    """Max of ``x`` over ``dim`` (PointNet++'s pooling).
+
+    ``torch.max`` with indices, not ``amax``: the same values, and a backward that scatters
+    into the arg-max instead of comparing the whole input with the maximum (4x cheaper on
+    the grouped features). On ties the gradient goes to one element instead of being
+    shared, which changes nothing here: tied entries are copies of the same gathered point
+    (ball-query padding) or ReLU zeros, whose gradient is zero either way.
+    """
+    return x.max(dim=dim, keepdim=keepdim).values
+
+
 def _add_rows(per_cloud: Tensor, rows: Tensor, per_sample: Tensor) -> Tensor:
     """``per_cloud[rows] + per_sample`` (broadcast), without the copy for one cloud."""
     if per_cloud.shape[0] == 1:
@@ -242,7 +254,7 @@ class SetAbstraction(nn.Module):
         W_xyz = self.mlp.first[:, :3]
         if self.group_all:
             pre = (xyz @ W_xyz.T)[rows] + point_pre  # absolute xyz in front, one group
-            feat = self.mlp.rest(pre).amax(dim=1, keepdim=True)
+            feat = _max_pool(self.mlp.rest(pre), 1, keepdim=True)
             return xyz.new_zeros(xyz.shape[0], 1, 3), feat
         if geometry is None:
             geometry = self.geometry(xyz)
@@ -250,7 +262,7 @@ class SetAbstraction(nn.Module):
         centres, idx = geometry
         rel = gather_points(xyz, idx) - centres.unsqueeze(2)  # (B, S, K, 3)
         pre = _add_rows(rel @ W_xyz.T, rows, gather_points(point_pre, idx[rows]))
-        return centres, self.mlp.rest(pre).amax(dim=2)  # (P, S, C_out)
+        return centres, _max_pool(self.mlp.rest(pre), 2)  # (P, S, C_out)
 
 
 class PointNet2Backbone(nn.Module):
@@ -350,4 +362,4 @@ class PointNet2Backbone(nn.Module):
         rel = gather_points(xyz, idx) - centres.unsqueeze(2)  # (B, S, K, 3)
         pre_cloud = rel @ sa.mlp.first[:, :3].T + gather_points(per_cloud, idx)  # (B, S, K, C)
         pre = _add_rows(pre_cloud, rows, per_sample.unsqueeze(1))  # (P, S, K, C)
-        return centres, sa.mlp.rest(pre).amax(dim=2)
+        return centres, _max_pool(sa.mlp.rest(pre), 2)
