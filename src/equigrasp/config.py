@@ -156,7 +156,7 @@ class TrainConfig:
         device: ``auto``, ``cpu``, ``cuda``, ``cuda:N`` or ``mps``.
         dtype: ``float32`` or ``float64``.
         precision: ``full`` (``dtype`` throughout) or ``bf16`` (bfloat16 matmuls,
-            float32 elsewhere; EquiGraspFlow and GraspNet, :data:`BF16_MODELS`).
+            float32 elsewhere; every model of :data:`BF16_MODELS`).
         compile: ``torch.compile`` the VN encoders' per-edge kernels
             (:func:`equigrasp.core.fast.compile_encoder`, for the rest of the process;
             needs a C++ compiler, the first steps pay a one-off compilation).
@@ -371,7 +371,7 @@ def _check_equigraspflow(m: dict[str, Any]) -> None:
 
 
 #: ``model.type`` values with a bfloat16 training path (``train.precision=bf16``).
-BF16_MODELS = ("equigraspflow", "graspnet")
+BF16_MODELS = ("equigraspflow", "graspnet", "se3dif")
 
 
 def _check_relations(cfg: dict[str, Any], todo: set[str]) -> None:
@@ -386,7 +386,7 @@ def _check_relations(cfg: dict[str, Any], todo: set[str]) -> None:
     if "model" in todo and kind not in BF16_MODELS and precision != "full":
         raise ValueError(
             f"train.precision={precision} is the fast path of model.type "
-            f"{' and '.join(BF16_MODELS)}; model.type={kind} trains at train.precision=full"
+            f"{', '.join(BF16_MODELS)}; model.type={kind} trains at train.precision=full"
         )
 
 

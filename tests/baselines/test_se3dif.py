@@ -258,6 +258,38 @@ def test_noise_schedule_and_langevin_levels() -> None:
     assert plan[70:] == [(1e-3, 0.003, False)] * 50
 
 
+def test_bf16_follows_float32() -> None:
+    """The bfloat16 MLP: the loss, the score and the samples of float32, to bf16's
+    precision, with the same random draws."""
+    m = _small(torch.float32, seed=3)
+    pts, T = _cloud().float(), _grasps().float()
+    g = lambda: torch.Generator().manual_seed(4)  # noqa: E731
+    a = m.loss(pts, T, generator=g())
+    b = m.loss(pts, T, generator=g(), precision="bf16")
+    assert b.dtype == torch.float32 and torch.isclose(a, b, rtol=0.02), (a, b)
+    cond32 = m._condition(m._normalise(pts)[0])
+    cond16 = m._condition(m._normalise(pts)[0], bf16=True)
+    R, x = m._scaled_poses(T, m._normalise(pts)[1], "grasps")
+    t = torch.full(R.shape[:2], 0.3)
+    s32, s16 = m._score(cond32, R, x, t), m._score(cond16, R, x, t)
+    assert torch.nn.functional.cosine_similarity(s32.flatten(), s16.flatten(), dim=0) > 0.99
+    kw = dict(noisy_steps=4, clean_steps=2, inner_steps=1)
+    o32 = m.sample(pts, 3, generator=g(), **kw)
+    o16 = m.sample(pts, 3, generator=g(), precision="bf16", **kw)
+    assert o16.dtype == torch.float32 and (o32 - o16).abs().max() < 0.02
+
+
+def test_bad_precision_is_a_one_line_error() -> None:
+    m = _small(torch.float32)
+    pts, T = _cloud().float(), _grasps().float()
+    with pytest.raises(ValueError, match=r"^precision must be one of \('full', 'bf16'\)"):
+        m.loss(pts, T, precision="half")
+    with pytest.raises(ValueError, match="precision must be one of"):
+        m.sample(pts, 2, precision="fp8")
+    with pytest.raises(ValueError, match="precision='bf16' needs a float32 model"):
+        _small().sample(_cloud(), 2, precision="bf16")
+
+
 def test_sampling_is_deterministic_for_a_fixed_generator() -> None:
     m = _small(torch.float32)
     P = _cloud().float()
@@ -361,7 +393,14 @@ def mug():
     return recs["train"][:2]
 
 
-def _learn(records, steps: int, n_points: int = 128, batch: int = 32, lr: float = 5e-3):
+def _learn(
+    records,
+    steps: int,
+    n_points: int = 128,
+    batch: int = 32,
+    lr: float = 5e-3,
+    precision: str = "full",
+):
     """Train a small model on ``records`` (fixed poses); return the held-out loss and the
     EMD of a short sampler, before and after."""
     from equigrasp.data.pointcloud import sample_surface
@@ -397,7 +436,7 @@ def _learn(records, steps: int, n_points: int = 128, batch: int = 32, lr: float 
     for step in range(steps):
         j = step % len(records)
         idx = torch.randint(len(grasps[j]), (batch,), generator=g)
-        loss = m.loss(clouds[j][None], [grasps[j][idx]], generator=g)
+        loss = m.loss(clouds[j][None], [grasps[j][idx]], generator=g, precision=precision)
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -410,6 +449,13 @@ def test_learning_lowers_loss_and_emd(mug) -> None:
     (recorded: loss 6.0 -> 3.3, EMD 1.16 -> 0.61, the EMD of ground-truth grasps to the
     ground truth at this set size being 0.57)."""
     (loss0, emd0), (loss1, emd1) = _learn(mug[:1], steps=400)
+    assert loss1 < 0.7 * loss0
+    assert emd1 < 0.65 * emd0
+
+
+def test_learning_in_bf16_lowers_loss_and_emd(mug) -> None:
+    """The same run with the bfloat16 MLP in training (measured in float32)."""
+    (loss0, emd0), (loss1, emd1) = _learn(mug[:1], steps=400, precision="bf16")
     assert loss1 < 0.7 * loss0
     assert emd1 < 0.65 * emd0
 

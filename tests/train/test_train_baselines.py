@@ -80,7 +80,6 @@ def test_the_shipped_baseline_configs_load(name: str) -> None:
         ("se3dif", "model.skip_layer=9", r"model\.skip_layer must be in \[0, mlp_layers - 1"),
         ("se3dif", "model.schedule_base=2.0", r"model\.schedule_base must be in \(0, 1\)"),
         ("se3dif", "model.z_channels=8", r"model\.z_channels: not a key of the se3dif model"),
-        ("se3dif", "train.precision=bf16", "train.precision=bf16 is the fast path of model.type"),
     ],
 )
 def test_bad_baseline_settings_are_one_line_errors(kind: str, item: str, message: str) -> None:
@@ -140,12 +139,13 @@ def test_graspnet_trains_and_resumes_exactly(tmp_path: Path) -> None:
     assert _equal_weights(a, b)  # the BatchNorm statistics included
 
 
-def test_graspnet_trains_in_bf16(tmp_path: Path) -> None:
-    """``train.precision=bf16`` reaches GraspNet's loss: its log differs from float32's
+@pytest.mark.parametrize("kind", ["graspnet", "se3dif"])
+def test_baselines_train_in_bf16(tmp_path: Path, kind: str) -> None:
+    """``train.precision=bf16`` reaches the baseline's loss: its log differs from float32's
     from the first step (same data and draws) and stays finite."""
     over = ("train.steps=2", *QUICK)
     for precision in ("full", "bf16"):
-        cfg = tiny_baseline_config("graspnet", *over, f"train.precision={precision}")
+        cfg = tiny_baseline_config(kind, *over, f"train.precision={precision}")
         train(cfg, tmp_path / precision, progress=False)
     a = [float(r["loss"]) for r in _log(tmp_path / "full")[1]]
     b = [float(r["loss"]) for r in _log(tmp_path / "bf16")[1]]

@@ -79,7 +79,7 @@ from equigrasp.core.lie import from_homogeneous, randn, so3_exp, to_homogeneous
 from equigrasp.core.vn import VNLinear, VNLinearLeakyReLU, knn, vn_leaky_relu
 from equigrasp.gripper import FINGER_BOX, PALM_BOX
 
-__all__ = ["SE3DiF", "SE3DiFConfig", "gripper_points"]
+__all__ = ["PRECISIONS", "SE3DiF", "SE3DiFConfig", "gripper_points"]
 
 CONFIG_NAME = "config.json"
 WEIGHTS_NAME = "model.safetensors"
@@ -372,18 +372,36 @@ class FourierTime(nn.Module):
         return out
 
 
+#: ``precision`` values: ``full`` (the parameters' dtype throughout, the reference) or
+#: ``bf16`` (the point-feature MLP, 8 x 512 on every gripper point, under bfloat16
+#: autocast; the encoder, the frame, the heads' input geometry, the score's Lie-group
+#: bookkeeping and the losses stay float32).
+PRECISIONS = ("full", "bf16")
+
+
+def _check_precision(precision: str, ref: Tensor) -> bool:
+    """``True`` for ``bf16``; a one-line error for a bad value or a non-float32 model."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    if precision == "bf16" and ref.dtype != torch.float32:
+        raise ValueError(f"precision='bf16' needs a float32 model, this one is {ref.dtype}")
+    return precision == "bf16"
+
+
 @dataclass
 class _Condition:
     """Per-cloud quantities: ``frame (B, 3, 3)`` (columns: the three equivariant frame
-    vectors), ``latent (B, 3C)`` invariant latent, ``graph (B, N, k)``."""
+    vectors), ``latent (B, 3C)`` invariant latent, ``graph (B, N, k)``; ``bf16``: run the
+    point-feature MLP in bfloat16."""
 
     frame: Tensor
     latent: Tensor
     graph: Tensor
+    bf16: bool = False
 
     def index(self, rows: Tensor) -> _Condition:
         """The condition of cloud ``rows[i]`` in row ``i``: ``rows (M,)`` -> batch ``M``."""
-        return _Condition(self.frame[rows], self.latent[rows], self.graph[rows])
+        return _Condition(self.frame[rows], self.latent[rows], self.graph[rows], self.bf16)
 
 
 def _as_tensor(x: Any, name: str, dtype: torch.dtype, device: torch.device) -> Tensor:
@@ -476,11 +494,13 @@ class SE3DiF(nn.Module):
         mu = points.mean(1)
         return (points - mu.unsqueeze(1)) * self.config.position_scale, mu
 
-    def _condition(self, scaled: Tensor, graph: Tensor | None = None) -> _Condition:
+    def _condition(
+        self, scaled: Tensor, graph: Tensor | None = None, bf16: bool = False
+    ) -> _Condition:
         z, idx = self.encoder(scaled, graph)  # (B, 3, C)
         frame = self.frame(z)  # (B, 3, 3)
         latent = (z.transpose(-1, -2) @ frame).flatten(1)  # (B, 3C) invariants <z_c, f_a>
-        return _Condition(frame, latent, idx)
+        return _Condition(frame, latent, idx, bf16)
 
     def _point_features(self, cond: _Condition, q: Tensor, t: Tensor) -> Tensor:
         """Per-point outputs ``(B, M, P, point_channels)`` for query points ``q (B, M, P, 3)``
@@ -494,8 +514,18 @@ class SE3DiF(nn.Module):
         xyz = self.point_embed(inp) + temb
         lat = cond.latent.view(B, 1, 1, -1).expand(B, M, P, -1)
         x0 = torch.cat((lat, xyz, inp), -1)
-        h = x0
         skip = self.config.skip_layer
+        if cond.bf16:
+            with torch.autocast(x0.device.type, dtype=torch.bfloat16):
+                x0 = x0.to(torch.bfloat16)
+                h = x0
+                for i, layer in enumerate(self.mlp):
+                    if skip and i == skip:
+                        h = torch.cat((h, x0), -1)
+                    h = torch.relu(layer(h))
+                out = self.mlp_out(h)
+            return torch.tanh(out.to(q.dtype))
+        h = x0
         for i, layer in enumerate(self.mlp):
             if skip and i == skip:
                 h = torch.cat((h, x0), -1)
@@ -620,6 +650,7 @@ class SE3DiF(nn.Module):
         mask: Tensor | None = None,
         generator: torch.Generator | None = None,
         return_parts: bool = False,
+        precision: str = "full",
     ) -> Tensor | tuple[Tensor, dict[str, Tensor]]:
         """Denoising score matching on SE(3) plus the SDF loss (module docstring).
 
@@ -630,12 +661,14 @@ class SE3DiF(nn.Module):
             generator: RNG for the times, the noise and the SDF query points.
             return_parts: also return ``{"rotation", "translation", "sdf"}`` (the weighted
                 score errors of the two halves, mean over grasps, and the SDF loss).
+            precision: ``full`` or ``bf16`` (:data:`PRECISIONS`; the same random draws).
 
         Returns:
             ``rotation + translation + sdf_weight * sdf``.
         """
         cfg = self.config
         p, _ = self._points(points)
+        bf16 = _check_precision(precision, self._ref)
         B = p.shape[0]
         dtype, device = p.dtype, p.device
         if isinstance(grasps, Tensor | np.ndarray):
@@ -685,7 +718,7 @@ class SE3DiF(nn.Module):
         Rn = R1 @ so3_exp(noise[:, :3])
         xn = x1 + noise[:, 3:]
 
-        cond = self._condition(scaled)
+        cond = self._condition(scaled, bf16=bf16)
         # one grasp per row: the flat grasps as M clouds of one grasp each
         score = self._score(
             cond.index(rows), Rn.unsqueeze(1), xn.unsqueeze(1), t.unsqueeze(1), create_graph=True
@@ -741,6 +774,7 @@ class SE3DiF(nn.Module):
         clean_steps: int | None = None,
         inner_steps: int | None = None,
         chunk: int = 256,
+        precision: str = "full",
         steps: Any = None,
         guidance: Any = None,
         solver: Any = None,
@@ -754,6 +788,7 @@ class SE3DiF(nn.Module):
             graphs: optional kNN graph to reuse (see :meth:`encode`).
             noisy_steps, clean_steps, inner_steps: override the config's sampler lengths.
             chunk: grasps per score evaluation (memory and speed only).
+            precision: ``full`` or ``bf16`` (:data:`PRECISIONS`; the same random draws).
             steps, guidance, solver: options of the flow model's sampler, accepted so that
                 one call samples any model; ignored here.
 
@@ -763,6 +798,7 @@ class SE3DiF(nn.Module):
         del steps, guidance, solver
         cfg = self.config
         p, batched = self._points(points)
+        bf16 = _check_precision(precision, self._ref)
         B = p.shape[0]
         if isinstance(num_grasps, bool) or not isinstance(num_grasps, int | np.integer):
             raise ValueError(f"num_grasps must be an integer, got {num_grasps!r}")
@@ -794,7 +830,7 @@ class SE3DiF(nn.Module):
                 raise ValueError(f"initial must have shape ({B}, {n}, 4, 4), got {tuple(T0.shape)}")
             R, x = from_homogeneous(T0)
             x = (x - mu.unsqueeze(1)) * s
-        cond = self._condition(scaled, None if graphs is None else graphs[0])
+        cond = self._condition(scaled, None if graphs is None else graphs[0], bf16)
 
         def score(R: Tensor, x: Tensor, phase: float) -> Tensor:
             out = []
