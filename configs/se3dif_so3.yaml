@@ -8,6 +8,7 @@ name: se3dif_so3
 seed: 0
 model:
   type: se3dif
+  invariant: false   # the original's MLP inputs (not rotation invariant); true: exactly invariant
 data:
   source: benchmark
   root: null         # null = src/equigrasp/assets/benchmark_v1

@@ -164,8 +164,26 @@ def test_score_is_minus_the_gradient_of_the_energy() -> None:
     torch.testing.assert_close(S, fd, rtol=1e-6, atol=1e-8)
 
 
-def test_energy_invariant_and_score_equivariant_under_rigid_motions() -> None:
+def test_the_original_inputs_are_translation_but_not_rotation_invariant() -> None:
+    """The default (the original's MLP input: the flattened equivariant latent and raw xyz)
+    follows a translated cloud exactly but not a rotated one: a model trained without
+    augmentation can depend on the object's orientation, as in the paper's comparison."""
     m = _small()
+    assert m.frame is None and not m.config.invariant
+    P, T = _cloud(), _grasps()
+    c = torch.tensor([0.3, -0.1, 0.5], dtype=D)
+    shift = to_homogeneous(torch.eye(3, dtype=D).expand(1, 3, 3)[0], c)
+    E = m.energy(P, T, 0.4)
+    torch.testing.assert_close(m.energy(P + c, shift @ T, 0.4), E, rtol=1e-10, atol=1e-12)
+    Q = random_rotations(dtype=D, generator=torch.Generator().manual_seed(5))
+    M = to_homogeneous(Q, c)
+    E2 = m.energy(P @ Q.T + c, M @ T, 0.4)
+    assert (E2 - E).abs().max() > 1e-3 * E.abs().max(), (E, E2)
+
+
+def test_energy_invariant_and_score_equivariant_under_rigid_motions() -> None:
+    """``invariant=True``: exactly SE(3)-invariant energies and equivariant scores."""
+    m = _small(invariant=True)
     P, T = _cloud(), _grasps()
     Q = random_rotations(dtype=D, generator=torch.Generator().manual_seed(5))
     c = torch.tensor([0.3, -0.1, 0.5], dtype=D)
@@ -337,22 +355,26 @@ def test_save_load_round_trip(tmp_path: Path) -> None:
         SE3DiF.from_pretrained(tmp_path / "bad")
 
 
-def test_full_size_parameter_count_and_checkpoint_size(tmp_path: Path) -> None:
-    m = SE3DiF()
+@pytest.mark.parametrize(("invariant", "total"), [(False, 2_437_153), (True, 2_437_416)])
+def test_full_size_parameter_count_and_checkpoint_size(
+    tmp_path: Path, invariant: bool, total: int
+) -> None:
+    m = SE3DiF(invariant=invariant)
     c = m.config
+    w = 4 if invariant else 3  # numbers per query point: [F p, |p|^2] or xyz
     h, C = c.encoder_hidden, c.latent_channels
     edge = 2 * h * 3
     block = (1 * 2 * h + 2 * h * h) + (1 * h + h * h) + 2 * h * h  # act_0, fc_0, act_1, fc_1, skip
     encoder = edge + h * 2 * h + c.encoder_blocks * block + h * h + h * C
-    d_in = 3 * C + c.time_channels + 4
+    d_in = 3 * C + c.time_channels + w
     outs = [512, 512, 512, 512 - d_in, 512, 512, 512, 512]  # layer 4 also gets the input
     ins = [d_in, 512, 512, 512, 512, 512, 512, 512]
     mlp = sum(i * o + o for i, o in zip(ins, outs, strict=True))
     rest = (
-        3 * C  # frame
+        (3 * C if invariant else 0)  # frame
         + c.time_channels * c.time_channels
         + c.time_channels  # time embedding
-        + 4 * c.time_channels
+        + w * c.time_channels
         + c.time_channels  # point embedding
         + 512 * 7
         + 7  # per-point outputs
@@ -363,7 +385,7 @@ def test_full_size_parameter_count_and_checkpoint_size(tmp_path: Path) -> None:
         + 1  # energy head
     )
     expected = encoder + mlp + rest
-    assert expected == 2_437_416
+    assert expected == total
     assert sum(p.numel() for p in m.parameters()) == expected
     m.save_pretrained(tmp_path / "full")
     assert (tmp_path / "full" / "model.safetensors").stat().st_size <= 10_000_000

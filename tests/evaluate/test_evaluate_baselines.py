@@ -24,15 +24,22 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """``latest/`` of a tiny GraspNet and a tiny SE(3)-DiF trained 2 steps each."""
+    """``latest/`` of a tiny GraspNet, a tiny SE(3)-DiF (the original's inputs) and a tiny
+    invariant SE(3)-DiF, trained 2 steps each."""
     from equigrasp.train.trainer import train
 
     if not _RUNS:
-        for kind in ("graspnet", "se3dif"):
-            out = tmp_path_factory.mktemp(f"run_{kind}")
-            cfg = tiny_baseline_config(kind, "train.steps=2", "val.objects=0", "val.every=0")
+        for name, kind, extra in (
+            ("graspnet", "graspnet", ()),
+            ("se3dif", "se3dif", ()),
+            ("se3dif_invariant", "se3dif", ("model.invariant=true",)),
+        ):
+            out = tmp_path_factory.mktemp(f"run_{name}")
+            cfg = tiny_baseline_config(
+                kind, "train.steps=2", "val.objects=0", "val.every=0", *extra
+            )
             train(cfg, out, progress=False)
-            _RUNS[kind] = out / "latest"
+            _RUNS[name] = out / "latest"
     return _RUNS
 
 
@@ -96,12 +103,23 @@ def test_sampler_options_are_refused_for_a_baseline(
     assert not out.exists()
 
 
-def test_consistency_of_se3dif_is_rotation_invariant(runs: dict[str, Path], tmp_path: Path) -> None:
-    # equivariant energy + prior rotated with the object + the same Langevin noise per rotation
-    res = _run(runs["se3dif"], tmp_path, "--experiment", "consistency", "--no-sim")
+def test_consistency_of_invariant_se3dif_is_rotation_invariant(
+    runs: dict[str, Path], tmp_path: Path
+) -> None:
+    # invariant energy + prior rotated with the object + the same Langevin noise per rotation
+    res = _run(runs["se3dif_invariant"], tmp_path, "--experiment", "consistency", "--no-sim")
     assert len(res["rows"]) == 2 * 10
     assert res["settings"]["shared_knn_graph"] and res["settings"]["fixed_draws"] == "initial"
     assert res["max_emd_std"] < 1e-4
+
+
+def test_consistency_of_the_original_se3dif_depends_on_the_rotation(
+    runs: dict[str, Path], tmp_path: Path
+) -> None:
+    # the original's inputs (flattened equivariant latent, raw xyz): not invariant
+    res = _run(runs["se3dif"], tmp_path, "--experiment", "consistency", "--no-sim")
+    assert res["settings"]["fixed_draws"] == "initial"
+    assert res["max_emd_std"] > 1e-3
 
 
 def test_consistency_of_graspnet_uses_the_same_latents(
@@ -132,8 +150,11 @@ def test_consistency_of_graspnet_uses_the_same_latents(
     assert "rotations, the same latents)" in md and "guidance" not in md.splitlines()[0]
 
 
-def test_graspnet_rotated_runs_with_fixed_latents_repeat_exactly(runs: dict[str, Path]) -> None:
+def test_graspnet_rotated_runs_with_fixed_latents_repeat_exactly(
+    runs: dict[str, Path], monkeypatch: pytest.MonkeyPatch
+) -> None:
     from equigrasp.baselines import load_model
+    from equigrasp.baselines.graspnet import GraspNetVAE
     from equigrasp.data.sources import load_records
     from equigrasp.evaluate.experiments import EvalSettings, _canonical, _rotated_runs
 
@@ -141,10 +162,20 @@ def test_graspnet_rotated_runs_with_fixed_latents_repeat_exactly(runs: dict[str,
     rec = load_records(tiny_baseline_config("graspnet")["data"], ["test"])["test"][:1]
     item = _canonical(rec, 128, 0, torch.float32)[0]
     settings = EvalSettings(grasps=6, guidance=None, steps=None, solver=None, sim=False)
+    latents: list[torch.Tensor] = []
+    real = GraspNetVAE.sample
+
+    @functools.wraps(real)
+    def spy(self, points, num_grasps, **kw):
+        latents.append(kw["latent"].clone())
+        return real(self, points, num_grasps, **kw)
+
+    monkeypatch.setattr(GraspNetVAE, "sample", spy)
     rows = _rotated_runs(model, rec[0], item, np.tile(np.eye(3), (3, 1, 1)), settings, 0, False)
     assert len({r["emd"] for r in rows}) == 1  # three unrotated runs: the same samples
-    other = _rotated_runs(model, rec[0], item, np.eye(3)[None], settings, 1, False)
-    assert other[0]["emd"] != rows[0]["emd"]  # another key, another latent draw
+    _rotated_runs(model, rec[0], item, np.eye(3)[None], settings, 1, False)
+    assert len(latents) == 4 and all(torch.equal(z, latents[0]) for z in latents[:3])
+    assert not torch.equal(latents[3], latents[0])  # another key, another latent draw
 
 
 @pytest.mark.parametrize("kind", ["graspnet", "se3dif"])

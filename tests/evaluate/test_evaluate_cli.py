@@ -121,6 +121,22 @@ def test_sim_set_reaches_the_settings(model_dir: Path, tmp_path: Path) -> None:
     assert "Simulator timestep 2 ms." in (tmp_path / "average.md").read_text()
 
 
+def test_precision_reaches_the_sampler(model_dir: Path, tmp_path: Path, monkeypatch) -> None:
+    from equigrasp.core.model import EquiGraspFlow
+
+    seen: list[str] = []
+    real = EquiGraspFlow.sample
+
+    def spy(self, *a, **kw):
+        seen.append(kw.get("precision"))
+        return real(self, *a, **kw)
+
+    monkeypatch.setattr(EquiGraspFlow, "sample", spy)
+    res = _run(model_dir, tmp_path, "--no-sim", "--precision", "bf16")
+    assert res["settings"]["precision"] == "bf16"
+    assert seen and set(seen) == {"bf16"}
+
+
 def test_held_out_grasps_avoid_the_emd_subset() -> None:
     import numpy as np
 
@@ -380,6 +396,7 @@ def test_seeds_errors(model_dir: Path, capsys) -> None:
         (["--set", "data.num_points=abc"], "data.num_points must be null or an integer >= 1"),
         (["--set", "data.cloud=half"], "data.cloud must be one of full, partial, got 'half'"),
         (["--experiment", "timing", "--references"], "--references is for the average and"),
+        (["--precision", "bf16", "--dtype", "float64"], "--precision bf16 needs --dtype float32"),
     ],
 )
 def test_evaluate_refuses_bad_options_before_any_work(

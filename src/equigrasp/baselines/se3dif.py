@@ -13,15 +13,16 @@ sampled with annealed Langevin dynamics. The model, in the order of the computat
 2. **Gripper points.** 30 fixed points spread by arc length along the Panda "fork" (stem,
    bar between the finger bases, two fingers; :func:`gripper_points`), moved by the pose
    ``T`` and scaled like the cloud (positions centred on the cloud mean, times 8).
-3. **Point features** (rotation invariant). A VN-Linear maps ``Z`` to a frame ``F (3, 3)``
-   (three equivariant vectors). The latent enters as ``Z F^T`` (``C x 3`` invariants, the
-   132-number latent), a query point ``p`` as ``[F p, |p|^2]`` (its coordinates in the
-   latent frame and its squared distance to the centroid). With a time embedding (Gaussian
-   Fourier features of the diffusion time) these go through a DeepSDF-style MLP (8 x 512,
-   ReLU, the input concatenated again before layer 4, tanh output of 7 channels per point).
-   Because every feature is invariant, ``E(Q T | Q P) = E(T | P)`` for any rigid motion
-   ``Q`` (the original feeds the flattened equivariant latent and the raw point, which is
-   not invariant; the structure of the MLP is the original's).
+3. **Point features.** As the original (the default, ``invariant=False``): the MLP's input
+   is the flattened equivariant latent ``Z`` (132 numbers), a point embedding of the query
+   point's xyz ``p`` (centred, scaled) plus a time embedding (Gaussian Fourier features of
+   the diffusion time), and ``p`` itself; so the energy is not rotation invariant, and a
+   model trained without augmentation depends on the object's orientation, as in the
+   paper's comparison. With ``invariant=True`` (not in the original), a VN-Linear maps
+   ``Z`` to a frame ``F (3, 3)`` (three equivariant vectors), the latent enters as ``Z F^T``
+   (132 invariants) and a point as ``[F p, |p|^2]``: then ``E(Q T | Q P) = E(T | P)`` for
+   any rigid motion ``Q``. Either way the MLP is DeepSDF-style (8 x 512, ReLU, the input
+   concatenated again before layer 4, tanh output of 7 channels per point).
 4. **Heads.** Channel 0 of a point's output is its signed distance estimate (the auxiliary
    SDF loss); the 30 x 7 outputs of a grasp, flattened in point order, go through
    ``Linear -> LayerNorm -> ReLU -> Linear`` to one energy (as in the original).
@@ -30,7 +31,8 @@ sampled with annealed Langevin dynamics. The model, in the order of the computat
 original's): perturbations act as ``T exp(d) = (R exp(d_w), x + d_x)`` with ``d_w`` in the
 gripper frame and ``d_x`` in the cloud frame (scaled units). The model's score is
 ``s(T) = -grad_d E(T exp(d)) |_{d=0}`` (``torch.autograd.grad``; with ``create_graph`` in
-training), which is equivariant: ``s_w`` invariant, ``s_x`` rotating with the cloud.
+training); with ``invariant=True`` it is equivariant: ``s_w`` invariant, ``s_x`` rotating
+with the cloud.
 
 **Training** (denoising score matching). ``t ~ U(1e-5, 1)`` and the original's noise scale
 ``sigma(t) = sqrt((b^(2t) - 1) / (2 ln b))``, ``b = 0.5`` (``sigma`` from 0.0032 to 0.74);
@@ -153,6 +155,12 @@ class SE3DiFConfig:
         phase_eps: the smallest phase of the sampler.
         slope: VN-LeakyReLU negative slope of the encoder (0: VN-ReLU, as the original).
         eps: VN-LeakyReLU denominator epsilon.
+        invariant: ``False`` (the original): the MLP sees the flattened equivariant latent
+            ``Z`` and each query point's raw (centred, scaled) xyz, so the energy is not
+            rotation invariant and a model trained without augmentation depends on the
+            object's orientation. ``True`` (not in the original): the invariant inputs
+            ``Z F^T`` and ``[F p, |p|^2]`` of a learned equivariant frame ``F``, so that
+            ``E(Q T | Q P) = E(T | P)`` exactly.
     """
 
     k: int = 20
@@ -184,6 +192,7 @@ class SE3DiFConfig:
     phase_eps: float = 1e-3
     slope: float = 0.0
     eps: float = 1e-6
+    invariant: bool = False
 
     def __post_init__(self) -> None:
         positive_int = (
@@ -246,9 +255,17 @@ class SE3DiFConfig:
             raise ValueError(f"se3dif config: t_min must be < 1, got {self.t_min!r}")
         if self.slope >= 1.0:
             raise ValueError(f"se3dif config: slope must be < 1, got {self.slope!r}")
+        if not isinstance(self.invariant, bool):
+            raise ValueError(
+                f"se3dif config: invariant must be true or false, got {self.invariant!r}"
+            )
+
+    def _point_width(self) -> int:
+        """Numbers per query point: ``[F p, |p|^2]`` (invariant) or its xyz."""
+        return 4 if self.invariant else 3
 
     def _input_width(self) -> int:
-        return 3 * self.latent_channels + self.time_channels + 4
+        return 3 * self.latent_channels + self.time_channels + self._point_width()
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-serialisable dict."""
@@ -391,17 +408,18 @@ def _check_precision(precision: str, ref: Tensor) -> bool:
 @dataclass
 class _Condition:
     """Per-cloud quantities: ``frame (B, 3, 3)`` (columns: the three equivariant frame
-    vectors), ``latent (B, 3C)`` invariant latent, ``graph (B, N, k)``; ``bf16``: run the
-    point-feature MLP in bfloat16."""
+    vectors; ``None`` for the original's non-invariant inputs), ``latent (B, 3C)`` (the
+    invariant ``Z F^T``, or the flattened ``Z``); ``bf16``: run the point-feature MLP in
+    bfloat16."""
 
-    frame: Tensor
+    frame: Tensor | None
     latent: Tensor
-    graph: Tensor
     bf16: bool = False
 
     def index(self, rows: Tensor) -> _Condition:
         """The condition of cloud ``rows[i]`` in row ``i``: ``rows (M,)`` -> batch ``M``."""
-        return _Condition(self.frame[rows], self.latent[rows], self.graph[rows], self.bf16)
+        frame = None if self.frame is None else self.frame[rows]
+        return _Condition(frame, self.latent[rows], self.bf16)
 
 
 def _as_tensor(x: Any, name: str, dtype: torch.dtype, device: torch.device) -> Tensor:
@@ -436,13 +454,14 @@ class SE3DiF(nn.Module):
             config = SE3DiFConfig(**{**config.to_dict(), **overrides})
         self.config = c = config
         self.encoder = VNPointEncoder(c)
-        self.frame = VNLinear(c.latent_channels, 3)
+        #: the equivariant frame ``F`` of the invariant inputs (``None`` for the original's)
+        self.frame = VNLinear(c.latent_channels, 3) if c.invariant else None
         self.time_embed = nn.Sequential(
             FourierTime(c.time_channels, c.fourier_scale),
             nn.Linear(c.time_channels, c.time_channels),
             nn.SiLU(),
         )
-        self.point_embed = nn.Sequential(nn.Linear(4, c.time_channels), nn.SiLU())
+        self.point_embed = nn.Sequential(nn.Linear(c._point_width(), c.time_channels), nn.SiLU())
         d_in = c._input_width()
         layers = []
         width = d_in
@@ -497,17 +516,22 @@ class SE3DiF(nn.Module):
     def _condition(
         self, scaled: Tensor, graph: Tensor | None = None, bf16: bool = False
     ) -> _Condition:
-        z, idx = self.encoder(scaled, graph)  # (B, 3, C)
+        z, _ = self.encoder(scaled, graph)  # (B, 3, C)
+        if self.frame is None:  # the original: the equivariant code itself, (B, C, 3) flat
+            return _Condition(None, z.transpose(-1, -2).flatten(1), bf16)
         frame = self.frame(z)  # (B, 3, 3)
         latent = (z.transpose(-1, -2) @ frame).flatten(1)  # (B, 3C) invariants <z_c, f_a>
-        return _Condition(frame, latent, idx, bf16)
+        return _Condition(frame, latent, bf16)
 
     def _point_features(self, cond: _Condition, q: Tensor, t: Tensor) -> Tensor:
         """Per-point outputs ``(B, M, P, point_channels)`` for query points ``q (B, M, P, 3)``
         (scaled, centred) at times ``t (B, M)`` (or ``(B, M, P)``)."""
         B, M, P, _ = q.shape
-        local = q @ cond.frame.view(B, 1, 3, 3)  # (B, M, P, 3): <f_a, p>
-        inp = torch.cat((local, (q * q).sum(-1, keepdim=True)), -1)
+        if cond.frame is None:  # the original: the point's xyz
+            inp = q
+        else:
+            local = q @ cond.frame.view(B, 1, 3, 3)  # (B, M, P, 3): <f_a, p>
+            inp = torch.cat((local, (q * q).sum(-1, keepdim=True)), -1)
         temb = self.time_embed(t)
         if temb.dim() == 3:
             temb = temb.unsqueeze(2)

@@ -174,6 +174,8 @@ def _check_args(args: argparse.Namespace) -> None:
             raise ValueError(f"{option} must be an integer from 1 to {MAX_GRASPS}, got {value}")
     if args.guidance is not None and not math.isfinite(args.guidance):
         raise ValueError(f"--guidance must be a finite number, got {args.guidance}")
+    if getattr(args, "precision", "full") == "bf16" and args.dtype != "float32":
+        raise ValueError(f"--precision bf16 needs --dtype float32, got --dtype {args.dtype}")
     if args.seeds:
         _parse_seeds(args.seeds)
     if args.device is not None:
@@ -333,6 +335,7 @@ def _compare_request(args: argparse.Namespace, exp: str, entry: dict[str, Any]) 
         "sim_overrides": parse_sim_overrides(args.sim_set or []),
         "seed": args.seed,
         "dtype": args.dtype,
+        "precision": getattr(args, "precision", "full"),
         "device": args.device,
         **{n: getattr(args, n) if flow else None for n in ("guidance", "steps", "solver")},
     }
@@ -459,6 +462,7 @@ def _run(args: argparse.Namespace) -> int:
         seed=args.seed,
         sim_gravity=args.sim_gravity,
         sim_overrides=sim_overrides,
+        precision=getattr(args, "precision", "full"),
     )
     progress = not args.no_progress
     num_points = d.get("num_points")
@@ -636,6 +640,13 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--device", default=None)
     p.add_argument(
         "--dtype", default="float32", choices=("float32", "float64"), help="model precision"
+    )
+    p.add_argument(
+        "--precision",
+        default="full",
+        choices=("full", "bf16"),
+        help="sampling precision of every model: full (--dtype throughout, the reference) or "
+        "bf16 (each model's bfloat16 fast path; needs --dtype float32)",
     )
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--no-progress", action="store_true")

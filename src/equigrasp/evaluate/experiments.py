@@ -80,6 +80,8 @@ class EvalSettings:
         sim_overrides: :class:`~equigrasp.sim.mujoco_sim.SimConfig` fields that differ
             from its defaults (e.g. ``{"timestep": 0.002}``); not ``gravity``, which
             ``sim_gravity`` sets.
+        precision: every model's sampling precision, ``full`` (the reference) or ``bf16``
+            (its bfloat16 fast path).
     """
 
     grasps: int = 100
@@ -91,6 +93,7 @@ class EvalSettings:
     seed: int = 0
     sim_gravity: str = "object"
     sim_overrides: dict[str, Any] = field(default_factory=dict)
+    precision: str = "full"
 
     def sim_config(self) -> Any:
         """The simulator's :class:`~equigrasp.sim.mujoco_sim.SimConfig` for these settings."""
@@ -110,11 +113,18 @@ def is_flow_model(model: Any) -> bool:
 
 
 def sampler_options(model: Any, settings: EvalSettings) -> dict[str, Any]:
-    """The keyword arguments of ``model.sample`` from ``settings``: EquiGraspFlow's ODE
-    options (steps, guidance, solver), none for the baselines (their own samplers)."""
+    """The keyword arguments of ``model.sample`` from ``settings``: the precision (every
+    model), EquiGraspFlow's ODE options (steps, guidance, solver; the baselines use their
+    own samplers)."""
+    prec = {"precision": settings.precision}
     if not is_flow_model(model):
-        return {}
-    return {"steps": settings.steps, "guidance": settings.guidance, "solver": settings.solver}
+        return prec
+    return {
+        "steps": settings.steps,
+        "guidance": settings.guidance,
+        "solver": settings.solver,
+        **prec,
+    }
 
 
 def _generator(model: Any, *key: int) -> torch.Generator:
