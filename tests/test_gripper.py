@@ -25,11 +25,10 @@ def _check_control_points(npy: Path) -> None:
     cp = np.load(npy)[:, :3]
     graspnet = np.array([[0, 0, 0], [0, 0, 0], cp[0], cp[1], cp[-2], cp[-1]])
     ours = gr.control_points()
-    # GraspNet's x (0.0527) is 0.5 mm inside our pad centre (0.0532); y is ~6e-5.
-    np.testing.assert_allclose(ours, graspnet, atol=1e-3)
+    np.testing.assert_allclose(ours, graspnet, atol=1e-7)  # GraspNet's own coordinates
     sym = gr.control_points(symmetric=True)
     np.testing.assert_allclose(sym[:2], ours[:2])
-    np.testing.assert_allclose(sym[2:], ours[2:] * [-1.0, 1.0, 1.0])
+    np.testing.assert_allclose(sym[2:], ours[2:] * [-1.0, -1.0, 1.0])
 
 
 def test_boxes_match_real_collision_mesh(fixtures: Path) -> None:

@@ -162,25 +162,25 @@ def control_points(symmetric: bool = False) -> np.ndarray:
     """6-DOF GraspNet's gripper control points in the gripper frame.
 
     GraspNet uses six points: the origin twice, the two finger-pad bases and the two
-    fingertips (at the centre of each open finger box in x). With ``symmetric`` the x
-    signs of the finger points are swapped (the same gripper rotated by pi about z), which
-    GraspNet's loss uses to handle the gripper's symmetry.
+    fingertips, at the coordinates of its ``panda.npy`` (x 0.5 mm inside the centre of our
+    open finger boxes, y a few hundredths of a millimetre off the closing plane). With
+    ``symmetric`` the finger points are rotated by pi about z (x and y signs swapped): the
+    same gripper, which GraspNet's loss uses to handle the gripper's symmetry.
 
     Returns:
         (6, 3) float64 points.
     """
-    # GraspNet's panda.npy: x at the pad centre, z from 0.0753 (pad base) to 0.1053 (tip).
-    x = (FINGER_BOX.lo[0] + FINGER_BOX.hi[0]) / 2.0
-    z_base, z_tip = 0.07527, 0.10527
+    x, y = 0.052687433, -5.9955313e-05  # panda.npy's first finger point (the other: -x, -y)
+    z_base, z_tip = 0.075273141, 0.10527314
     s = -1.0 if symmetric else 1.0
     return np.array(
         [
             [0.0, 0.0, 0.0],
             [0.0, 0.0, 0.0],
-            [s * x, 0.0, z_base],
-            [-s * x, 0.0, z_base],
-            [s * x, 0.0, z_tip],
-            [-s * x, 0.0, z_tip],
+            [s * x, s * y, z_base],
+            [-s * x, -s * y, z_base],
+            [s * x, s * y, z_tip],
+            [-s * x, -s * y, z_tip],
         ]
     )
 
