@@ -57,7 +57,10 @@ def _model(seed: int = 0, dtype: torch.dtype = torch.float32, **kw) -> GraspNetV
     return GraspNetVAE(SMALL, **kw).to(dtype)
 
 
-def _train_a_little(m: GraspNetVAE, pts: torch.Tensor, grasps: list, steps: int = 3) -> None:
+def _train_a_little(m: GraspNetVAE, pts: torch.Tensor, grasps: list, steps: int = 25) -> None:
+    """A few Adam steps, enough for the BatchNorm running statistics to follow the batches
+    (after 3 steps they are 27% of the way from their init, and a small network can then be
+    dead in eval mode, its samples the same for every latent)."""
     opt = torch.optim.Adam(m.parameters(), lr=1e-3)
     g = torch.Generator().manual_seed(5)
     m.train()
@@ -269,7 +272,8 @@ def test_sampling_is_deterministic_for_a_generator() -> None:
     # the generator draws the latents z ~ N(0, I) as one (B, n, 2) tensor
     z = torch.randn(2, 9, 2, generator=torch.Generator().manual_seed(11))
     assert torch.equal(m.sample(pts, 9, latent=z), a)
-    assert torch.equal(m.sample(pts[1], 9, latent=z[1]), a[1])
+    # one cloud alone: the same function (a batch of other shape may round differently)
+    torch.testing.assert_close(m.sample(pts[1], 9, latent=z[1]), a[1], rtol=1e-5, atol=1e-6)
     # chunking the decoder passes changes nothing but rounding
     chunked = GraspNetVAE(SMALL, sample_chunk=4).eval()
     chunked.load_state_dict(m.state_dict())
