@@ -156,7 +156,7 @@ class TrainConfig:
         device: ``auto``, ``cpu``, ``cuda``, ``cuda:N`` or ``mps``.
         dtype: ``float32`` or ``float64``.
         precision: ``full`` (``dtype`` throughout) or ``bf16`` (bfloat16 matmuls,
-            float32 elsewhere; every model of :data:`BF16_MODELS`).
+            float32 elsewhere; every model type has this path; validation runs at ``full``).
         compile: ``torch.compile`` the VN encoders' per-edge kernels
             (:func:`equigrasp.core.fast.compile_encoder`, for the rest of the process;
             needs a C++ compiler, the first steps pay a one-off compilation).
@@ -370,24 +370,12 @@ def _check_equigraspflow(m: dict[str, Any]) -> None:
         raise ValueError(f"model.{exc}") from None
 
 
-#: ``model.type`` values with a bfloat16 training path (``train.precision=bf16``).
-BF16_MODELS = ("equigraspflow", "graspnet", "se3dif")
-
-
 def _check_relations(cfg: dict[str, Any], todo: set[str]) -> None:
-    """What no single key's declaration says: bf16 needs float32 and a model with a bf16
-    path (:data:`BF16_MODELS`)."""
+    """What no single key's declaration says: bf16 needs float32."""
     if "train" in todo:
         t = cfg["train"]
         if t["precision"] == "bf16" and t["dtype"] != "float32":
             raise ValueError(f"train.precision=bf16 needs train.dtype=float32, got {t['dtype']!r}")
-    kind = (cfg.get("model") or {}).get("type", "equigraspflow")
-    precision = cfg["train"]["precision"] if "train" in todo else "full"
-    if "model" in todo and kind not in BF16_MODELS and precision != "full":
-        raise ValueError(
-            f"train.precision={precision} is the fast path of model.type "
-            f"{', '.join(BF16_MODELS)}; model.type={kind} trains at train.precision=full"
-        )
 
 
 def validate(cfg: dict[str, Any], sections: Sequence[str] | None = None) -> dict[str, Any]:

@@ -324,10 +324,13 @@ def test_bf16_loss_and_gradients_follow_float32() -> None:
     assert torch.isclose(p16["control_point_l1"], p32["control_point_l1"], rtol=0.03)
     cos = torch.nn.functional.cosine_similarity(g16, g32, dim=0)
     assert cos > 0.98, cos
-    m = _model().eval()
+    m = _model()
+    _train_a_little(m, pts, grasps)
     a = m.sample(pts, 4, generator=torch.Generator().manual_seed(0))
     b = m.sample(pts, 4, generator=torch.Generator().manual_seed(0), precision="bf16")
-    assert (a - b).abs().max() < 0.05 and b.dtype == torch.float32
+    assert b.dtype == torch.float32
+    assert (a[..., :3, 3] - b[..., :3, 3]).abs().max() < 2e-3  # metres
+    assert (a[..., :3, :3] - b[..., :3, :3]).abs().max() < 0.02
 
 
 def test_bad_precision_is_a_one_line_error() -> None:

@@ -334,8 +334,9 @@ def test_sampling_is_deterministic_for_a_fixed_generator() -> None:
 
 
 # ---------------------------------------------------------------------------- persistence
-def test_save_load_round_trip(tmp_path: Path) -> None:
-    m = _small(torch.float32)
+@pytest.mark.parametrize("invariant", [False, True])
+def test_save_load_round_trip(tmp_path: Path, invariant: bool) -> None:
+    m = _small(torch.float32, invariant=invariant)
     P, T = _cloud().float(), _grasps().float()
     m.save_pretrained(tmp_path / "m", metadata={"step": 3})
     cfg = json.loads((tmp_path / "m" / "config.json").read_text())
@@ -348,6 +349,10 @@ def test_save_load_round_trip(tmp_path: Path) -> None:
         a = m.sample(P, 3, generator=torch.Generator().manual_seed(0), **kw)
         b = loaded.sample(P, 3, generator=torch.Generator().manual_seed(0), **kw)
         assert torch.equal(a, b)
+    # a folder saved before the invariant switch existed: its weights say which it is
+    del cfg["config"]["invariant"]
+    (tmp_path / "m" / "config.json").write_text(json.dumps(cfg))
+    assert SE3DiF.from_pretrained(tmp_path / "m").config.invariant is invariant
     (tmp_path / "bad").mkdir()
     (tmp_path / "bad" / "config.json").write_text(json.dumps({"format": "x"}))
     (tmp_path / "bad" / "model.safetensors").write_bytes(b"")

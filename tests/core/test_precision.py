@@ -203,6 +203,9 @@ def test_bf16_field_close_to_float32() -> None:
             assert float((v1 - v0).norm() / v0.norm()) < 0.015
         z1, _ = fast.encode(m.encoder, scaled)
         assert float((z1 - z).norm() / z.norm()) < 0.015  # measured 0.5%
+        # the public encode on that path: the same code (B, C_z, 3)
+        assert torch.equal(m.encode(P, precision="bf16"), z1.transpose(-1, -2))
+        assert torch.equal(m.encode(P), z.transpose(-1, -2))
 
 
 def test_bf16_samples_close_to_float32() -> None:

@@ -122,6 +122,28 @@ def test_consistency_of_the_original_se3dif_depends_on_the_rotation(
     assert res["max_emd_std"] > 1e-3
 
 
+@pytest.mark.parametrize("kind", ["graspnet", "se3dif"])
+def test_precision_reaches_the_baseline_samplers(
+    runs: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch, kind: str
+) -> None:
+    from equigrasp.baselines.graspnet import GraspNetVAE
+    from equigrasp.baselines.se3dif import SE3DiF
+
+    cls = {"graspnet": GraspNetVAE, "se3dif": SE3DiF}[kind]
+    seen: list[str] = []
+    real = cls.sample
+
+    @functools.wraps(real)  # the experiment reads the sampler's signature
+    def spy(self, points, num_grasps, **kw):
+        seen.append(kw.get("precision"))
+        return real(self, points, num_grasps, **kw)
+
+    monkeypatch.setattr(cls, "sample", spy)
+    res = _run(runs[kind], tmp_path, "--no-sim", "--precision", "bf16")
+    assert res["settings"]["precision"] == "bf16" and seen and set(seen) == {"bf16"}
+    assert "own sampler, bf16" in (tmp_path / "average.md").read_text()
+
+
 def test_consistency_of_graspnet_uses_the_same_latents(
     runs: dict[str, Path], tmp_path: Path, monkeypatch
 ) -> None:

@@ -80,6 +80,7 @@ def test_the_shipped_baseline_configs_load(name: str) -> None:
         ("se3dif", "model.skip_layer=9", r"model\.skip_layer must be in \[0, mlp_layers - 1"),
         ("se3dif", "model.schedule_base=2.0", r"model\.schedule_base must be in \(0, 1\)"),
         ("se3dif", "model.z_channels=8", r"model\.z_channels: not a key of the se3dif model"),
+        ("se3dif", "model.invariant=1", "model.invariant must be true or false, got 1"),
     ],
 )
 def test_bad_baseline_settings_are_one_line_errors(kind: str, item: str, message: str) -> None:

@@ -929,11 +929,16 @@ class SE3DiF(nn.Module):
             raise ValueError(
                 f"{cfg_path} is not an SE(3)-DiF config (format {FORMAT}, model_type {MODEL_TYPE})"
             )
-        model = cls(SE3DiFConfig.from_dict(cfg["config"]))
         try:
             state = load_file(str(w_path))
         except (SafetensorError, OSError) as exc:
             raise ValueError(f"corrupt weights file {w_path}: {exc}") from exc
+        conf = dict(cfg["config"]) if isinstance(cfg.get("config"), dict) else cfg.get("config")
+        if isinstance(conf, dict) and "invariant" not in conf:
+            # saved before the switch existed, when every model was the invariant variant
+            # (whose frame layer the original inputs do not have)
+            conf["invariant"] = "frame.weight" in state
+        model = cls(SE3DiFConfig.from_dict(conf))
         try:
             model.load_state_dict(state, strict=True)
         except RuntimeError as exc:

@@ -204,16 +204,26 @@ class EquiGraspFlow(nn.Module):
 
     # ------------------------------------------------------------------ public API
     def encode(
-        self, points: Any, graphs: Sequence[Tensor] | None = None, return_graphs: bool = False
+        self,
+        points: Any,
+        graphs: Sequence[Tensor] | None = None,
+        return_graphs: bool = False,
+        precision: str | None = None,
     ) -> Tensor | tuple[Tensor, list[Tensor]]:
         """Equivariant cloud code ``z (B, C_z, 3)`` of ``points (B, N, 3)`` in metres.
 
         ``z(R P + x) = z(P) R^T``. ``graphs`` (one ``(B, N, k)`` index tensor per EdgeConv
-        block) reuses a kNN graph; ``return_graphs=True`` also returns the graphs used.
+        block) reuses a kNN graph; ``return_graphs=True`` also returns the graphs used;
+        ``precision``: ``"full"`` or ``"bf16"`` (the encoder of :meth:`sample`'s fast
+        path); default :attr:`precision`.
         """
+        bf16 = self._precision(precision) == "bf16"
         p, _ = self._points(points)
         scaled, _ = self._normalise(p)
-        z, used = self._encode_scaled(scaled, graphs)
+        if bf16:
+            z, used = fast.encode(self.encoder, scaled, graphs)
+        else:
+            z, used = self._encode_scaled(scaled, graphs)
         z = z.transpose(-1, -2)
         return (z, used) if return_graphs else z
 

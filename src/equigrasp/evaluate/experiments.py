@@ -520,13 +520,15 @@ def run_timing(
             torch.cuda.synchronize(ref.device)
 
     encodes = hasattr(model, "encode")
+    # EquiGraspFlow's encoder has a bf16 path; SE(3)-DiF's runs in float32 at every precision
+    enc_options = {"precision": settings.precision} if is_flow_model(model) else {}
 
     def once() -> tuple[float | None, float]:
         sync()
         t0 = time.perf_counter()
         if encodes:
             with torch.no_grad():
-                model.encode(pts[None])
+                model.encode(pts[None], **enc_options)
             sync()
         t1 = time.perf_counter() if encodes else t0
         model.sample(

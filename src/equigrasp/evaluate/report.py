@@ -21,10 +21,11 @@ def _fmt(x: Any, digits: int = 4) -> str:
 
 def _sampler(settings: dict[str, Any]) -> str:
     """``guidance g, n solver steps`` (EquiGraspFlow's ODE options), or ``the model's own
-    sampler`` (a baseline: the options are ``None``)."""
+    sampler`` (a baseline: the options are ``None``); ``, bf16`` for the bfloat16 path."""
+    bf16 = ", bf16" if settings.get("precision", "full") != "full" else ""
     if settings.get("steps") is None:
-        return "the model's own sampler"
-    return f"guidance {settings['guidance']}, {settings['steps']} {settings['solver']} steps"
+        return "the model's own sampler" + bf16
+    return f"guidance {settings['guidance']}, {settings['steps']} {settings['solver']} steps{bf16}"
 
 
 def _cats(per_category: dict[str, Any]) -> list[str]:

@@ -57,7 +57,7 @@ import yaml
 
 from equigrasp import _io
 from equigrasp.baselines import build_model, load_model, model_type_of
-from equigrasp.config import BF16_MODELS, check_device, validate
+from equigrasp.config import check_device, validate
 from equigrasp.data.sources import load_records
 from equigrasp.train.running_stats import RunningStats
 from equigrasp.train.state import STATE_NAME, load_state, save_state
@@ -285,9 +285,8 @@ class Trainer:
         """Zero and accumulate this rank's gradients of the global mean loss, all-reduced."""
         self.model.train()
         self.optimizer.zero_grad(set_to_none=True)
-        extra = {}
-        if self.model_type in BF16_MODELS:  # the models with a bf16 path (config checks it)
-            extra["precision"] = self.cfg["train"].get("precision", "full")
+        # every model type has a bf16 path; validation stays at full precision (the reference)
+        extra = {"precision": self.cfg["train"].get("precision", "full")}
         sums: torch.Tensor | None = None
         stats = self.running_stats
         if stats is not None:
