@@ -46,6 +46,7 @@ from torch import Tensor, nn
 
 from equigrasp import _io
 from equigrasp.baselines.pointnet2 import PointNet2Backbone
+from equigrasp.core import fast
 from equigrasp.gripper import control_points
 
 __all__ = ["FORMAT", "MODEL_TYPE", "GraspNetConfig", "GraspNetVAE", "quaternion_to_matrix"]
@@ -58,11 +59,10 @@ WEIGHTS_NAME = "model.safetensors"
 ENCODER_PREFIXES = ("encoder.", "latent.")
 #: :meth:`GraspNetVAE.sample` keywords of other models' samplers, accepted and unused.
 IGNORED_SAMPLE_KEYWORDS = frozenset({"steps", "guidance", "solver", "graphs"})
-#: ``precision`` values: ``full`` (the parameters' dtype throughout, the reference) or
-#: ``bf16`` (the two PointNet++ backbones under bfloat16 autocast: their matrix products
-#: and the BatchNorm/ReLU/max-pool passes over the grouped features in bfloat16, the heads,
-#: the latent, the loss and all geometry in float32).
-PRECISIONS = ("full", "bf16")
+#: ``precision`` values (:data:`equigrasp.core.fast.PRECISIONS`): ``full`` (the parameters'
+#: dtype throughout, the reference) or ``bf16`` (the PointNet++ backbones under bfloat16
+#: autocast; the heads, the latent, the loss and all geometry in float32).
+PRECISIONS = fast.PRECISIONS
 
 
 def _positive_ints(name: str, value: Any, length: int | None = None) -> tuple[int, ...]:
@@ -179,13 +179,10 @@ def quaternion_to_matrix(q: Tensor) -> Tensor:
 
 
 def _backbone_precision(precision: str, ref: Tensor) -> contextlib.AbstractContextManager[Any]:
-    """The context the backbones run in for ``precision`` (one-line error on a bad value)."""
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
-    if precision == "full":
+    """The context the backbones run in for ``precision`` (one-line error on a bad value,
+    :func:`equigrasp.core.fast.check_precision`)."""
+    if fast.check_precision(precision, ref.dtype) == "full":
         return contextlib.nullcontext()
-    if ref.dtype != torch.float32:
-        raise ValueError(f"precision='bf16' needs a float32 model, this one is {ref.dtype}")
     return torch.autocast(ref.device.type, dtype=torch.bfloat16)
 
 
@@ -310,6 +307,20 @@ class GraspNetVAE(nn.Module):
                 "can sample but not compute the training loss; save with include_encoder=True"
             )
 
+    def _code(
+        self,
+        backbone: PointNet2Backbone,
+        centred: Tensor,
+        extra: Tensor,
+        rows: Tensor,
+        geometry: Any,
+        precision: str,
+    ) -> Tensor:
+        """``backbone``'s codes ``(P, C)`` at ``precision``, in ``centred``'s dtype."""
+        with _backbone_precision(precision, self._ref):
+            code = backbone(centred, extra, rows, geometry)
+        return code.to(centred.dtype)
+
     def posterior(
         self,
         centred: Tensor,
@@ -325,9 +336,8 @@ class GraspNetVAE(nn.Module):
         ``precision``: of the backbone (:data:`PRECISIONS`).
         """
         self._require_encoder()
-        with _backbone_precision(precision, self._ref):
-            code = self.encoder(centred, grasps.reshape(len(grasps), 16), rows, geometry)
-        code = code.to(centred.dtype)
+        extra = grasps.reshape(len(grasps), 16)
+        code = self._code(self.encoder, centred, extra, rows, geometry, precision)
         return self.latent["mu"](code), self.latent["logvar"](code)
 
     def decode(
@@ -341,9 +351,7 @@ class GraspNetVAE(nn.Module):
         """Unit quaternions ``(P, 4)`` (w, x, y, z), translations ``(P, 3)`` in the centred
         frame and confidences ``(P,)`` for the pairs ``(centred[rows], z (P, L))``
         (``precision``: of the backbone, :data:`PRECISIONS`)."""
-        with _backbone_precision(precision, self._ref):
-            code = self.decoder(centred, z, rows, geometry)
-        code = code.to(centred.dtype)
+        code = self._code(self.decoder, centred, z, rows, geometry, precision)
         q = torch.nn.functional.normalize(self.head_q(code), p=2, dim=-1)
         conf = torch.sigmoid(self.head_confidence(code))[:, 0]
         return q, self.head_t(code), conf

@@ -62,6 +62,7 @@ squared error above).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 from collections.abc import Sequence
@@ -76,6 +77,7 @@ from safetensors.torch import load_file, save_file
 from torch import Tensor, nn
 
 from equigrasp._io import atomic_write
+from equigrasp.core import fast
 from equigrasp.core.flow import sample_prior
 from equigrasp.core.lie import from_homogeneous, randn, so3_exp, to_homogeneous
 from equigrasp.core.vn import VNLinear, VNLinearLeakyReLU, knn, vn_leaky_relu
@@ -389,20 +391,11 @@ class FourierTime(nn.Module):
         return out
 
 
-#: ``precision`` values: ``full`` (the parameters' dtype throughout, the reference) or
-#: ``bf16`` (the point-feature MLP, 8 x 512 on every gripper point, under bfloat16
-#: autocast; the encoder, the frame, the heads' input geometry, the score's Lie-group
+#: ``precision`` values (:data:`equigrasp.core.fast.PRECISIONS`): ``full`` (the parameters'
+#: dtype throughout, the reference) or ``bf16`` (the point-feature MLP, 8 x 512 on every
+#: gripper point, under bfloat16 autocast; the encoder, the frame, the score's Lie-group
 #: bookkeeping and the losses stay float32).
-PRECISIONS = ("full", "bf16")
-
-
-def _check_precision(precision: str, ref: Tensor) -> bool:
-    """``True`` for ``bf16``; a one-line error for a bad value or a non-float32 model."""
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
-    if precision == "bf16" and ref.dtype != torch.float32:
-        raise ValueError(f"precision='bf16' needs a float32 model, this one is {ref.dtype}")
-    return precision == "bf16"
+PRECISIONS = fast.PRECISIONS
 
 
 @dataclass
@@ -539,22 +532,21 @@ class SE3DiF(nn.Module):
         lat = cond.latent.view(B, 1, 1, -1).expand(B, M, P, -1)
         x0 = torch.cat((lat, xyz, inp), -1)
         skip = self.config.skip_layer
-        if cond.bf16:
-            with torch.autocast(x0.device.type, dtype=torch.bfloat16):
+        bf16: contextlib.AbstractContextManager[Any] = (
+            torch.autocast(x0.device.type, dtype=torch.bfloat16)
+            if cond.bf16
+            else contextlib.nullcontext()
+        )
+        with bf16:
+            if cond.bf16:
                 x0 = x0.to(torch.bfloat16)
-                h = x0
-                for i, layer in enumerate(self.mlp):
-                    if skip and i == skip:
-                        h = torch.cat((h, x0), -1)
-                    h = torch.relu(layer(h))
-                out = self.mlp_out(h)
-            return torch.tanh(out.to(q.dtype))
-        h = x0
-        for i, layer in enumerate(self.mlp):
-            if skip and i == skip:
-                h = torch.cat((h, x0), -1)
-            h = torch.relu(layer(h))
-        return torch.tanh(self.mlp_out(h))
+            h = x0
+            for i, layer in enumerate(self.mlp):
+                if skip and i == skip:
+                    h = torch.cat((h, x0), -1)
+                h = torch.relu(layer(h))
+            out = self.mlp_out(h)
+        return torch.tanh(out.to(q.dtype))
 
     def _energy(
         self, cond: _Condition, R: Tensor, x: Tensor, t: Tensor, d: Tensor | None = None
@@ -692,7 +684,7 @@ class SE3DiF(nn.Module):
         """
         cfg = self.config
         p, _ = self._points(points)
-        bf16 = _check_precision(precision, self._ref)
+        bf16 = fast.check_precision(precision, self._ref.dtype) == "bf16"
         B = p.shape[0]
         dtype, device = p.dtype, p.device
         if isinstance(grasps, Tensor | np.ndarray):
@@ -822,7 +814,7 @@ class SE3DiF(nn.Module):
         del steps, guidance, solver
         cfg = self.config
         p, batched = self._points(points)
-        bf16 = _check_precision(precision, self._ref)
+        bf16 = fast.check_precision(precision, self._ref.dtype) == "bf16"
         B = p.shape[0]
         if isinstance(num_grasps, bool) or not isinstance(num_grasps, int | np.integer):
             raise ValueError(f"num_grasps must be an integer, got {num_grasps!r}")

@@ -116,15 +116,10 @@ def sampler_options(model: Any, settings: EvalSettings) -> dict[str, Any]:
     """The keyword arguments of ``model.sample`` from ``settings``: the precision (every
     model), EquiGraspFlow's ODE options (steps, guidance, solver; the baselines use their
     own samplers)."""
-    prec = {"precision": settings.precision}
-    if not is_flow_model(model):
-        return prec
-    return {
-        "steps": settings.steps,
-        "guidance": settings.guidance,
-        "solver": settings.solver,
-        **prec,
-    }
+    options: dict[str, Any] = {"precision": settings.precision}
+    if is_flow_model(model):
+        options.update(steps=settings.steps, guidance=settings.guidance, solver=settings.solver)
+    return options
 
 
 def _generator(model: Any, *key: int) -> torch.Generator:
