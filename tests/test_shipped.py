@@ -186,6 +186,40 @@ def test_shipped_benchmark_v3_labels_hold_in_the_default_simulator() -> None:
     assert float(sim.evaluate(pick).success.mean()) >= 0.95
 
 
+def test_shipped_benchmark_v5_has_robust_training_mugs_over_v4() -> None:
+    """Benchmark v5 is v4 with its training mugs relabelled robustly (4 perturbed copies per
+    success at 1 mm / 1 deg must hold, at the 1 ms step): the same mug objects as v4 in
+    every split, validation and test mugs with v4's labels, fewer training mug labels."""
+    import numpy as np
+
+    from equigrasp.data.sources import BUILTIN_BENCHMARKS
+    from equigrasp.sim.mujoco_sim import SimConfig
+
+    root = BUILTIN_BENCHMARKS["v5"]
+    index = json.loads((root / "index.json").read_text())
+    assert index["base"] == {"root": "../benchmark_v4", "replace_categories": ["mug"]}
+    train = index["labelling"]["train"]["settings"]
+    assert train["robust"]["trials"] == 4 and train["generator"] == 2
+    assert train["sim"]["timestep"] == SimConfig().timestep == 0.001
+    v4idx = json.loads((BUILTIN_BENCHMARKS["v4"] / "index.json").read_text())
+    assert index["counts"]["train"]["objects"] <= v4idx["counts"]["train"]["per_category"]["mug"]
+    for split in ("val", "test"):
+        assert "from_base" in index["labelling"][split]
+        new = np.load(root / f"{split}.npz")
+        old = np.load(BUILTIN_BENCHMARKS["v4"] / f"{split}.npz")
+        mug = old["category"] == "mug"
+        np.testing.assert_array_equal(new["seed"], old["seed"][mug])
+        o = old["offsets"]
+        idx = np.concatenate([np.arange(o[i], o[i + 1]) for i in np.flatnonzero(mug)])
+        np.testing.assert_array_equal(new["pos"], old["pos"][idx])
+        np.testing.assert_allclose(np.abs(new["quat"]), np.abs(old["quat"][idx]), atol=1e-7)
+    new, old = np.load(root / "train.npz"), np.load(BUILTIN_BENCHMARKS["v4"] / "train.npz")
+    assert set(new["seed"]) <= set(old["seed"][old["category"] == "mug"])
+    assert len(new["pos"]) < 0.95 * sum(
+        old["offsets"][i + 1] - old["offsets"][i] for i in np.flatnonzero(old["category"] == "mug")
+    )
+
+
 @pytest.mark.parametrize("name", sorted(SHIPPED))
 def test_shipped_model_card_matches_its_training_record(name: str) -> None:
     """Every shipped model has a card (purpose, data, steps, augmentation, results, the

@@ -330,6 +330,28 @@ def test_overlay_benchmark_replaces_one_category(tmp_path, capsys):
     assert not (tmp_path / "v3" / "index.json").exists()
 
 
+def test_overlay_of_a_train_only_relabel_keeps_the_bases_other_splits(tmp_path):
+    """Relabelling only the training objects of a category (``--splits train``) and packing
+    it over its base keeps the base's validation and test objects of that category with
+    their labels (an overlay with empty splits would drop them)."""
+    counts = {"train": (1, 1), "val": (0, 0), "test": (1, 1)}
+    base = tmp_path / "v1"
+    generate(tmp_path / "a", counts, ("pencil", "mug"), 16, 1, progress=False, pack_to=base)
+    only = {"train": (1,), "val": (0,), "test": (1,)}
+    generate(tmp_path / "b", only, ("pencil",), 10, 1, progress=False, splits=["train"])
+    pack(tmp_path / "b", tmp_path / "v2", base=base)
+    v1, v2 = load_benchmark(base), load_benchmark(tmp_path / "v2")
+    pencils = {s: [r for r in v2[s] if r.category == "pencil"] for s in ("train", "test")}
+    assert [r.meta["num_candidates"] for r in pencils["train"]] == [10]  # relabelled
+    (old,) = [r for r in v1["test"] if r.category == "pencil"]
+    (kept,) = pencils["test"]
+    assert kept.name == old.name and kept.meta["num_candidates"] == 16
+    np.testing.assert_allclose(kept.grasps, old.grasps, atol=1e-6)
+    index = json.loads((tmp_path / "v2" / "index.json").read_text())
+    assert index["labelling"]["test"]["from_base"] == str(base)
+    assert index["labelling"]["train"]["settings"]["candidates"] == 10
+
+
 def _h5_datasets(path):
     import h5py
 

@@ -303,7 +303,12 @@ def pack(
     written is packed, in name order, into the split its stats name (``min_successes``
     defaults to 1 there, as no manifest holds the setting).
     With ``base`` (a compact benchmark folder) ``dest`` becomes an overlay: loading it gives
-    ``base`` with the categories generated in ``src`` replaced. Returns ``{file: bytes}``.
+    ``base`` with the categories generated in ``src`` replaced. A split that ``src`` did not
+    label (``data generate --splits``) keeps ``dest``'s packed file if there is one, and
+    otherwise takes the base's own objects of those categories (labels as stored there, to
+    float32 rounding), so that relabelling only the training objects leaves validation and
+    test as they were.
+    Returns ``{file: bytes}``.
     """
     from equigrasp.data.acronym import read_acronym_grasps, read_split
 
@@ -315,24 +320,53 @@ def pack(
             f"{src}: no manifest.json (the labelling has not finished); pack the objects "
             "labelled so far with --so-far"
         )
+    if base is not None and not (Path(base) / "index.json").is_file():
+        raise ValueError(f"overlay base {base}: no benchmark index.json there")
     table = read_split(src / "splits" / "all.json")
     manifest = json.loads((src / "manifest.json").read_text())
     ms = int(min_successes if min_successes is not None else manifest["settings"]["min_successes"])
     objects: dict[str, list[dict[str, Any]] | None] = {}
+    info = {"settings": manifest["settings"], "per_category": manifest["per_category"]}
+    infos: dict[str, Any] = {}
     for split in SPLITS:
         if not table[split] and (Path(dest) / f"{split}.npz").is_file():
             objects[split] = None  # not generated here: keep the packed split already there
             continue
+        if not table[split] and base is not None:
+            objects[split], infos[split] = _from_base(base, split, manifest["settings"])
+            continue
+        infos[split] = info
         objects[split] = []
         for name in table[split]:
             st = json.loads(_stats_path(src, name).read_text())
             tf, ok = read_acronym_grasps(src / "grasps" / f"{name}.h5")
             if ok.sum() >= ms:
                 objects[split].append(_packed(st, tf, ok))
-    info = {"settings": manifest["settings"], "per_category": manifest["per_category"]}
-    return write_benchmark(
-        dest, objects, {s: info for s in SPLITS if objects[s] is not None}, base=base
-    )
+    return write_benchmark(dest, objects, infos, base=base)
+
+
+def _from_base(
+    base: str | Path, split: str, settings: dict[str, Any]
+) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """The packed objects of ``split`` in the benchmark ``base`` whose categories are
+    ``settings["categories"]``, and their labelling record (the base's, marked as such)."""
+    from equigrasp.data.benchmark import load_benchmark
+
+    cats = tuple(settings["categories"])
+    records = load_benchmark(base, splits=(split,), categories=cats)[split]
+    objs = [
+        {
+            "category": r.category,
+            "seed": r.meta["seed"],
+            "params": r.meta["params"],
+            "grasps": r.grasps,
+            "num_candidates": r.meta["num_candidates"],
+        }
+        for r in records
+    ]
+    index = json.loads((Path(base) / "index.json").read_text())
+    rec = {"from_base": str(base), **index.get("labelling", {}).get(split, {})}
+    return objs, rec
 
 
 def _packed(st: dict[str, Any], tf: np.ndarray, ok: np.ndarray) -> dict[str, Any]:
