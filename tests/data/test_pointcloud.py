@@ -352,3 +352,25 @@ if given is not None:
             assert "\n" not in str(exc)
             return
         assert np.isfinite(c.points).all() and len(np.unique(c.points, axis=0)) == len(c.points)
+
+
+def test_partial_clouds_of_many_live_meshes_do_not_crash_embree():
+    """A training set of partial clouds keeps ~1000 meshes alive; casting rays through each
+    mesh's cached ``mesh.ray`` kept an Embree scene per mesh, and the process crashed in
+    Embree (a segfault) at about the thousandth. Run in a child process, so a crash fails."""
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np, trimesh\n"
+        "from equigrasp.data.pointcloud import sample_partial\n"
+        "keep = []\n"
+        "for i in range(1400):\n"
+        "    m = trimesh.creation.icosphere(subdivisions=1)\n"
+        "    sample_partial(m, np.array([0.0, 0.0, 1.0]), n=16, rng=i)\n"
+        "    keep.append(m)\n"
+        "print('ok', len(keep))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, (out.returncode, out.stderr[-500:])
+    assert out.stdout.strip() == "ok 1400"

@@ -90,8 +90,19 @@ def visible_mask(mesh: trimesh.Trimesh, points: np.ndarray, camera: np.ndarray) 
     d /= np.linalg.norm(d, axis=-1, keepdims=True)
     if len(points) == 0:
         return np.zeros(0, dtype=bool)
-    hit = mesh.ray.intersects_any(points + _RAY_OFFSET * d, d)
+    hit = _fresh_ray(mesh).intersects_any(points + _RAY_OFFSET * d, d)
     return ~np.asarray(hit, dtype=bool)
+
+
+def _fresh_ray(mesh: trimesh.Trimesh) -> Any:
+    """A ray intersector for ``mesh`` that is freed after use. ``mesh.ray`` keeps an Embree
+    scene alive on each mesh, and a process holding about a thousand of them (a training set
+    of partial clouds) crashes in Embree when it builds the next one."""
+    try:
+        from trimesh.ray.ray_pyembree import RayMeshIntersector
+    except ImportError:  # no embreex: trimesh's own intersector holds no native scene
+        return mesh.ray
+    return RayMeshIntersector(mesh)
 
 
 def sample_partial(
