@@ -169,15 +169,15 @@ def test_bad_clouds_are_one_line_value_errors(gen: GraspGenerator, points, match
 
 
 def test_nan_poses_of_a_wide_cloud_are_never_returned(gen: GraspGenerator) -> None:
-    """The shipped model integrates to NaN (or poses metres away) for clouds of ~0.5 m
-    spread; the size check refuses them, and with the check waived the output check does
-    (the output check itself is tested on stand-in models below)."""
+    """The shipped model integrates to NaN or to poses far from the cloud for clouds of
+    ~0.5 m spread; the size check refuses them, and with the check waived the output check
+    does (the output check itself is tested on stand-in models below)."""
     wide = np.random.default_rng(0).normal(size=(2000, 3)) * 0.5
     with pytest.raises(ValueError, match=r"spread 0.5.* m .*far outside the training range"):
         gen.predict(wide, 8, seed=0)
     with (
         pytest.warns(PointCloudWarning, match="far outside"),
-        pytest.raises(GraspGenerationError, match=r"non-finite.* of 8 grasps"),
+        pytest.raises(GraspGenerationError, match=r"(non-finite|far-off).* of 8 grasps"),
     ):
         gen.predict(wide, 8, seed=0, allow_out_of_range=True)
 

@@ -232,7 +232,7 @@ def test_matmul_speed_is_the_median_of_the_repeats(monkeypatch: pytest.MonkeyPat
         (["--compare", "a=/no/such/model"], "--compare a=/no/such/model: model file not found"),
         (
             ["--compare", "a=full", "b=paper_so3"],
-            "--compare: a and b are tested on different objects (data.root: 'v4' vs 'v1'); "
+            "--compare: a and b are tested on different objects (data.root: 'v5' vs 'v1'); "
             "choose one with --set data.KEY=VALUE",
         ),
         ([], "evaluate needs --model MODEL (or --compare LABEL=MODEL ...)"),
