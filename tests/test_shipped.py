@@ -40,12 +40,17 @@ def test_shipped_model_loads_with_its_training_record(name: str) -> None:
     assert cfg["data"]["source"] == "benchmark"
     card = json.loads((MODELS / name / "config.json").read_text())["card"]
     assert meta.get("total_steps", meta["step"]) == card["training_steps"]
-    stage = meta
+    stage, earlier = meta, []
     while "continued_from" in stage:  # trained in stages (train.init_from): the whole history
         prev = stage["continued_from"]
         assert stage["total_steps"] == prev.get("total_steps", prev["step"]) + stage["step"]
-        assert prev["train_config"]["data"]["augmentation"] == aug
+        earlier.append(
+            (prev["train_config"]["data"]["cloud"], prev["train_config"]["data"]["augmentation"])
+        )
         stage = prev
+    # every earlier stage had the same cloud and augmentation, but for `partial` (from `full`)
+    start = ("full", "so3") if name == "partial" else (cloud, aug)
+    assert earlier and all(e == start for e in earlier), earlier
     assert model.config.moment_channels == (not name.startswith("paper_"))
     # the paper's architecture: encoder 2 * sum(w_i * c_i) (c_0 = 2, c_i = 2 w_{i-1}) plus
     # (z + 1) * sum(w); field (z + 4) + 2 h_0 (z + 5) + 2 sum(h_j h_{j-1}) + 2 h_last; the

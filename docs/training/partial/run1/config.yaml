@@ -1,9 +1,10 @@
-name: partial_none
+name: partial_none_moments
 seed: 0
-model: {}
+model:
+  moment_channels: true
 data:
   source: benchmark
-  root: null
+  root: v4
   categories: null
   cloud: partial
   num_points: null
@@ -30,10 +31,10 @@ data:
     - 5
     n_grasps: 200
 train:
-  steps: 2300
+  steps: 2500
   batch_clouds: 4
   grasps_per_cloud: 1000
-  lr: 0.002
+  lr: 0.0005
   weight_decay: 1.0e-05
   grad_clip: null
   lr_schedule: cosine
@@ -43,10 +44,13 @@ train:
   checkpoint_every: 100
   device: auto
   dtype: float32
-  tensorboard: false
-  threads: 1
+  precision: bf16
+  compile: true
+  tensorboard: true
+  threads: 2
+  init_from: src/equigrasp/assets/models/full
 val:
-  every: 200
+  every: 500
   objects: 8
   rotations: 1
   grasps: 50
