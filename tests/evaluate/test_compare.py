@@ -213,6 +213,44 @@ def test_matmul_speed_is_the_median_of_the_repeats(monkeypatch: pytest.MonkeyPat
     assert res["device"] == "cpu" and res["shape"] == [8, 4, 2]
 
 
+def test_consistency_objects_and_no_rotation_count_study(
+    models: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``--compare``'s consistency runs Fig. 5's rotations only (no 2/4/6/8 study) on
+    ``--consistency-objects`` objects per category (default ``--objects``), and its
+    request records that count: the average's request is unchanged by it."""
+    from equigrasp.cli import evaluate as cli_evaluate
+    from equigrasp.evaluate import experiments
+
+    specs = [f"ours={models['ours']}", f"gn={models['graspnet']}"]
+    assert _compare(tmp_path, specs, "--rotations", "2") == 0  # --objects 1
+    cons = json.loads((tmp_path / "models" / "gn" / "consistency.json").read_text())
+    assert cons["settings"]["study"] == [] and cons["study"] == {}
+    assert cons["request"]["objects"] == 1 and cons["request"]["study"] == []
+    assert {r["category"] for r in cons["rows"]} == {"mug", "bowl"}
+    md = (tmp_path / "compare.md").read_text()
+    assert "Objects per category {'mug': 1, 'bowl': 1}; 4 grasps per object-rotation" in md
+
+    def ran_again(*a, **k):
+        raise AssertionError("a result with the same request ran again")
+
+    monkeypatch.setattr(experiments, "run_consistency", ran_again)
+    monkeypatch.setattr(experiments, "run_average", ran_again)
+    # --consistency-objects equal to --objects: the same requests, both results reused
+    assert _compare(tmp_path, specs, "--rotations", "2", "--consistency-objects", "1") == 0
+
+    args = types.SimpleNamespace(
+        **{k: None for k in ("rotations", "grasps", "sim_grasps", "sim_set", "device")},
+        **{"split": "test", "sim": True, "sim_gravity": "object", "seed": 0},
+        **{"dtype": "float32", "objects": 5, "consistency_objects": 2},
+        **{"guidance": None, "steps": None, "solver": None},
+    )
+    entry = {"type": "graspnet", "digest": "x", "data": {}}
+    req = {e: cli_evaluate._compare_request(args, e, entry) for e in ("average", "consistency")}
+    assert (req["average"]["objects"], req["consistency"]["objects"]) == (5, 2)
+    assert "study" not in req["average"]
+
+
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
@@ -236,6 +274,18 @@ def test_matmul_speed_is_the_median_of_the_repeats(monkeypatch: pytest.MonkeyPat
             "choose one with --set data.KEY=VALUE",
         ),
         ([], "evaluate needs --model MODEL (or --compare LABEL=MODEL ...)"),
+        (
+            ["--model", "full", "--consistency-objects", "1"],
+            "--consistency-objects is for --compare (one model: --objects)",
+        ),
+        (
+            ["--compare", "a=full", "--objects", "1", "--consistency-objects", "2"],
+            "--consistency-objects 2 is more than --objects 1",
+        ),
+        (
+            ["--compare", "a=full", "--consistency-objects", "0"],
+            "--consistency-objects must be an integer >= 1, got 0",
+        ),
     ],
 )
 def test_bad_input_is_a_one_line_error_before_any_work(

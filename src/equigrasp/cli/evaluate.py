@@ -25,7 +25,10 @@ models side by side: the average, consistency and timing experiments of each int
 grasps, with the machine's float32 matmul GFLOP/s measured in the same run) and Fig. 5
 (``compare_fig5.png``: EMD over rotations). A model's average or consistency result already
 in ``OUT/models/<LABEL>/`` with the same settings and the same model files is reused, so an
-interrupted comparison resumes; the timing runs again every time. ``--guidance``, ``--steps``
+interrupted comparison resumes; the timing runs again every time. The consistency experiment
+runs Fig. 5's rotations only (not the 2/4/6/8-rotation study of a one-model run), on
+``--consistency-objects`` objects per category (default ``--objects``): a slow sampler's
+largest cost. ``--guidance``, ``--steps``
 and ``--solver`` apply to the EquiGraspFlow models; every model must take its test objects
 from the same data (align them with ``--set data.root=...``).
 
@@ -157,6 +160,7 @@ def _check_args(args: argparse.Namespace) -> None:
 
     for name, lo in (
         ("objects", 1),
+        ("consistency_objects", 1),
         ("rotations", 1),
         ("views", 1),
         ("steps", 1),
@@ -164,9 +168,10 @@ def _check_args(args: argparse.Namespace) -> None:
         ("threads", 1),
         ("seed", 0),
     ):
-        value = getattr(args, name)
+        value = getattr(args, name, None)
         if value is not None and value < lo:
-            raise ValueError(f"--{name} must be an integer >= {lo}, got {value}")
+            option = name.replace("_", "-")
+            raise ValueError(f"--{option} must be an integer >= {lo}, got {value}")
     for name in ("grasps", "sim_grasps"):
         value = getattr(args, name)
         if value is not None and not 1 <= value <= MAX_GRASPS:
@@ -233,6 +238,11 @@ def _check_compare_args(args: argparse.Namespace) -> None:
     """Options of a one-model evaluation given with ``--compare``: a one-line error."""
     if args.model:
         raise ValueError("--compare names every model: leave out --model")
+    n_consistency = getattr(args, "consistency_objects", None)
+    if n_consistency is not None and args.objects is not None and n_consistency > args.objects:
+        raise ValueError(
+            f"--consistency-objects {n_consistency} is more than --objects {args.objects}"
+        )
     if args.experiment != "average":
         raise ValueError(
             "--compare runs the average, consistency and timing experiments: leave out "
@@ -326,7 +336,7 @@ def _compare_request(args: argparse.Namespace, exp: str, entry: dict[str, Any]) 
         "model_sha256": entry["digest"],
         "data": entry["data"],
         "split": args.split,
-        "objects": args.objects,
+        "objects": _compare_objects(args, exp),
         "rotations": args.rotations,
         "grasps": args.grasps,
         "sim": args.sim,
@@ -339,7 +349,17 @@ def _compare_request(args: argparse.Namespace, exp: str, entry: dict[str, Any]) 
         "device": args.device,
         **{n: getattr(args, n) if flow else None for n in ("guidance", "steps", "solver")},
     }
+    if exp == "consistency":
+        req["study"] = []  # Fig. 5 only: no rotation-count study (Fig. 9)
     return json.loads(json.dumps(req))
+
+
+def _compare_objects(args: argparse.Namespace, exp: str) -> int | None:
+    """Objects per category of a ``--compare`` experiment: ``--consistency-objects`` for
+    the consistency experiment when given, else ``--objects``."""
+    if exp == "consistency" and getattr(args, "consistency_objects", None) is not None:
+        return int(args.consistency_objects)
+    return args.objects
 
 
 def _run_compare(args: argparse.Namespace) -> int:
@@ -375,6 +395,8 @@ def _run_compare(args: argparse.Namespace) -> int:
                     "request": request,
                     **({} if flow else {"guidance": None, "steps": None, "solver": None}),
                     **({"grasps": None} if exp == "timing" else {}),  # Table 4: 100 grasps
+                    "objects": _compare_objects(args, exp),
+                    "study": (),  # Fig. 5 needs the 10 rotations only
                 }
             )
         )
@@ -419,6 +441,8 @@ def _run(args: argparse.Namespace) -> int:
         return _run_compare(args)
     if not args.model:
         raise ValueError("evaluate needs --model MODEL (or --compare LABEL=MODEL ...)")
+    if getattr(args, "consistency_objects", None) is not None and not hasattr(args, "request"):
+        raise ValueError("--consistency-objects is for --compare (one model: --objects)")
     model_dir = resolve_model(args.model)
     _check_args(args)
     sim_overrides = parse_sim_overrides(args.sim_set or [])
@@ -483,6 +507,7 @@ def _run(args: argparse.Namespace) -> int:
                 settings,
                 num_points=num_points,
                 rotations=args.rotations or 10,
+                study=getattr(args, "study", (2, 4, 6, 8)),
                 progress=progress,
             )
         elif exp == "partial":
@@ -561,6 +586,13 @@ def add_parser(subparsers: Any) -> None:
         "--out", default=None, help="output folder (default eval/<model>; --compare: eval/compare)"
     )
     p.add_argument("--objects", type=int, default=None, help="at most N objects per category")
+    p.add_argument(
+        "--consistency-objects",
+        type=int,
+        default=None,
+        help="--compare only: at most N objects per category in the consistency experiment "
+        "(default: --objects; 10 rotations each, a slow sampler's largest cost)",
+    )
     p.add_argument(
         "--grasps",
         type=int,

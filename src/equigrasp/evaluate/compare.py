@@ -264,6 +264,14 @@ def _table1_md(comp: dict[str, Any], cats: list[str]) -> list[str]:
     return lines
 
 
+def _objects_per_category(rows: list[dict[str, Any]]) -> dict[str, int]:
+    """``{category: number of distinct objects}`` of an experiment's rows."""
+    names: dict[str, set[str]] = {}
+    for r in rows:
+        names.setdefault(r["category"], set()).add(r["name"])
+    return {c: len(v) for c, v in names.items()}
+
+
 def _settings_line(res: dict[str, Any]) -> str:
     s = res["settings"]
     sim = f"{s['sim_grasps']} simulated" if s.get("sim") else "not simulated"
@@ -323,6 +331,9 @@ def _markdown(comp: dict[str, Any], models: list[dict[str, Any]], png_name: str)
         "",
         f"## Fig. 5: EMD over {first['consistency']['settings']['rotations']} rotations "
         "(same random draws at every rotation)",
+        "",
+        f"Objects per category {_objects_per_category(first['consistency']['rows'])}; "
+        f"{_settings_line(first['consistency'])}.",
         "",
         f"![EMD over rotations]({png_name})",
         "",
