@@ -96,6 +96,8 @@ def test_names_resolve_to_shipped_folders(tmp_path) -> None:
     with pytest.raises(ValueError, match=r"unknown pretrained model 'mugs'.*paper_noaug"):
         resolve_model("mugs")
     assert isinstance(equigrasp.load_pretrained("partial"), EquiGraspFlow)
+    with pytest.raises(ValueError, match=r"'graspnet_so3' is a baseline, not an EquiGraspFlow"):
+        equigrasp.load_pretrained("graspnet_so3")
     assert equigrasp.load_pretrained().config.moment_channels  # the default is `full`
 
 
@@ -294,3 +296,29 @@ def test_shipped_benchmark_v4_is_generator_2_labelled_with_the_default_simulator
         pick = labels[np.random.default_rng(0).choice(len(labels), 12, replace=False)]
         ok = GraspSimulator(list(rec.meta["parts"]), SimConfig()).evaluate(pick).success
         assert ok.all(), (cat, rec.name, ok)
+
+
+def test_shipped_baselines_load_with_their_training_record() -> None:
+    """Each shipped baseline: registered, the sampler only (no GraspNet encoder), at most
+    10 MB, its card's steps and augmentation those of its training config."""
+    from equigrasp.baselines import load_model, saved_model_type
+    from equigrasp.pretrained import BASELINES, BASELINES_DIR, resolve_model
+
+    folders = {p.name for p in BASELINES_DIR.iterdir() if (p / "config.json").is_file()}
+    assert folders == set(BASELINES)
+    for name in BASELINES:
+        folder = resolve_model(name)
+        assert folder == BASELINES_DIR / name
+        kind, aug = name.split("_")
+        assert saved_model_type(folder) == kind
+        saved = json.loads((folder / "config.json").read_text())
+        cfg, card = saved["metadata"]["train_config"], saved["card"]
+        assert cfg["data"]["augmentation"] == {"so3": "so3", "noaug": "none"}[aug]
+        assert card["augmentation"] == cfg["data"]["augmentation"]
+        assert card["training_steps"] == saved["metadata"]["step"] > 0
+        assert sum(f.stat().st_size for f in folder.iterdir()) <= 10_000_000
+        model = load_model(folder)
+        if kind == "graspnet":
+            assert saved["includes_encoder"] is False and not model.has_encoder
+        poses = model.sample(torch.randn(256, 3) * 0.05, 4, generator=torch.Generator())
+        assert poses.shape == (4, 4, 4) and bool(torch.isfinite(poses).all())

@@ -11,6 +11,12 @@
   clouds, with and without SO(3) augmentation (2650 steps each), kept for the paper's
   comparison.
 
+The baselines of the paper's comparison ship in ``equigrasp/assets/baselines`` (sampler
+weights only; :data:`BASELINES`): ``graspnet_so3`` and ``graspnet_noaug``, 6-DOF GraspNet's
+cVAE sampler trained with the CPU time of ``paper_so3``, with and without SO(3)
+augmentation. Load them with :func:`equigrasp.baselines.load_model` of
+:func:`resolve_model`'s folder; the CLI's ``--model`` takes their names.
+
 Each model's ``config.json`` holds a ``card`` (purpose, training data, steps, augmentation,
 headline results, the point count and cloud spread it was trained on) next to the full
 training record (``metadata``). Wherever the CLI takes ``--model DIR`` it also takes one of
@@ -24,6 +30,8 @@ from pathlib import Path
 from typing import Any
 
 __all__ = [
+    "BASELINES",
+    "BASELINES_DIR",
     "DEFAULT_MODEL_NAME",
     "DEFAULT_PARTIAL_MODEL_NAME",
     "MODELS_DIR",
@@ -38,6 +46,9 @@ MODELS_DIR = Path(__file__).resolve().parent / "assets" / "models"
 #: The shipped models, the default first.
 PRETRAINED = ("full", "full_noaug", "partial", "paper_so3", "paper_noaug")
 DEFAULT_MODEL_NAME = "full"
+BASELINES_DIR = Path(__file__).resolve().parent / "assets" / "baselines"
+#: The shipped baseline models (:mod:`equigrasp.baselines`), for the paper's comparison.
+BASELINES = ("graspnet_so3", "graspnet_noaug")
 #: The shipped partial-view model (clouds of one camera view, e.g. depth captures).
 DEFAULT_PARTIAL_MODEL_NAME = "partial"
 #: Earlier names of the shipped models -> their names now (``None``: no longer shipped).
@@ -62,7 +73,8 @@ def _unknown(name: str) -> ValueError:
         )
         return ValueError(f"pretrained model {name!r} was renamed: {hint}; shipped: {shipped}")
     return ValueError(
-        f"unknown pretrained model {name!r} (and no folder of that name); shipped: {shipped}"
+        f"unknown pretrained model {name!r} (and no folder of that name); shipped: {shipped}; "
+        f"baselines: {', '.join(BASELINES)}"
     )
 
 
@@ -80,6 +92,8 @@ def resolve_model(name_or_dir: str | Path) -> Path:
     name = str(name_or_dir)
     if name in PRETRAINED:
         return MODELS_DIR / name
+    if name in BASELINES:
+        return BASELINES_DIR / name
     if name in RENAMED or (name and len(p.parts) == 1 and not name.startswith(".")):
         raise _unknown(name)
     return p
@@ -101,6 +115,11 @@ def load_pretrained(name: str = DEFAULT_MODEL_NAME, **kwargs: Any) -> Any:
     """``EquiGraspFlow.from_pretrained`` of a shipped model (``kwargs``: device, dtype)."""
     from equigrasp.core.model import EquiGraspFlow
 
+    if name in BASELINES:
+        raise ValueError(
+            f"{name!r} is a baseline, not an EquiGraspFlow model: load it with "
+            f"equigrasp.baselines.load_model(equigrasp.pretrained.resolve_model({name!r}))"
+        )
     if name not in PRETRAINED:
         raise _unknown(name)
     return EquiGraspFlow.from_pretrained(MODELS_DIR / name, **kwargs).eval()

@@ -46,7 +46,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from equigrasp.pretrained import PRETRAINED
+from equigrasp.pretrained import BASELINES, PRETRAINED
 
 __all__ = ["add_parser"]
 
@@ -565,7 +565,8 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument(
         "--model",
         default=None,
-        help="model folder (save_pretrained) or a shipped model: " + ", ".join(PRETRAINED),
+        help="model folder (save_pretrained) or a shipped model: "
+        + ", ".join(PRETRAINED + BASELINES),
     )
     p.add_argument(
         "--compare",

@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from equigrasp.pretrained import DEFAULT_MODEL_NAME, PRETRAINED
+from equigrasp.pretrained import BASELINES, DEFAULT_MODEL_NAME, PRETRAINED
 
 __all__ = ["add_parser", "pregrasp_poses", "sample_grasps"]
 
@@ -254,7 +254,7 @@ def add_parser(subparsers: Any) -> None:
         "--model",
         default=DEFAULT_MODEL_NAME,
         help="model folder (save_pretrained) or a shipped model: "
-        + ", ".join(PRETRAINED)
+        + ", ".join(PRETRAINED + BASELINES)
         + f" (default {DEFAULT_MODEL_NAME})",
     )
     p.add_argument("--points", required=True, help="point cloud file (metres)")
