@@ -51,8 +51,9 @@ def main() -> None:
         gt = item["grasps"].double()
         scores = [
             emd(
-                m.sample(item["points"], args.grasps, generator=torch.Generator().manual_seed(0))
-                .double(),
+                m.sample(
+                    item["points"], args.grasps, generator=torch.Generator().manual_seed(0)
+                ).double(),
                 gt,
                 seed=0,
             )
