@@ -358,7 +358,7 @@ def _compare_objects(args: argparse.Namespace, exp: str) -> int | None:
     """Objects per category of a ``--compare`` experiment: ``--consistency-objects`` for
     the consistency experiment when given, else ``--objects``."""
     if exp == "consistency" and getattr(args, "consistency_objects", None) is not None:
-        return int(args.consistency_objects)
+        return args.consistency_objects
     return args.objects
 
 
@@ -396,6 +396,7 @@ def _run_compare(args: argparse.Namespace) -> int:
                     **({} if flow else {"guidance": None, "steps": None, "solver": None}),
                     **({"grasps": None} if exp == "timing" else {}),  # Table 4: 100 grasps
                     "objects": _compare_objects(args, exp),
+                    "consistency_objects": None,  # applied: it is "objects" above
                     "study": (),  # Fig. 5 needs the 10 rotations only
                 }
             )
@@ -441,7 +442,7 @@ def _run(args: argparse.Namespace) -> int:
         return _run_compare(args)
     if not args.model:
         raise ValueError("evaluate needs --model MODEL (or --compare LABEL=MODEL ...)")
-    if getattr(args, "consistency_objects", None) is not None and not hasattr(args, "request"):
+    if getattr(args, "consistency_objects", None) is not None:
         raise ValueError("--consistency-objects is for --compare (one model: --objects)")
     model_dir = resolve_model(args.model)
     _check_args(args)
