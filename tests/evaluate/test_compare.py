@@ -114,9 +114,10 @@ def test_compare_writes_each_models_own_numbers_side_by_side(
     for lab in labels:
         tim = own[lab]["timing"]
         assert tim["settings"]["grasps"] == 100 and tim["settings"]["points"] == 1024
-        assert table4[lab][2] == f"{tim['sample_ms_median']:.2f}"
-        assert table4[lab][4:] == [tim["device"], "1", f"{gflops:.1f}"]
-    assert table4["gn"][3] == "-"  # GraspNet has no separate encoder
+        assert table4[lab][2] == "full"
+        assert table4[lab][3] == f"{tim['sample_ms_median']:.2f}"
+        assert table4[lab][5:] == [tim["device"], "1", f"{gflops:.1f}"]
+    assert table4["gn"][4] == "-"  # GraspNet has no separate encoder
 
     # Fig. 5: the largest per-object EMD std of each model's consistency.json
     fig5 = _rows(md, "Fig. 5")
@@ -245,10 +246,42 @@ def test_consistency_objects_and_no_rotation_count_study(
         **{"dtype": "float32", "objects": 5, "consistency_objects": 2},
         **{"guidance": None, "steps": None, "solver": None},
     )
-    entry = {"type": "graspnet", "digest": "x", "data": {}}
+    entry = {"type": "graspnet", "digest": "x", "data": {}, "precision": "full"}
     req = {e: cli_evaluate._compare_request(args, e, entry) for e in ("average", "consistency")}
     assert (req["average"]["objects"], req["consistency"]["objects"]) == (5, 2)
     assert "study" not in req["average"]
+
+
+def test_a_model_sampled_at_its_own_precision(
+    models: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``MODEL@bf16`` samples that model in bfloat16 in all three experiments (its requests
+    say so), the others at ``--precision``; the full-precision results of a run without the
+    suffix are reused, and Table 4 names each row's precision."""
+    from equigrasp.evaluate import experiments
+
+    specs = [f"ours={models['ours']}", f"gn={models['graspnet']}"]
+    assert _compare(tmp_path, specs) == 0
+    before = (tmp_path / "models" / "ours" / "average.json").read_bytes()
+    seen: dict[str, list[str]] = {}
+    real = experiments.sampler_options
+
+    def spy(model, settings):
+        seen.setdefault(type(model).__name__, []).append(settings.precision)
+        return real(model, settings)
+
+    monkeypatch.setattr(experiments, "sampler_options", spy)
+    assert _compare(tmp_path, [specs[0], specs[1] + "@bf16"]) == 0
+    assert (tmp_path / "models" / "ours" / "average.json").read_bytes() == before  # reused
+    assert set(seen.pop("GraspNetVAE")) == {"bf16"}  # average, consistency and timing
+    assert {p for ps in seen.values() for p in ps} == {"full"}  # ours: its timing only
+    for exp in ("average", "consistency", "timing"):
+        res = json.loads((tmp_path / "models" / "gn" / f"{exp}.json").read_text())
+        assert res["settings"]["precision"] == "bf16" and res["request"]["precision"] == "bf16"
+    table4 = _rows((tmp_path / "compare.md").read_text(), "Table 4")
+    assert (table4["ours"][2], table4["gn"][2]) == ("full", "bf16")
+    assert compare.split_precision("a@b@full", ("full", "bf16")) == ("a@b", "full")
+    assert compare.split_precision("dir/model", ("full", "bf16")) == ("dir/model", None)
 
 
 @pytest.mark.parametrize(
@@ -274,6 +307,15 @@ def test_consistency_objects_and_no_rotation_count_study(
             "choose one with --set data.KEY=VALUE",
         ),
         ([], "evaluate needs --model MODEL (or --compare LABEL=MODEL ...)"),
+        (
+            ["--compare", "a=full@fp16"],
+            "--compare a=full@fp16: the part after '@' must be a precision, one of "
+            "('full', 'bf16')",
+        ),
+        (
+            ["--compare", "a=full@bf16", "--dtype", "float64"],
+            "--compare a=full@bf16: bf16 needs --dtype float32, got --dtype float64",
+        ),
         (
             ["--model", "full", "--consistency-objects", "1"],
             "--consistency-objects is for --compare (one model: --objects)",

@@ -28,9 +28,10 @@ in ``OUT/models/<LABEL>/`` with the same settings and the same model files is re
 interrupted comparison resumes; the timing runs again every time. The consistency experiment
 runs Fig. 5's rotations only (not the 2/4/6/8-rotation study of a one-model run), on
 ``--consistency-objects`` objects per category (default ``--objects``): a slow sampler's
-largest cost. ``--guidance``, ``--steps``
-and ``--solver`` apply to the EquiGraspFlow models; every model must take its test objects
-from the same data (align them with ``--set data.root=...``).
+largest cost. ``MODEL@bf16`` samples that model in bfloat16 (``@full``: at ``--dtype``),
+whatever ``--precision`` sets for the others; Table 4 states each row's precision.
+``--guidance``, ``--steps`` and ``--solver`` apply to the EquiGraspFlow models; every model
+must take its test objects from the same data (align them with ``--set data.root=...``).
 
 ``--seeds 0,1,2`` (average and partial) repeats the experiment with each seed, into
 ``OUT/seed<S>/``, and writes ``OUT/<experiment>_seeds.json`` / ``.md``: per category the
@@ -273,7 +274,13 @@ def _compare_plan(args: argparse.Namespace) -> list[dict[str, Any]]:
     options, each model's folder, type and data section, and that all models are tested on
     the same objects. Returns one entry per model (label, model, folder, type, ...)."""
     from equigrasp.baselines import saved_model_type
-    from equigrasp.evaluate.compare import augmentation_of, model_digest, parse_compare
+    from equigrasp.core.fast import PRECISIONS
+    from equigrasp.evaluate.compare import (
+        augmentation_of,
+        model_digest,
+        parse_compare,
+        split_precision,
+    )
     from equigrasp.evaluate.experiments import _sim_config
     from equigrasp.pretrained import resolve_model
     from equigrasp.sim.mujoco_sim import parse_sim_overrides
@@ -283,7 +290,16 @@ def _compare_plan(args: argparse.Namespace) -> list[dict[str, Any]]:
     _check_args(args)
     _sim_config(args.sim_gravity, parse_sim_overrides(args.sim_set or []))
     plan = []
-    for label, name in pairs:
+    for label, spec in pairs:
+        try:
+            name, own = split_precision(spec, PRECISIONS)
+        except ValueError as exc:
+            raise ValueError(f"--compare {label}={spec}: {exc}") from None
+        precision = own or getattr(args, "precision", "full")
+        if precision == "bf16" and args.dtype != "float32":
+            raise ValueError(
+                f"--compare {label}={spec}: bf16 needs --dtype float32, got --dtype {args.dtype}"
+            )
         try:
             model_dir = resolve_model(name)
             meta = _model_metadata(model_dir)
@@ -303,6 +319,7 @@ def _compare_plan(args: argparse.Namespace) -> list[dict[str, Any]]:
                 "model_steps": None if steps is None else int(steps),
                 "digest": model_digest(model_dir),
                 "data": cfg["data"],
+                "precision": precision,
             }
         )
     given = [f"--{n}" for n in ("guidance", "steps", "solver") if getattr(args, n) is not None]
@@ -345,7 +362,7 @@ def _compare_request(args: argparse.Namespace, exp: str, entry: dict[str, Any]) 
         "sim_overrides": parse_sim_overrides(args.sim_set or []),
         "seed": args.seed,
         "dtype": args.dtype,
-        "precision": getattr(args, "precision", "full"),
+        "precision": entry["precision"],
         "device": args.device,
         **{n: getattr(args, n) if flow else None for n in ("guidance", "steps", "solver")},
     }
@@ -396,6 +413,7 @@ def _run_compare(args: argparse.Namespace) -> int:
                     **({} if flow else {"guidance": None, "steps": None, "solver": None}),
                     **({"grasps": None} if exp == "timing" else {}),  # Table 4: 100 grasps
                     "objects": _compare_objects(args, exp),
+                    "precision": entry["precision"],
                     "consistency_objects": None,  # applied: it is "objects" above
                     "study": (),  # Fig. 5 needs the 10 rotations only
                 }
@@ -575,7 +593,8 @@ def add_parser(subparsers: Any) -> None:
         default=None,
         metavar="LABEL=MODEL",
         help="instead of --model: several models side by side (Table 1, Table 4, Fig. 5) "
-        "into OUT/compare.md; MODEL as for --model",
+        "into OUT/compare.md; MODEL as for --model, with @bf16 or @full for that model's own "
+        "sampling precision (default --precision)",
     )
     p.add_argument(
         "--experiment",

@@ -31,6 +31,7 @@ __all__ = [
     "model_digest",
     "parse_compare",
     "reusable",
+    "split_precision",
     "write_comparison",
 ]
 
@@ -67,6 +68,21 @@ def parse_compare(specs: Sequence[str]) -> list[tuple[str, str]]:
             raise ValueError(f"--compare: the label {label!r} is given twice")
         out.append((label, model))
     return out
+
+
+def split_precision(model: str, precisions: Sequence[str]) -> tuple[str, str | None]:
+    """``"se3dif_so3@bf16"`` -> ``("se3dif_so3", "bf16")``: a ``--compare`` model with its own
+    sampling precision (one of ``precisions``); ``(model, None)`` without an ``@`` suffix.
+
+    Raises:
+        ValueError: (one line) an ``@`` suffix that is not one of ``precisions``.
+    """
+    base, sep, precision = model.rpartition("@")
+    if not sep:
+        return model, None
+    if precision not in precisions or not base:
+        raise ValueError(f"the part after '@' must be a precision, one of {tuple(precisions)}")
+    return base, precision
 
 
 def model_digest(model_dir: str | Path) -> str:
@@ -210,6 +226,7 @@ def _comparison(models: list[dict[str, Any]], matmul: dict[str, Any]) -> dict[st
             "repeats": tim["settings"]["repeats"],
             "device": tim["device"],
             "threads": tim["threads"],
+            "precision": tim["settings"].get("precision", "full"),
         }
     return {
         "format": "equigrasp-compare-v1",
@@ -310,19 +327,20 @@ def _markdown(comp: dict[str, Any], models: list[dict[str, Any]], png_name: str)
         "cloud, median of "
         f"{some['repeats']} runs, the models one after another in one process)",
         "",
-        "| model | type | ms per 100 grasps | encoder ms | device | threads | "
+        "| model | type | precision | ms per 100 grasps | encoder ms | device | threads | "
         "float32 matmul GFLOP/s |",
-        "|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for m in comp["models"]:
         e = t4["models"][m["label"]]
         per100 = e["sample_ms_median"] * 100.0 / e["grasps"]
         lines.append(
-            f"| {m['label']} | {m['type']} | {per100:.2f} | {_fmt(e['encoder_ms_median'], 2)} "
+            f"| {m['label']} | {m['type']} | {e.get('precision', 'full')} | {per100:.2f} "
+            f"| {_fmt(e['encoder_ms_median'], 2)} "
             f"| {e['device']} | {e['threads']} | {mm['gflops']:.1f} |"
         )
     for name, ms in t4["paper_ms"].items():
-        lines.append(f"| {name} (paper) | - | {ms:.2f} | - | RTX 3090 | - | - |")
+        lines.append(f"| {name} (paper) | - | - | {ms:.2f} | - | RTX 3090 | - | - |")
     lines += [
         "",
         f"Matmul: float32 ({m_}x{k_}) @ ({k_}x{n_}) on "
