@@ -12,9 +12,10 @@
   comparison.
 
 The baselines of the paper's comparison ship in ``equigrasp/assets/baselines`` (sampler
-weights only; :data:`BASELINES`): ``graspnet_so3`` and ``graspnet_noaug``, 6-DOF GraspNet's
-cVAE sampler trained with the CPU time of ``paper_so3``, with and without SO(3)
-augmentation. Load them with :func:`equigrasp.baselines.load_model` of
+weights only; :data:`BASELINES`), each with and without SO(3) augmentation:
+``graspnet_so3`` and ``graspnet_noaug``, 6-DOF GraspNet's cVAE sampler trained with about
+the CPU time of ``paper_so3``, and ``se3dif_so3`` and ``se3dif_noaug``, PoiNt-SE(3)-DiF
+trained with about the same. Load them with :func:`equigrasp.baselines.load_model` of
 :func:`resolve_model`'s folder; the CLI's ``--model`` takes their names.
 
 Each model's ``config.json`` holds a ``card`` (purpose, training data, steps, augmentation,
@@ -48,7 +49,7 @@ PRETRAINED = ("full", "full_noaug", "partial", "paper_so3", "paper_noaug")
 DEFAULT_MODEL_NAME = "full"
 BASELINES_DIR = Path(__file__).resolve().parent / "assets" / "baselines"
 #: The shipped baseline models (:mod:`equigrasp.baselines`), for the paper's comparison.
-BASELINES = ("graspnet_so3", "graspnet_noaug")
+BASELINES = ("graspnet_so3", "graspnet_noaug", "se3dif_so3")
 #: The shipped partial-view model (clouds of one camera view, e.g. depth captures).
 DEFAULT_PARTIAL_MODEL_NAME = "partial"
 #: Earlier names of the shipped models -> their names now (``None``: no longer shipped).
