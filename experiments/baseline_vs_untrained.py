@@ -1,6 +1,6 @@
 """Has a baseline learned? Its grasps against those of an untrained copy of itself.
 
-Usage: ``python experiments/baseline_vs_untrained.py [MODEL] [--grasps 50]``
+Usage: ``python experiments/baseline_vs_untrained.py [MODEL] [--grasps 50] [--precision bf16]``
 
 ``MODEL`` is a shipped baseline name or a baseline model folder (default ``graspnet_so3``).
 For the first test object of each category of benchmark v1, on its second rotation
@@ -9,7 +9,7 @@ and of a fresh model of the same config (``torch.manual_seed(0)``) are scored by
 the labelled successes (``equigrasp.metrics.emd``, seed 0). For the first training objects of
 each category (canonical pose) it also prints the median distance from a generated grasp's
 position to the nearest labelled grasp's (mm): a model whose grasps sit near the cloud's
-centroid gives tens of millimetres.
+centroid gives tens of millimetres. ``--precision bf16`` samples both on the bfloat16 path.
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     ap.add_argument("model", nargs="?", default="graspnet_so3")
     ap.add_argument("--grasps", type=int, default=50)
+    ap.add_argument("--precision", choices=("full", "bf16"), default="full")
     args = ap.parse_args()
     torch.set_num_threads(1)
     folder = resolve_model(args.model)
@@ -52,7 +53,10 @@ def main() -> None:
         scores = [
             emd(
                 m.sample(
-                    item["points"], args.grasps, generator=torch.Generator().manual_seed(0)
+                    item["points"],
+                    args.grasps,
+                    generator=torch.Generator().manual_seed(0),
+                    precision=args.precision,
                 ).double(),
                 gt,
                 seed=0,
@@ -68,6 +72,7 @@ def main() -> None:
                 torch.as_tensor(pts, dtype=torch.float32),
                 args.grasps,
                 generator=torch.Generator().manual_seed(0),
+                precision=args.precision,
             )
             labels = torch.as_tensor(np.asarray(rec.grasps), dtype=torch.float32)
             d = torch.cdist(g[:, :3, 3], labels[:, :3, 3]).min(1).values
