@@ -175,7 +175,8 @@ def test_a_second_run_reuses_the_results_with_the_same_settings(
     for name in ("average", "consistency"):
         monkeypatch.setattr(experiments, f"run_{name}", spy(name, fail=False))
     assert _compare(tmp_path, specs, "--seed", "1") == 0
-    assert sorted(calls) == ["average"] * 2 + ["consistency"] * 2 + ["timing"] * 2
+    # every model's average first (Table 1's inputs), then the consistencies, the timings
+    assert calls == ["average"] * 2 + ["consistency"] * 2 + ["timing"] * 2
     assert all(json.loads(p.read_text())["request"]["seed"] == 1 for p in jsons)
 
 

@@ -380,9 +380,9 @@ def _compare_objects(args: argparse.Namespace, exp: str) -> int | None:
 
 
 def _run_compare(args: argparse.Namespace) -> int:
-    """``--compare``: each model's average and consistency (reused where already written
-    with the same request), the timing of every model one after another and the matmul
-    speed, then ``OUT/compare.md`` / ``.json`` / ``_fig5.png``."""
+    """``--compare``: every model's average, then every model's consistency (each reused
+    where already written with the same request), the timing of every model one after
+    another and the matmul speed, then ``OUT/compare.md`` / ``.json`` / ``_fig5.png``."""
     import torch
 
     from equigrasp.evaluate.compare import matmul_gflops, reusable, write_comparison
@@ -421,7 +421,11 @@ def _run_compare(args: argparse.Namespace) -> int:
         )
         return path
 
-    paths = {e["label"]: {exp: one(e, exp) for exp in ("average", "consistency")} for e in plan}
+    # every model's average first: an interrupted comparison then has Table 1's inputs
+    paths: dict[str, dict[str, Path]] = {e["label"]: {} for e in plan}
+    for exp in ("average", "consistency"):
+        for e in plan:
+            paths[e["label"]][exp] = one(e, exp)
     for e in plan:  # the timings together, one model after another
         paths[e["label"]]["timing"] = one(e, "timing")
     matmul = matmul_gflops(repeats=args.repeats, device=args.device)
