@@ -49,7 +49,7 @@ PRETRAINED = ("full", "full_noaug", "partial", "paper_so3", "paper_noaug")
 DEFAULT_MODEL_NAME = "full"
 BASELINES_DIR = Path(__file__).resolve().parent / "assets" / "baselines"
 #: The shipped baseline models (:mod:`equigrasp.baselines`), for the paper's comparison.
-BASELINES = ("graspnet_so3", "graspnet_noaug", "se3dif_so3")
+BASELINES = ("graspnet_so3", "graspnet_noaug", "se3dif_so3", "se3dif_noaug")
 #: The shipped partial-view model (clouds of one camera view, e.g. depth captures).
 DEFAULT_PARTIAL_MODEL_NAME = "partial"
 #: Earlier names of the shipped models -> their names now (``None``: no longer shipped).
