@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from equigrasp.core import vn
 from equigrasp.core.lie import random_rotations
 from equigrasp.core.vn import VNLinearLeakyReLU, knn, vn_leaky_relu
 
@@ -44,6 +45,21 @@ def test_knn_matches_broadcast() -> None:
     b = ref.knn_broadcast(f, 17).sort(-1).values
     assert torch.equal(a, b)
     assert (a == torch.arange(300).view(1, 300, 1)).any(-1).all()  # self included
+
+
+@pytest.mark.parametrize("threads", [1, 2, 3])
+def test_select_nearest_threads_agree_with_a_full_sort(threads: int) -> None:
+    g = torch.Generator().manual_seed(3)
+    dist = torch.rand(3, 1001, 257, generator=g, dtype=D)  # row blocks of unequal size
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(threads)
+        idx = vn.select_nearest(dist, 9)
+    finally:
+        torch.set_num_threads(before)
+    assert idx.shape == (3, 1001, 9) and idx.dtype == torch.int64
+    expect = dist.argsort(-1)[..., :9].sort(-1).values
+    assert torch.equal(idx.sort(-1).values, expect)
 
 
 @pytest.mark.parametrize("config", [None, SMALL], ids=["paper", "small"])

@@ -35,7 +35,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 import torch
 from torch import Tensor
 
@@ -154,8 +153,8 @@ def knn(feat: Tensor, k: int) -> Tensor:
 
     Float32 distances (float64 for float64 input).
     Distances up to a per-row constant, ``|b|^2 - 2 a.b`` (one batched matmul; the
-    ``|a|^2`` term does not change a row's ranking), selected with numpy's
-    ``argpartition`` on the CPU and ``topk`` elsewhere.
+    ``|a|^2`` term does not change a row's ranking), selected with
+    :func:`~equigrasp.core.vn.select_nearest` on the CPU and ``topk`` elsewhere.
     """
     feat = feat.detach()
     if feat.dtype != torch.float64:
@@ -163,8 +162,7 @@ def knn(feat: Tensor, k: int) -> Tensor:
     sq = (feat * feat).sum(-1)
     dist = torch.baddbmm(sq.unsqueeze(-2), feat, feat.transpose(-1, -2), alpha=-2.0)
     if dist.device.type == "cpu":
-        idx = np.argpartition(dist.numpy(), k - 1, axis=-1)[..., :k]
-        return torch.from_numpy(np.ascontiguousarray(idx)).long()
+        return vn.select_nearest(dist, k)
     return dist.topk(k, dim=-1, largest=False, sorted=False).indices
 
 

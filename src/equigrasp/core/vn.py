@@ -15,7 +15,8 @@ Fast paths (the same function, computed faster):
   channel) keeps the per-edge form: it is cheap there and keeps float32 gradients exact.
 * The per-edge part runs in chunks of points (bounded memory, cache friendly); in training
   each chunk is checkpointed so the per-edge tensors are never all held for backward.
-* kNN uses ``|a|^2 + |b|^2 - 2 a.b`` (one batched matmul) and ``topk``.
+* kNN uses ``|a|^2 + |b|^2 - 2 a.b`` (one batched matmul) and, on the CPU, numpy's
+  ``argpartition`` over row blocks in parallel threads (:func:`select_nearest`).
 * The velocity field splits its first layer and the lifting layer into a part that depends
   on the cloud code ``z`` (computed once per cloud by :meth:`VelocityField.condition`) and
   a part that depends on the pose and time.
@@ -26,7 +27,9 @@ The plain per-edge reference used to check all this lives in ``tests/core/refere
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -137,9 +140,42 @@ def knn(feat: Tensor, k: int) -> Tensor:
         sq.unsqueeze(-1) + sq.unsqueeze(-2), feat, feat.transpose(-1, -2), alpha=-2.0
     )
     if dist.device.type == "cpu":
-        idx = np.argpartition(dist.numpy(), k - 1, axis=-1)[..., :k]
-        return torch.from_numpy(np.ascontiguousarray(idx)).long()
+        return select_nearest(dist, k)
     return dist.topk(k, dim=-1, largest=False, sorted=False).indices
+
+
+#: Rows of distances per thread below which :func:`select_nearest` stays on one thread.
+SELECT_ROWS_PER_THREAD = 256
+_SELECT_POOL: dict[str, object] = {"pool": None, "pid": None, "workers": 0}
+
+
+def _select_pool(workers: int) -> ThreadPoolExecutor:
+    """A thread pool of ``workers`` threads for this process (remade after a fork)."""
+    st = _SELECT_POOL
+    if st["pool"] is None or st["pid"] != os.getpid() or st["workers"] != workers:
+        st.update(pool=ThreadPoolExecutor(workers), pid=os.getpid(), workers=workers)
+    return st["pool"]  # type: ignore[return-value]
+
+
+def select_nearest(dist: Tensor, k: int) -> Tensor:
+    """The ``k`` smallest entries of each row of a CPU tensor ``dist (..., N)``, as indices
+    ``(..., k)`` int64 in no particular order (numpy's ``argpartition``).
+
+    The rows are split into blocks over :func:`torch.get_num_threads` threads (numpy
+    releases the GIL while it selects); each row's selection is computed as on one thread,
+    so the result does not depend on the thread count.
+    """
+    rows = dist.numpy().reshape(-1, dist.shape[-1])
+    threads = min(torch.get_num_threads(), rows.shape[0] // SELECT_ROWS_PER_THREAD)
+    if threads <= 1:
+        idx = np.ascontiguousarray(np.argpartition(rows, k - 1, axis=-1)[:, :k])
+    else:
+        blocks = np.array_split(rows, threads)
+        parts = _select_pool(threads).map(
+            lambda a: np.argpartition(a, k - 1, axis=-1)[:, :k], blocks
+        )
+        idx = np.concatenate(list(parts))
+    return torch.from_numpy(idx).long().view(*dist.shape[:-1], k)
 
 
 def _leaky_mean(qd: Tensor, c_out: int, slope: float, eps: float) -> Tensor:
