@@ -1,7 +1,7 @@
 """The pretrained models shipped in ``equigrasp/assets/models`` (see the README's results).
 
 - ``full`` (the default): the best full-cloud model. Moment channels, SO(3) augmentation,
-  37750 training steps on the built-in procedural benchmarks, the last 8600 on the wider
+  40750 training steps on the built-in procedural benchmarks, the last 11600 on the wider
   shapes of v4 and v5 (the best on real objects).
 - ``full_noaug``: the same architecture trained without augmentation (6650 steps), for the
   ``none`` versus ``so3`` comparison.
