@@ -146,15 +146,18 @@ def knn(feat: Tensor, k: int) -> Tensor:
 
 #: Rows of distances per thread below which :func:`select_nearest` stays on one thread.
 SELECT_ROWS_PER_THREAD = 256
-_SELECT_POOL: dict[str, object] = {"pool": None, "pid": None, "workers": 0}
+_SELECT_POOL: list[tuple[int, int, ThreadPoolExecutor]] = []  # (pid, workers, pool)
 
 
 def _select_pool(workers: int) -> ThreadPoolExecutor:
-    """A thread pool of ``workers`` threads for this process (remade after a fork)."""
-    st = _SELECT_POOL
-    if st["pool"] is None or st["pid"] != os.getpid() or st["workers"] != workers:
-        st.update(pool=ThreadPoolExecutor(workers), pid=os.getpid(), workers=workers)
-    return st["pool"]  # type: ignore[return-value]
+    """A thread pool of ``workers`` threads for this process (remade after a fork or when
+    the thread count changes)."""
+    key = (os.getpid(), workers)
+    if not _SELECT_POOL or _SELECT_POOL[0][:2] != key:
+        if _SELECT_POOL and _SELECT_POOL[0][0] == key[0]:
+            _SELECT_POOL[0][2].shutdown(wait=False)
+        _SELECT_POOL[:] = [(*key, ThreadPoolExecutor(workers))]
+    return _SELECT_POOL[0][2]
 
 
 def select_nearest(dist: Tensor, k: int) -> Tensor:
