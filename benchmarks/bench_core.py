@@ -43,6 +43,26 @@ def _rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def _cpu_name() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), else :func:`platform.processor`."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, sep, value = line.partition(":")
+            if sep and key.strip() == "model name":
+                return value.strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def _native_bf16() -> bool | None:
+    """Whether the CPU multiplies bfloat16 natively (AMX / AVX512-BF16): without it the
+    bf16 rows are emulated and slower (:func:`equigrasp.core.fast.native_bf16`)."""
+    from equigrasp.core.fast import native_bf16
+
+    return native_bf16()
+
+
 def _median_time(fn: Any, repeats: int) -> tuple[float, list[float]]:
     ts = []
     for _ in range(repeats):
@@ -310,6 +330,8 @@ def main() -> None:
     results: dict[str, Any] = {
         "machine": {
             "cpu_count": os.cpu_count(),
+            "cpu": _cpu_name(),
+            "native_bf16": _native_bf16(),
             "platform": platform.platform(),
             "python": platform.python_version(),
         },

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import os
 import shutil
+import warnings
 from pathlib import Path
 
 import pytest
@@ -331,3 +332,41 @@ def test_bad_precision_is_a_value_error() -> None:
     G = [to_homogeneous(random_rotations(2), torch.zeros(2, 3))]
     with pytest.raises(ValueError, match="precision"):
         m.loss(P[None], G, precision="bfloat16")
+
+
+# ------------------------------------------------------- CPUs without native bfloat16
+ICE_LAKE = "processor\t: 0\nflags\t\t: fpu sse avx2 avx512f avx512bw avx512_vnni\n"
+SAPPHIRE_RAPIDS = "flags\t\t: fpu avx512f avx512_bf16 amx_bf16 amx_tile amx_int8\n"
+NEOVERSE_V1 = "processor\t: 0\nFeatures\t: fp asimd sve bf16 i8mm\n"
+
+
+def test_cpu_has_bf16_reads_the_flags_line() -> None:
+    assert fast.cpu_has_bf16(SAPPHIRE_RAPIDS)
+    assert fast.cpu_has_bf16(NEOVERSE_V1)
+    assert not fast.cpu_has_bf16(ICE_LAKE)
+    assert not fast.cpu_has_bf16("model name\t: avx512_bf16 in a name, not a flag\n")
+    assert not fast.cpu_has_bf16("")
+
+
+@pytest.mark.parametrize("native", [True, False, None])
+def test_bf16_without_native_matmuls_warns_once(
+    native: bool | None, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(fast, "native_bf16", lambda: native)
+    monkeypatch.setattr(fast, "_WARNED_SLOW_BF16", [False])
+    m = model(SMALL, dtype=torch.float32)
+    P = cloud(64, 3, dtype=torch.float32)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        m.sample(P, 2, precision="bf16")
+        m.sample(P, 2, precision="bf16")
+        m.sample(P, 2)
+    slow = [w for w in caught if "native bfloat16" in str(w.message)]
+    assert len(slow) == (1 if native is False else 0)
+    # full precision never warns, and a CUDA model is not a CPU's concern
+    monkeypatch.setattr(fast, "_WARNED_SLOW_BF16", [False])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        fast.check_precision("full", torch.float32)
+        fast.check_precision("bf16", torch.float32, device=torch.device("cuda"))
+    assert not [w for w in caught if "native bfloat16" in str(w.message)]

@@ -181,7 +181,7 @@ def quaternion_to_matrix(q: Tensor) -> Tensor:
 def _backbone_precision(precision: str, ref: Tensor) -> contextlib.AbstractContextManager[Any]:
     """The context the backbones run in for ``precision`` (one-line error on a bad value,
     :func:`equigrasp.core.fast.check_precision`)."""
-    if fast.check_precision(precision, ref.dtype) == "full":
+    if fast.check_precision(precision, ref.dtype, device=ref.device) == "full":
         return contextlib.nullcontext()
     return torch.autocast(ref.device.type, dtype=torch.bfloat16)
 

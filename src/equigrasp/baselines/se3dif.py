@@ -684,7 +684,7 @@ class SE3DiF(nn.Module):
         """
         cfg = self.config
         p, _ = self._points(points)
-        bf16 = fast.check_precision(precision, self._ref.dtype) == "bf16"
+        bf16 = fast.check_precision(precision, self._ref.dtype, device=self._ref.device) == "bf16"
         B = p.shape[0]
         dtype, device = p.dtype, p.device
         if isinstance(grasps, Tensor | np.ndarray):
@@ -814,7 +814,7 @@ class SE3DiF(nn.Module):
         del steps, guidance, solver
         cfg = self.config
         p, batched = self._points(points)
-        bf16 = fast.check_precision(precision, self._ref.dtype) == "bf16"
+        bf16 = fast.check_precision(precision, self._ref.dtype, device=self._ref.device) == "bf16"
         B = p.shape[0]
         if isinstance(num_grasps, bool) or not isinstance(num_grasps, int | np.integer):
             raise ValueError(f"num_grasps must be an integer, got {num_grasps!r}")

@@ -31,8 +31,11 @@ and the VN-LeakyReLUs of the field have a fused backward (:class:`_VNLeakyReLU`)
 
 from __future__ import annotations
 
+import functools
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -52,6 +55,7 @@ __all__ = [
     "guided_field",
     "integrate",
     "knn",
+    "native_bf16",
     "so3_exp",
 ]
 
@@ -85,12 +89,59 @@ def _chunk_elements(chunk_elements: int | None) -> int:
 BF16 = torch.bfloat16
 
 
-def check_precision(precision: str, dtype: torch.dtype, name: str = "precision") -> str:
-    """Validate ``precision`` for a model whose parameters have ``dtype``; returns it."""
+#: CPU feature flags (``/proc/cpuinfo``) that mean native bfloat16 matrix products: x86's
+#: AMX-BF16 and AVX512-BF16, arm64's BF16.
+BF16_CPU_FLAGS = ("amx_bf16", "avx512_bf16", "bf16")
+
+
+def cpu_has_bf16(cpuinfo: str) -> bool:
+    """Whether a ``/proc/cpuinfo`` text lists a native bfloat16 instruction set
+    (:data:`BF16_CPU_FLAGS` on its first ``flags`` or ``Features`` line)."""
+    for line in cpuinfo.splitlines():
+        key, sep, value = line.partition(":")
+        if sep and key.strip() in ("flags", "Features"):
+            return any(flag in value.split() for flag in BF16_CPU_FLAGS)
+    return False
+
+
+@functools.cache
+def native_bf16() -> bool | None:
+    """Whether this machine's CPU multiplies bfloat16 natively; ``None`` where it cannot
+    tell (no readable ``/proc/cpuinfo``). Without it PyTorch emulates bfloat16 matmuls,
+    several times slower than float32 ones, and the bf16 path loses its point."""
+    try:
+        return cpu_has_bf16(Path("/proc/cpuinfo").read_text())
+    except OSError:
+        return None
+
+
+_WARNED_SLOW_BF16 = [False]
+
+
+def check_precision(
+    precision: str,
+    dtype: torch.dtype,
+    name: str = "precision",
+    device: torch.device | None = None,
+) -> str:
+    """Validate ``precision`` for a model whose parameters have ``dtype`` (on ``device``,
+    default the CPU); returns it. ``bf16`` on a CPU without native bfloat16 matmuls
+    (:func:`native_bf16` is ``False``) warns once per process: it runs, but can be slower
+    than float32 there."""
     if precision not in PRECISIONS:
         raise ValueError(f"{name} must be one of {PRECISIONS}, got {precision!r}")
     if precision == "bf16" and dtype != torch.float32:
         raise ValueError(f"{name}='bf16' needs a float32 model, this one is {dtype}")
+    on_cpu = device is None or torch.device(device).type == "cpu"
+    if precision == "bf16" and on_cpu and not _WARNED_SLOW_BF16[0] and native_bf16() is False:
+        _WARNED_SLOW_BF16[0] = True
+        warnings.warn(
+            f"{name}='bf16' on a CPU without native bfloat16 matmuls (no AMX-BF16 or "
+            "AVX512-BF16 in /proc/cpuinfo): they are emulated, and the bf16 path can be "
+            "slower than float32 here (docs/speed.md)",
+            RuntimeWarning,
+            stacklevel=3,
+        )
     return precision
 
 

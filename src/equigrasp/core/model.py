@@ -194,7 +194,9 @@ class EquiGraspFlow(nn.Module):
     def _precision(self, precision: str | None) -> str:
         """``precision`` (default :attr:`precision`), checked against the parameters' dtype."""
         return fast.check_precision(
-            self.precision if precision is None else precision, self._ref.dtype
+            self.precision if precision is None else precision,
+            self._ref.dtype,
+            device=self._ref.device,
         )
 
     def _encode_scaled(
