@@ -2,7 +2,7 @@
 # Data: the built-in benchmark (src/equigrasp/assets/benchmark_v1). For ACRONYM set
 #   data.source: acronym and data.acronym.{grasps_dir, mesh_root, split_file}.
 # Shipped as `full` (the default model; card: src/equigrasp/assets/models/full/config.json),
-#   31750 steps in 9 runs from a first run of full_so3.yaml (docs/TRAINING.md).
+#   in a sequence of runs from a first run of full_so3.yaml (steps and commands: docs/TRAINING.md).
 name: full_so3_moments
 seed: 0
 model:              # the paper's architecture plus moment channels (not in the paper; README)

@@ -2,7 +2,7 @@
 # Data: the built-in benchmark (src/equigrasp/assets/benchmark_v1). For ACRONYM set
 #   data.source: acronym and data.acronym.{grasps_dir, mesh_root, split_file}.
 # Shipped as `partial` (card: src/equigrasp/assets/models/partial/config.json),
-#   2900 steps in 2 stages from a run of partial_none.yaml (docs/TRAINING.md).
+#   fine-tuned with this config from the full-cloud model `full` (steps and commands: docs/TRAINING.md).
 name: partial_none_moments
 seed: 0
 model:              # the paper's architecture plus moment channels (not in the paper; README)
