@@ -6,6 +6,9 @@ Usage: ``python experiments/diagnose_grasps.py [MODEL] [--root v1] [--split val]
 ``--root`` is a ``data.root`` (``v1``, ``v4``, ``real`` or a folder; the real set has only a
 ``test`` split); ``--names`` picks objects by name instead of the first ``--objects``;
 ``--png DIR`` draws each object's cloud with its grasps (green: held, red: failed).
+``--partial`` gives the model 512 points of the surface seen from ``--view`` (a direction
+in the object's frame, default ``1,-1,1``: from above at 35 degrees), as for the partial
+model; the pictures then also show the unseen surface in light blue.
 
 For the first ``--objects`` objects of each category of ``--split`` (canonical pose, one
 surface sampling), 100 grasps from ``MODEL`` (guidance 2, 20 RKMK4 steps) are simulated and
@@ -37,7 +40,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from equigrasp.core.model import EquiGraspFlow
-from equigrasp.data.pointcloud import sample_surface
+from equigrasp.data.pointcloud import sample_partial, sample_surface
 from equigrasp.data.sources import load_records
 from equigrasp.evaluate.viz import save_png
 from equigrasp.pretrained import resolve_model
@@ -91,7 +94,12 @@ def main() -> None:
     ap.add_argument("--root", default=None, help="data.root: v1 (default), v4, real, a folder")
     ap.add_argument("--names", default=None, help="comma-separated object names")
     ap.add_argument("--png", default=None, help="folder for one picture per object")
+    ap.add_argument("--partial", action="store_true", help="512 points seen from --view")
+    ap.add_argument("--view", default="1,-1,1", help="view direction x,y,z (object frame)")
     args = ap.parse_args()
+    view = np.array([float(v) for v in args.view.split(",")])
+    if view.shape != (3,) or not np.linalg.norm(view) > 0:
+        raise SystemExit(f"--view must be three numbers x,y,z, not all zero; got {args.view!r}")
     torch.set_num_threads(args.threads)
     model = EquiGraspFlow.from_pretrained(resolve_model(args.model)).eval()
     data = {"source": "benchmark", "root": args.root}
@@ -109,7 +117,11 @@ def main() -> None:
             raise SystemExit(f"no {cat!r} objects in the {args.split} split")
         for r in recs:
             obj = _sim_object(r)
-            pts = np.asarray(sample_surface(r.mesh, 1024, 0), dtype=np.float32)
+            full = np.asarray(sample_surface(r.mesh, 1024, 0), dtype=np.float32)
+            pts = full
+            if args.partial:
+                seen = sample_partial(r.mesh, view / np.linalg.norm(view), 512, 0)
+                pts = np.asarray(seen, dtype=np.float32)
             with torch.no_grad():
                 gen = model.sample(
                     torch.from_numpy(pts), 100, generator=torch.Generator().manual_seed(0)
@@ -128,7 +140,9 @@ def main() -> None:
             )
             if args.png:
                 title = f"{r.name}: {100 * res.success.mean():.0f}% held; failed {fails}"
-                save_png(Path(args.png) / f"{r.name}.png", pts, gen, title, res.success)
+                hidden = full if args.partial else None
+                out = Path(args.png) / f"{r.name}.png"
+                save_png(out, pts, gen, title, res.success, hidden=hidden)
         if args.tolerance:
             cells = []
             for dx, dr in ((0.005, 0), (0.01, 0), (0.02, 0), (0, 5), (0, 10)):

@@ -107,8 +107,13 @@ def save_png(
     success: Sequence[bool] | None = None,
     views: Sequence[tuple[float, float]] = ((25, -60), (25, 30)),
     dpi: int = 110,
+    hidden: np.ndarray | None = None,
 ) -> Path:
-    """Static picture (one panel per ``(elevation, azimuth)`` view), headless (Agg)."""
+    """Static picture (one panel per ``(elevation, azimuth)`` view), headless (Agg).
+
+    ``points (N, 3)`` are drawn grey, ``grasps (G, 4, 4)`` as forks (green / red by
+    ``success``); ``hidden (M, 3)``, e.g. the surface a partial view did not see, in light
+    blue."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -124,6 +129,9 @@ def save_png(
     half = float((allp.max(0) - allp.min(0)).max()) / 2 * 1.05
     for i, (elev, azim) in enumerate(views):
         ax = fig.add_subplot(1, len(views), i + 1, projection="3d")
+        if hidden is not None:
+            h = np.asarray(hidden, dtype=np.float64)
+            ax.scatter(h[:, 0], h[:, 1], h[:, 2], s=0.8, c="lightsteelblue", depthshade=False)
         ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], s=1.5, c="0.35", depthshade=False)
         lines = segs.reshape(-1, 2, 3)
         colours = np.repeat(np.array(cols), 4) if cols is not None else "tab:blue"
