@@ -50,6 +50,7 @@ __all__ = [
     "check_precision",
     "compile_encoder",
     "compile_field",
+    "cpu_has_bf16",
     "encode",
     "field_forward",
     "guided_field",
