@@ -48,8 +48,13 @@ def test_shipped_model_loads_with_its_training_record(name: str) -> None:
             (prev["train_config"]["data"]["cloud"], prev["train_config"]["data"]["augmentation"])
         )
         stage = prev
-    # every earlier stage had the same cloud and augmentation, but for `partial` (from `full`)
-    start = ("full", "so3") if name == "partial" else (cloud, aug)
+    # every earlier stage had the same cloud and augmentation, but for `partial`: its own
+    # partial-cloud runs, then those of `full` it started from
+    if name == "partial":
+        own = next((i for i, e in enumerate(earlier) if e != (cloud, aug)), len(earlier))
+        earlier, start = earlier[own:], ("full", "so3")
+    else:
+        start = (cloud, aug)
     assert earlier and all(e == start for e in earlier), earlier
     assert model.config.moment_channels == (not name.startswith("paper_"))
     # the paper's architecture: encoder 2 * sum(w_i * c_i) (c_0 = 2, c_i = 2 w_{i-1}) plus
