@@ -327,3 +327,26 @@ def test_shipped_baselines_load_with_their_training_record() -> None:
             assert saved["includes_encoder"] is False and not model.has_encoder
         poses = model.sample(torch.randn(256, 3) * 0.05, 4, generator=torch.Generator())
         assert poses.shape == (4, 4, 4) and bool(torch.isfinite(poses).all())
+
+
+def test_shipped_baseline_cards_give_the_results_of_their_own_weights() -> None:
+    """Each baseline card's results are the shipped comparisons' rows for that model, and
+    those rows were measured on these very weights (the digest in their request)."""
+    from equigrasp.evaluate.compare import model_digest
+    from equigrasp.pretrained import BASELINES, resolve_model
+
+    results = Path(__file__).resolve().parents[1] / "docs" / "results" / "baselines"
+    for name in BASELINES:
+        folder = resolve_model(name)
+        card = json.loads((folder / "config.json").read_text())["card"]["results"]
+        for root, key in (("v1", "v1_test"), ("real", "real_objects")):
+            cmp = json.loads((results / root / "compare.json").read_text())
+            (label,) = [m["label"] for m in cmp["models"] if m["model"] == name]
+            for exp in ("average", "consistency", "timing"):
+                run = json.loads((results / root / "models" / label / f"{exp}.json").read_text())
+                assert run["request"]["model_sha256"] == model_digest(folder), (name, root, exp)
+            mean = cmp["table1"][label]["mean"]
+            assert card[key]["simulated_success_pct"]["mean"] == round(mean["success"], 1)
+            assert card[key]["emd"]["mean"] == round(mean["emd"], 3)
+            ms = cmp["table4"]["models"][label]["sample_ms_median"]
+            assert card[key]["ms_per_100_grasps"] == round(ms)

@@ -186,6 +186,16 @@ def test_model_digest_follows_the_weights(models: dict[str, Path], tmp_path: Pat
     copy = tmp_path / "copy"
     shutil.copytree(models["graspnet"], copy)
     assert compare.model_digest(copy) == compare.model_digest(models["graspnet"])
+    # the card is description: results written into it leave the digest as it was
+    cfg = copy / "config.json"
+    original = json.loads(cfg.read_text())
+    carded = {**original, "card": {**original.get("card", {}), "results": {"mean": 1.0}}}
+    cfg.write_text(json.dumps(carded, indent=4))
+    assert compare.model_digest(copy) == compare.model_digest(models["graspnet"])
+    # the config that builds the weights is not
+    cfg.write_text(json.dumps({**original, "config": {**original["config"], "latent_size": 3}}))
+    assert compare.model_digest(copy) != compare.model_digest(models["graspnet"])
+    cfg.write_text(json.dumps(original))
     weights = copy / "model.safetensors"
     data = bytearray(weights.read_bytes())
     data[-1] ^= 1

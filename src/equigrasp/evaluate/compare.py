@@ -86,16 +86,25 @@ def split_precision(model: str, precisions: Sequence[str]) -> tuple[str, str | N
 
 
 def model_digest(model_dir: str | Path) -> str:
-    """SHA-256 of a saved model's ``config.json`` and ``model.safetensors`` (the weights and
-    their config): equal digests, the same model."""
+    """SHA-256 of a saved model: its ``model.safetensors`` and its ``config.json`` without the
+    ``card`` (the weights and the config that builds them). Equal digests, the same model;
+    editing the card (its description and results) leaves the digest, and so the results
+    recorded under it, as they are."""
     h = hashlib.sha256()
     for name in ("config.json", "model.safetensors"):
         path = Path(model_dir) / name
         h.update(name.encode() + b"\0")
-        if path.is_file():
-            with path.open("rb") as f:
-                for block in iter(lambda: f.read(1 << 20), b""):
-                    h.update(block)
+        if not path.is_file():
+            continue
+        if name == "config.json":
+            saved = json.loads(path.read_text())
+            if isinstance(saved, dict):
+                saved.pop("card", None)
+            h.update(json.dumps(saved, sort_keys=True, separators=(",", ":")).encode())
+            continue
+        with path.open("rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
     return h.hexdigest()
 
 
