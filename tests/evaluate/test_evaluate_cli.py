@@ -429,3 +429,13 @@ def test_evaluate_refuses_an_out_that_is_a_file_and_a_missing_device(
     if not torch.cuda.is_available():
         assert main(["evaluate", "--model", str(model_dir), "--device", "cuda"]) == 2
         assert "--device='cuda' but CUDA is not available" in capsys.readouterr().err
+
+
+def test_report_names_the_split_its_objects_came_from() -> None:
+    from equigrasp.evaluate.report import _provenance_line
+
+    prov = {"model_dir": "m", "model_steps": 7, "data_source": "benchmark", "data_root": "v4"}
+    line = _provenance_line({"provenance": prov, "split": "val"})
+    assert line == "\nModel `m` (7 training steps); val objects from benchmark v4.\n"
+    assert "; test objects from benchmark v4." in _provenance_line({"provenance": prov})
+    assert _provenance_line({}) == ""

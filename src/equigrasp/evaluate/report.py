@@ -221,6 +221,21 @@ def _png(res: dict[str, Any], path: Path, label: str, paper_key: str | None) -> 
     plt.close(fig)
 
 
+def _provenance_line(res: dict[str, Any]) -> str:
+    """The report's last line: the model measured, its steps, and the split and source of
+    the objects (``""`` without ``provenance``)."""
+    prov = res.get("provenance")
+    if not prov:
+        return ""
+    data = prov["data_source"] + (f" {prov['data_root']}" if prov.get("data_root") else "")
+    steps = prov.get("model_steps")
+    return (
+        f"\nModel `{prov['model_dir']}`"
+        + (f" ({steps} training steps)" if steps is not None else "")
+        + f"; {res.get('split') or 'test'} objects from {data}.\n"
+    )
+
+
 def write_report(
     res: dict[str, Any], out_dir: str | Path, label: str, paper_key: str | None = None
 ) -> dict[str, Path]:
@@ -236,15 +251,7 @@ def write_report(
         md = _consistency_md(res, label)
     else:
         md = _timing_md(res, label)
-    prov = res.get("provenance")
-    if prov:
-        data = prov["data_source"] + (f" {prov['data_root']}" if prov.get("data_root") else "")
-        steps = prov.get("model_steps")
-        md += (
-            f"\nModel `{prov['model_dir']}`"
-            + (f" ({steps} training steps)" if steps is not None else "")
-            + f"; test objects from {data}.\n"
-        )
+    md += _provenance_line(res)
     paths["md"].write_text(md)
     _png(res, paths["png"], label, paper_key)
     return paths
