@@ -33,7 +33,8 @@ SETTING = (
 
 def card_results(name: str, results: Path) -> dict[str, Any]:
     """The card ``results`` of shipped baseline ``name`` from the comparisons in ``results``."""
-    folder, digest = resolve_model(name), model_digest(resolve_model(name))
+    folder = resolve_model(name)
+    digest = model_digest(folder)
     out: dict[str, Any] = {}
     files = []
     for root, key in SETS.items():

@@ -98,8 +98,7 @@ def model_digest(model_dir: str | Path) -> str:
             continue
         if name == "config.json":
             saved = json.loads(path.read_text())
-            if isinstance(saved, dict):
-                saved.pop("card", None)
+            saved.pop("card", None)
             h.update(json.dumps(saved, sort_keys=True, separators=(",", ":")).encode())
             continue
         with path.open("rb") as f:
