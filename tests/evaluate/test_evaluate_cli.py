@@ -397,6 +397,12 @@ def test_seeds_errors(model_dir: Path, capsys) -> None:
         (["--set", "data.cloud=half"], "data.cloud must be one of full, partial, got 'half'"),
         (["--experiment", "timing", "--references"], "--references is for the average and"),
         (["--precision", "bf16", "--dtype", "float64"], "--precision bf16 needs --dtype float32"),
+        (["--collision-margin", "0.1"], "--collision-margin must be in \\(-0.05, 0.05\\) m"),
+        (["--filter-draws", "0"], "--filter-draws must be an integer >= 1, got 0"),
+        (
+            ["--experiment", "timing", "--collision-filter"],
+            "--collision-filter is for the average and partial experiments",
+        ),
     ],
 )
 def test_evaluate_refuses_bad_options_before_any_work(
@@ -439,3 +445,61 @@ def test_report_names_the_split_its_objects_came_from() -> None:
     assert line == "\nModel `m` (7 training steps); val objects from benchmark v4.\n"
     assert "; test objects from benchmark v4." in _provenance_line({"provenance": prov})
     assert _provenance_line({}) == ""
+
+
+def test_collision_filter_keeps_grasps_whose_hand_holds_no_cloud_point(
+    model_dir: Path, tmp_path: Path, monkeypatch
+) -> None:
+    """The filtered set: every grasp is one of the drawn ones, the passing grasps of the first
+    (unfiltered) draw come first and in order, no kept grasp holds a cloud point while passing
+    ones were left out, and the pass rate is that of the drawn grasps."""
+    from equigrasp.evaluate import experiments
+    from equigrasp.gripper import points_in_gripper
+
+    draws: list[np.ndarray] = []
+    clouds: list[np.ndarray] = []
+    real = experiments._draw
+
+    def spy(model, points, settings, index):
+        gen, info = real(model, points, settings, index)
+        clouds.append(points.double().numpy())
+        draws.append(gen)
+        return gen, info
+
+    monkeypatch.setattr(experiments, "_draw", spy)
+    plain = _run(model_dir, tmp_path / "plain", "--no-sim", "--grasps", "12")
+    plain_draws = list(draws)
+    draws.clear()
+    clouds.clear()
+    margin = 0.01  # wide enough that the tiny model's grasps often hold points
+    res = _run(
+        model_dir,
+        tmp_path / "filtered",
+        "--no-sim",
+        "--grasps",
+        "12",
+        "--collision-filter",
+        "--collision-margin",
+        str(margin),
+        "--filter-draws",
+        "3",
+    )
+    assert res["settings"]["collision_filter"] and res["settings"]["collision_margin"] == margin
+    rows = res["rows"]
+    assert len(rows) == len(draws) == len(plain_draws)
+    some_dropped = False
+    for row, gen, first, cloud in zip(rows, draws, plain_draws, clouds, strict=True):
+        hits = points_in_gripper(cloud, gen, margin=margin)
+        first_hits = points_in_gripper(cloud, first, margin=margin)
+        passing_first = first[first_hits == 0]
+        np.testing.assert_array_equal(gen[: len(passing_first)], passing_first)
+        short = int(row["filter_short"])
+        assert (hits[: len(gen) - short] == 0).all() and (hits[len(gen) - short :] > 0).all()
+        assert 1 <= row["filter_draws"] <= 3
+        assert 0.0 <= row["filter_pass"] <= 100.0
+        some_dropped |= bool((first_hits > 0).any())
+    assert some_dropped, "the margin never dropped a grasp: the test checks nothing"
+    assert res["summary"]["mean"]["filter_pass"] is not None
+    md = next((tmp_path / "filtered").glob("*.md")).read_text()
+    assert "Collision filter on the input cloud (hand boxes grown by 10 mm, up to 3 draws)" in md
+    assert "filter_pass" not in plain["summary"]["mean"]

@@ -90,6 +90,13 @@ def test_sample_filters_mark_collisions_and_the_table(
     ok = (z["collision_points"] == 0) & (z["table_clearance"] >= 0)
     np.testing.assert_array_equal(z["valid"], ok)
     assert z["grasps"].shape == (16, 4, 4)  # the CLI keeps every grasp, with the mask
+    # a margin reaches the filter: grown boxes hold at least the points of the plain ones
+    out = str(tmp_path / "m.npz")
+    assert main([*argv[:-1], out, "--collision-margin", "0.01"]) == 0
+    m = np.load(out)
+    np.testing.assert_array_equal(m["grasps"], z["grasps"])  # the same seed, the same grasps
+    assert (m["collision_points"] >= z["collision_points"]).all()
+    assert (m["collision_points"] > z["collision_points"]).any()
 
 
 def _files(tmp: Path, mug_points: np.ndarray) -> dict[str, Path]:
@@ -117,6 +124,7 @@ def test_sample_errors(cloud_file: Path, mug_points: np.ndarray, tmp_path: Path,
         ([*base, "--num", "0"], "--num must be in [1, 10000], got 0"),
         ([*base, "--num", "10000000"], "--num must be in [1, 10000], got 10000000"),
         ([*base, "--threads", "-1"], "--threads must be a positive integer, got -1"),
+        ([*base, "--collision-margin", "0.2"], "--collision-margin must be in (-0.05, 0.05)"),
         ([*base, "--device", cuda], f"--device='{cuda}' but"),
         ([*base, "--device", "gpu"], "--device"),
         ([*base, "--steps", "0"], "--steps must be in [1, 1000]"),

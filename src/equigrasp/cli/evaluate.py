@@ -199,6 +199,16 @@ def _check_args(args: argparse.Namespace) -> None:
             )
     if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
         raise ValueError(f"--out {args.out} is a file, not a folder")
+    margin = getattr(args, "collision_margin", 0.0)
+    if not (math.isfinite(margin) and abs(margin) < 0.05):
+        raise ValueError(f"--collision-margin must be in (-0.05, 0.05) m, got {margin}")
+    if getattr(args, "filter_draws", 4) < 1:
+        raise ValueError(f"--filter-draws must be an integer >= 1, got {args.filter_draws}")
+    if getattr(args, "collision_filter", False) and args.experiment not in ("average", "partial"):
+        raise ValueError(
+            "--collision-filter is for the average and partial experiments, not "
+            f"{args.experiment!r}"
+        )
 
 
 def _config(args: argparse.Namespace, saved: dict[str, Any] | None) -> dict[str, Any]:
@@ -253,6 +263,7 @@ def _check_compare_args(args: argparse.Namespace) -> None:
         ("--seeds", args.seeds),
         ("--references", args.references),
         ("--label", args.label),
+        ("--collision-filter", getattr(args, "collision_filter", False)),
     ):
         if given:
             raise ValueError(f"{option} is for one model (--model), not for --compare")
@@ -510,6 +521,9 @@ def _run(args: argparse.Namespace) -> int:
         sim_gravity=args.sim_gravity,
         sim_overrides=sim_overrides,
         precision=getattr(args, "precision", "full"),
+        collision_filter=getattr(args, "collision_filter", False),
+        collision_margin=float(getattr(args, "collision_margin", 0.0)),
+        filter_draws=int(getattr(args, "filter_draws", 4)),
     )
     progress = not args.no_progress
     num_points = d.get("num_points")
@@ -704,6 +718,25 @@ def add_parser(subparsers: Any) -> None:
         choices=("full", "bf16"),
         help="sampling precision of every model: full (--dtype throughout, the reference) or "
         "bf16 (each model's bfloat16 fast path; needs --dtype float32)",
+    )
+    p.add_argument(
+        "--collision-filter",
+        action="store_true",
+        help="average/partial, one --model: keep only grasps whose open hand holds no point of "
+        "the input cloud, drawing again until --grasps pass (what `sample --filter-collisions` "
+        "users keep)",
+    )
+    p.add_argument(
+        "--collision-margin",
+        type=float,
+        default=0.0,
+        help="--collision-filter: grow the hand's boxes by this much (m; default 0)",
+    )
+    p.add_argument(
+        "--filter-draws",
+        type=int,
+        default=4,
+        help="--collision-filter: at most this many draws of --grasps each (default 4)",
     )
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--no-progress", action="store_true")

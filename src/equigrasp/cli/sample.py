@@ -109,6 +109,10 @@ def _check_args(args: argparse.Namespace) -> None:
         )
     if args.threads is not None and args.threads < 1:
         raise ValueError(f"--threads must be a positive integer, got {args.threads}")
+    if not (math.isfinite(args.collision_margin) and abs(args.collision_margin) < 0.05):
+        raise ValueError(
+            f"--collision-margin must be in (-0.05, 0.05) metres, got {args.collision_margin}"
+        )
     if args.out and Path(args.out).suffix.lower() not in (".npz", ".json"):
         raise ValueError(f"--out must end in .npz or .json, got {args.out}")
     if args.device is not None:
@@ -180,6 +184,7 @@ def _run(args: argparse.Namespace) -> int:
             steps=args.steps,
             solver=args.solver,
             filter_collisions=args.filter_collisions,
+            collision_margin=args.collision_margin,
             table_plane=_table_plane(args.table_plane),
             keep_invalid=True,
             pregrasp_distance=args.pregrasp,
@@ -301,6 +306,12 @@ def add_parser(subparsers: Any) -> None:
         "--filter-collisions",
         action="store_true",
         help="mark grasps whose open hand contains cloud points (valid = false)",
+    )
+    p.add_argument(
+        "--collision-margin",
+        type=float,
+        default=0.0,
+        help="--filter-collisions: grow the hand's boxes by this much (metres; default 0)",
     )
     p.add_argument(
         "--table-plane",

@@ -82,6 +82,12 @@ class EvalSettings:
             ``sim_gravity`` sets.
         precision: every model's sampling precision, ``full`` (the reference) or ``bf16``
             (its bfloat16 fast path).
+        collision_filter: keep only grasps whose open hand (palm and fingers, the boxes of
+            :mod:`equigrasp.gripper` grown by ``collision_margin`` m) holds none of the
+            input cloud's points, drawing again (up to ``filter_draws`` draws of ``grasps``
+            each, the first one the unfiltered draw) until ``grasps`` pass; a set still
+            short is filled with the drawn grasps holding the fewest points. Uses only the
+            cloud the model sees (for partial clouds: the seen points), never the mesh.
     """
 
     grasps: int = 100
@@ -94,6 +100,9 @@ class EvalSettings:
     sim_gravity: str = "object"
     sim_overrides: dict[str, Any] = field(default_factory=dict)
     precision: str = "full"
+    collision_filter: bool = False
+    collision_margin: float = 0.0
+    filter_draws: int = 4
 
     def sim_config(self) -> Any:
         """The simulator's :class:`~equigrasp.sim.mujoco_sim.SimConfig` for these settings."""
@@ -225,6 +234,48 @@ def summarise(rows: list[dict[str, Any]], keys: Sequence[str] = ("emd", "success
     return {"per_category": cats, "mean": mean, "per_object": objects}
 
 
+def _draw(
+    model: Any, points: torch.Tensor, settings: EvalSettings, index: int
+) -> tuple[np.ndarray, dict[str, float] | None]:
+    """``settings.grasps`` generated grasps ``(n, 4, 4)`` (float64) for ``points (N, 3)``,
+    through the collision filter when ``settings.collision_filter`` (see
+    :class:`EvalSettings`), with ``{"filter_pass": % of drawn grasps passing, "filter_draws":
+    draws made, "filter_short": grasps filled in from failing ones}``; else ``None``."""
+    from equigrasp.gripper import points_in_gripper
+
+    ref = next(model.parameters())
+
+    def sample(key: tuple[int, ...]) -> np.ndarray:
+        out = model.sample(
+            points.to(ref.device),
+            settings.grasps,
+            generator=_generator(model, settings.seed, index, *key),
+            **sampler_options(model, settings),
+        )
+        return out.double().cpu().numpy()
+
+    if not settings.collision_filter:
+        return sample((11,)), None
+    cloud = points.double().cpu().numpy()
+    n = settings.grasps
+    drawn: list[np.ndarray] = []
+    hits: list[np.ndarray] = []
+    for d in range(max(1, int(settings.filter_draws))):
+        gen = sample((11,) if d == 0 else (11, d))  # the first draw is the unfiltered one
+        drawn.append(gen)
+        hits.append(points_in_gripper(cloud, gen, margin=float(settings.collision_margin)))
+        if int(sum((h == 0).sum() for h in hits)) >= n:
+            break
+    G, H = np.concatenate(drawn), np.concatenate(hits)
+    order = np.argsort(H, kind="stable")  # passing grasps first, in draw order
+    info = {
+        "filter_pass": 100.0 * float(np.mean(H == 0)),
+        "filter_draws": float(len(drawn)),
+        "filter_short": float(max(0, n - int((H == 0).sum()))),
+    }
+    return G[order[:n]], info
+
+
 def _held_out(gt: np.ndarray, n: int, name: str, index: int) -> np.ndarray:
     """``n`` of ``gt (G, 4, 4)`` outside the EMD's own subset (same ``name`` seed)."""
     from equigrasp.metrics import subsample_indices
@@ -273,20 +324,11 @@ def run_average(
     for i in tqdm(range(len(ds)), desc=f"evaluate {cloud}", disable=not progress):
         item = ds[i]
         rec = ds.records[item["object_index"]]
+        info = None
         if oracle:
             gen = _held_out(item["grasps"].double().numpy(), settings.grasps, item["name"], i)
         else:
-            gen = (
-                model.sample(
-                    item["points"].to(ref.device),
-                    settings.grasps,
-                    generator=_generator(model, settings.seed, i, 11),
-                    **sampler_options(model, settings),
-                )
-                .double()
-                .cpu()
-                .numpy()
-            )
+            gen, info = _draw(model, item["points"], settings, i)
         row = {
             "name": item["name"],
             "category": item["category"],
@@ -294,6 +336,7 @@ def run_average(
             "view_index": item["view_index"],
             "emd": emd(gen, item["grasps"].double(), seed=item["name"]),
             "success": None,
+            **(info or {}),
         }
         if settings.sim:
             ok, row["failures"] = _sim_outcome(
@@ -315,8 +358,20 @@ def run_average(
             "views": views if cloud == "partial" else 1,
         },
         "rows": rows,
-        "summary": summarise(rows),
+        "summary": summarise(rows, _keys(rows)),
     }
+
+
+def _keys(rows: list[dict[str, Any]]) -> tuple[str, ...]:
+    """The summarised row values: EMD and success, and the filter's pass rate if any."""
+    return (
+        ("emd", "success", "filter_pass")
+        if any("filter_pass" in r for r in rows)
+        else (
+            "emd",
+            "success",
+        )
+    )
 
 
 def _canonical(records: Sequence[Any], num_points: int | None, seed: int, dtype: Any) -> Any:

@@ -79,9 +79,25 @@ def _average_md(res: dict[str, Any], label: str, paper_key: str | None) -> str:
     lines.append(
         f"Objects per category: {n_obj}. Grasps per object-rotation: "
         f"{res['settings']['grasps']} (EMD), {res['settings']['sim_grasps']} simulated; "
-        f"{_sampler(res['settings'])}.{_sim_note(res['settings'])}"
+        f"{_sampler(res['settings'])}.{_filter_note(res)}{_sim_note(res['settings'])}"
     )
     return "\n".join(lines) + "\n"
+
+
+def _filter_note(res: dict[str, Any]) -> str:
+    """`` Collision filter: ...`` for the Markdown when the grasps went through it."""
+    s = res["settings"]
+    if not s.get("collision_filter"):
+        return ""
+    rows = res.get("rows", [])
+    passed = res["summary"]["mean"].get("filter_pass")
+    short = sum(int(r.get("filter_short", 0)) for r in rows)
+    return (
+        f" Collision filter on the input cloud (hand boxes grown by "
+        f"{1000 * float(s['collision_margin']):g} mm, up to {s['filter_draws']} draws): "
+        f"{_fmt(passed, 1)}% of the drawn grasps passed"
+        + (f"; {short} grasps filled in from failing ones." if short else ".")
+    )
 
 
 def _sim_note(settings: dict[str, Any]) -> str:
