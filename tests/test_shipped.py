@@ -350,3 +350,36 @@ def test_shipped_baseline_cards_give_the_results_of_their_own_weights() -> None:
             assert card[key]["emd"]["mean"] == round(mean["emd"], 3)
             ms = cmp["table4"]["models"][label]["sample_ms_median"]
             assert card[key]["ms_per_100_grasps"] == round(ms)
+
+
+def test_filtered_results_on_a_card_are_those_of_its_files() -> None:
+    """A card's ``with_collision_filter`` numbers are the filtered evaluations' own, run
+    through the filter at the margin the setting names."""
+    import numpy as np
+
+    from equigrasp.pretrained import PRETRAINED, model_card
+
+    cards = {n: model_card(n)["results"].get("with_collision_filter") for n in PRETRAINED}
+    cards = {n: c for n, c in cards.items() if c}
+    assert "partial" in cards
+    for name, card in cards.items():
+        v4 = ROOT / card["v4_test"]["files"] / "partial.json"
+        real = ROOT / card["real_objects"]["files"] / "partial.json"
+        if not (v4.is_file() and real.is_file()):
+            continue
+        for path in (v4, real):
+            res = json.loads(path.read_text())
+            assert res["settings"]["collision_filter"], path
+            assert f"{1000 * res['settings']['collision_margin']:g} mm" in card["setting"]
+            assert res["provenance"]["model_steps"] == model_card(name)["training_steps"]
+        res = json.loads(v4.read_text())["summary"]
+        success = card["v4_test"]["simulated_success_pct"]
+        for c, entry in res["per_category"].items():
+            assert success[c] == round(entry["success"], 1), c
+        assert success["mean"] == round(res["mean"]["success"], 1)
+        objs = json.loads(real.read_text())["summary"]["per_object"]
+        got = card["real_objects"]
+        assert got["simulated_success_pct_mean_over_objects"] == round(
+            float(np.mean([o["success"] for o in objs])), 1
+        )
+        assert got["emd_mean_over_objects"] == round(float(np.mean([o["emd"] for o in objs])), 3)
