@@ -54,6 +54,15 @@ wait
 "$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N" --set data.root=v4 \
   --experiment partial --model "$M/partial" --label partial --out "$OUT/partial/v4" > /dev/null 2>&1 &
 wait
+# the same two through the 3 mm collision filter on the seen points
+mkdir -p "$OUT/real/partial_filtered" "$OUT/partial/v4_filtered"
+FILTER=(--collision-filter --collision-margin 0.003)
+"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --set data.root=real --experiment partial \
+  "${FILTER[@]}" --model "$M/partial" --label partial --out "$OUT/real/partial_filtered" > /dev/null 2>&1 &
+"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N" --set data.root=v4 \
+  --experiment partial "${FILTER[@]}" --model "$M/partial" --label partial \
+  --out "$OUT/partial/v4_filtered" > /dev/null 2>&1 &
+wait
 # timing alone (nothing else running), 2 threads
 "$PY" -m equigrasp.cli evaluate --model "$M/paper_so3" --experiment timing --threads 2 \
   --no-progress --label "paper_so3" --out "$OUT/paper_so3" > "$OUT/paper_so3/timing.log" 2>&1

@@ -397,8 +397,14 @@ def test_seeds_errors(model_dir: Path, capsys) -> None:
         (["--set", "data.cloud=half"], "data.cloud must be one of full, partial, got 'half'"),
         (["--experiment", "timing", "--references"], "--references is for the average and"),
         (["--precision", "bf16", "--dtype", "float64"], "--precision bf16 needs --dtype float32"),
-        (["--collision-margin", "0.1"], "--collision-margin must be in \\(-0.05, 0.05\\) m"),
-        (["--filter-draws", "0"], "--filter-draws must be an integer >= 1, got 0"),
+        (
+            ["--collision-filter", "--collision-margin", "0.1"],
+            "--collision-margin must be in \\(-0.05, 0.05\\) metres",
+        ),
+        (["--collision-filter", "--filter-draws", "0"], "--filter-draws must be an integer >= 1"),
+        (["--collision-margin", "0.003"], "--collision-margin needs --collision-filter"),
+        (["--filter-draws", "2"], "--filter-draws needs --collision-filter"),
+        (["--collision-filter", "--seeds", "0,1"], "--seeds does not combine --collision-filter"),
         (
             ["--experiment", "timing", "--collision-filter"],
             "--collision-filter is for the average and partial experiments",
@@ -499,7 +505,35 @@ def test_collision_filter_keeps_grasps_whose_hand_holds_no_cloud_point(
         assert 0.0 <= row["filter_pass"] <= 100.0
         some_dropped |= bool((first_hits > 0).any())
     assert some_dropped, "the margin never dropped a grasp: the test checks nothing"
+    # a set still short after its draws is filled with the drawn grasps holding fewest points
+    draws.clear()
+    clouds.clear()
+    seen: list[np.ndarray] = []
+    pig = points_in_gripper
+
+    def spy_hits(points, grasps, margin=0.0, **kw):
+        seen.append(np.asarray(grasps))
+        return pig(points, grasps, margin=margin, **kw)
+
+    monkeypatch.setattr("equigrasp.gripper.points_in_gripper", spy_hits)
+    wide = ["--no-sim", "--grasps", "12", "--collision-filter", "--collision-margin", "0.049"]
+    res = _run(model_dir, tmp_path / "short", *wide, "--filter-draws", "1")
+    assert len(seen) == len(res["rows"])  # one draw each
+    for row, gen, first, cloud in zip(res["rows"], draws, seen, clouds, strict=True):
+        h = pig(cloud, first, margin=0.049)
+        assert row["filter_short"] == int((h > 0).sum())
+        np.testing.assert_array_equal(gen, first[np.argsort(h, kind="stable")])
+    assert any(r["filter_short"] > 0 for r in res["rows"]), "no set was short"
+    # a second draw is a new one (another seed), made only when the first fell short
+    seen.clear()
+    res = _run(model_dir, tmp_path / "two", *wide, "--filter-draws", "2")
+    k = 0
+    for row in res["rows"]:
+        if row["filter_draws"] == 2:
+            assert not np.allclose(seen[k], seen[k + 1]), "the second draw repeated the first"
+        k += int(row["filter_draws"])
+    assert k == len(seen) > len(res["rows"])
     assert res["summary"]["mean"]["filter_pass"] is not None
     md = next((tmp_path / "filtered").glob("*.md")).read_text()
-    assert "Collision filter on the input cloud (hand boxes grown by 10 mm, up to 3 draws)" in md
+    assert "Collision filter on the cloud given to the model (hand boxes grown by 10 mm" in md
     assert "filter_pass" not in plain["summary"]["mean"]

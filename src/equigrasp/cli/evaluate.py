@@ -199,16 +199,22 @@ def _check_args(args: argparse.Namespace) -> None:
             )
     if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
         raise ValueError(f"--out {args.out} is a file, not a folder")
-    margin = getattr(args, "collision_margin", 0.0)
-    if not (math.isfinite(margin) and abs(margin) < 0.05):
-        raise ValueError(f"--collision-margin must be in (-0.05, 0.05) m, got {margin}")
-    if getattr(args, "filter_draws", 4) < 1:
-        raise ValueError(f"--filter-draws must be an integer >= 1, got {args.filter_draws}")
-    if getattr(args, "collision_filter", False) and args.experiment not in ("average", "partial"):
+    margin, draws = getattr(args, "collision_margin", None), getattr(args, "filter_draws", None)
+    if margin is not None and not (math.isfinite(margin) and abs(margin) < 0.05):
+        raise ValueError(f"--collision-margin must be in (-0.05, 0.05) metres, got {margin}")
+    if draws is not None and draws < 1:
+        raise ValueError(f"--filter-draws must be an integer >= 1, got {draws}")
+    if not getattr(args, "collision_filter", False):
+        for option, given in (("--collision-margin", margin), ("--filter-draws", draws)):
+            if given is not None:
+                raise ValueError(f"{option} needs --collision-filter")
+    elif args.experiment not in ("average", "partial"):
         raise ValueError(
-            "--collision-filter is for the average and partial experiments, not "
-            f"{args.experiment!r}"
+            "--collision-filter is for the average and partial experiments (run --experiment "
+            f"average or partial), not {args.experiment!r}"
         )
+    elif args.seeds:
+        raise ValueError("--seeds does not combine --collision-filter runs: run one --seed each")
 
 
 def _config(args: argparse.Namespace, saved: dict[str, Any] | None) -> dict[str, Any]:
@@ -264,6 +270,8 @@ def _check_compare_args(args: argparse.Namespace) -> None:
         ("--references", args.references),
         ("--label", args.label),
         ("--collision-filter", getattr(args, "collision_filter", False)),
+        ("--collision-margin", getattr(args, "collision_margin", None) is not None),
+        ("--filter-draws", getattr(args, "filter_draws", None) is not None),
     ):
         if given:
             raise ValueError(f"{option} is for one model (--model), not for --compare")
@@ -522,8 +530,8 @@ def _run(args: argparse.Namespace) -> int:
         sim_overrides=sim_overrides,
         precision=getattr(args, "precision", "full"),
         collision_filter=getattr(args, "collision_filter", False),
-        collision_margin=float(getattr(args, "collision_margin", 0.0)),
-        filter_draws=int(getattr(args, "filter_draws", 4)),
+        collision_margin=float(getattr(args, "collision_margin", None) or 0.0),
+        filter_draws=int(getattr(args, "filter_draws", None) or 4),
     )
     progress = not args.no_progress
     num_points = d.get("num_points")
@@ -723,19 +731,19 @@ def add_parser(subparsers: Any) -> None:
         "--collision-filter",
         action="store_true",
         help="average/partial, one --model: keep only grasps whose open hand holds no point of "
-        "the input cloud, drawing again until --grasps pass (what `sample --filter-collisions` "
-        "users keep)",
+        "the cloud given to the model, drawing again until --grasps pass (what users of "
+        "`sample --filter-collisions` keep when they pass that cloud)",
     )
     p.add_argument(
         "--collision-margin",
         type=float,
-        default=0.0,
-        help="--collision-filter: grow the hand's boxes by this much (m; default 0)",
+        default=None,
+        help="--collision-filter: grow the hand's boxes by this much (metres; default 0)",
     )
     p.add_argument(
         "--filter-draws",
         type=int,
-        default=4,
+        default=None,
         help="--collision-filter: at most this many draws of --grasps each (default 4)",
     )
     p.add_argument("--threads", type=int, default=None)

@@ -109,10 +109,13 @@ def _check_args(args: argparse.Namespace) -> None:
         )
     if args.threads is not None and args.threads < 1:
         raise ValueError(f"--threads must be a positive integer, got {args.threads}")
-    if not (math.isfinite(args.collision_margin) and abs(args.collision_margin) < 0.05):
-        raise ValueError(
-            f"--collision-margin must be in (-0.05, 0.05) metres, got {args.collision_margin}"
-        )
+    if args.collision_margin is not None:
+        if not (math.isfinite(args.collision_margin) and abs(args.collision_margin) < 0.05):
+            raise ValueError(
+                f"--collision-margin must be in (-0.05, 0.05) metres, got {args.collision_margin}"
+            )
+        if not args.filter_collisions:
+            raise ValueError("--collision-margin needs --filter-collisions")
     if args.out and Path(args.out).suffix.lower() not in (".npz", ".json"):
         raise ValueError(f"--out must end in .npz or .json, got {args.out}")
     if args.device is not None:
@@ -184,7 +187,7 @@ def _run(args: argparse.Namespace) -> int:
             steps=args.steps,
             solver=args.solver,
             filter_collisions=args.filter_collisions,
-            collision_margin=args.collision_margin,
+            collision_margin=args.collision_margin or 0.0,
             table_plane=_table_plane(args.table_plane),
             keep_invalid=True,
             pregrasp_distance=args.pregrasp,
@@ -211,6 +214,8 @@ def _run(args: argparse.Namespace) -> int:
         **flow,
         "seed": args.seed,
         "pregrasp_offset": args.pregrasp,
+        "filter_collisions": bool(args.filter_collisions),
+        "collision_margin": (args.collision_margin or 0.0) if args.filter_collisions else None,
         "frame": "input cloud, metres; hand frame: origin at the hand base, +z approach, x closing",
     }
     arrays = {
@@ -310,7 +315,7 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument(
         "--collision-margin",
         type=float,
-        default=0.0,
+        default=None,
         help="--filter-collisions: grow the hand's boxes by this much (metres; default 0)",
     )
     p.add_argument(

@@ -585,6 +585,9 @@ def per_object_table(result: dict[str, Any], kinds: dict[str, str] | None = None
     with_failures = any("failures" in o for o in result["summary"]["per_object"])
     if with_failures:  # the model's failed grasps by reason, summed over rotations/views
         head.append("model failures: " + " / ".join(reasons))
+    filtered = any("filter_pass" in o for o in result["summary"]["per_object"])
+    if filtered:  # the collision filter's pass rate (mean over rotations/views)
+        head.append("model: collision filter passing %")
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
 
     def fmt(x: Any, d: int) -> str:
@@ -598,6 +601,8 @@ def per_object_table(result: dict[str, Any], kinds: dict[str, str] | None = None
         if with_failures:
             f = o.get("failures")
             cells.append(" / ".join(str(f.get(k, 0)) for k in reasons) if f else "-")
+        if filtered:
+            cells.append(fmt(o.get("filter_pass"), 1))
         lines.append("| " + " | ".join(cells) + " |")
     means = ["**mean over objects**", "", ""]
     for label, _s in cols:
@@ -611,5 +616,8 @@ def per_object_table(result: dict[str, Any], kinds: dict[str, str] | None = None
             for k in reasons:
                 tot[k] += int((o.get("failures") or {}).get(k, 0))
         means.append("total " + " / ".join(str(tot[k]) for k in reasons))
+    if filtered:
+        vals = [o["filter_pass"] for o in result["summary"]["per_object"] if "filter_pass" in o]
+        means.append(fmt(float(np.mean(vals)), 1))
     lines.append("| " + " | ".join(means) + " |")
     return "\n".join(lines) + "\n"

@@ -89,14 +89,17 @@ def _filter_note(res: dict[str, Any]) -> str:
     s = res["settings"]
     if not s.get("collision_filter"):
         return ""
-    rows = res.get("rows", [])
-    passed = res["summary"]["mean"].get("filter_pass")
+    rows = [r for r in res.get("rows", []) if "filter_pass" in r]
+    drawn = sum(float(r["filter_draws"]) for r in rows)  # draws of `grasps` grasps each
+    passed = sum(float(r["filter_pass"]) * float(r["filter_draws"]) for r in rows)
     short = sum(int(r.get("filter_short", 0)) for r in rows)
+    refs = " The held-out labelled grasps are not filtered." if res.get("references") else ""
     return (
-        f" Collision filter on the input cloud (hand boxes grown by "
+        f" Collision filter on the cloud given to the model (hand boxes grown by "
         f"{1000 * float(s['collision_margin']):g} mm, up to {s['filter_draws']} draws): "
-        f"{_fmt(passed, 1)}% of the drawn grasps passed"
+        f"{_fmt(passed / drawn if drawn else None, 1)}% of all drawn grasps passed"
         + (f"; {short} grasps filled in from failing ones." if short else ".")
+        + refs
     )
 
 
