@@ -260,18 +260,20 @@ def _draw(
     n = settings.grasps
     drawn: list[np.ndarray] = []
     hits: list[np.ndarray] = []
+    passed = 0
     for d in range(max(1, int(settings.filter_draws))):
         gen = sample((11,) if d == 0 else (11, d))  # the first draw is the unfiltered one
         drawn.append(gen)
         hits.append(points_in_gripper(cloud, gen, margin=float(settings.collision_margin)))
-        if int(sum((h == 0).sum() for h in hits)) >= n:
+        passed += int((hits[-1] == 0).sum())
+        if passed >= n:
             break
     G, H = np.concatenate(drawn), np.concatenate(hits)
     order = np.argsort(H, kind="stable")  # passing grasps first, in draw order
     info = {
-        "filter_pass": 100.0 * float(np.mean(H == 0)),
+        "filter_pass": 100.0 * passed / len(H),
         "filter_draws": float(len(drawn)),
-        "filter_short": float(max(0, n - int((H == 0).sum()))),
+        "filter_short": float(max(0, n - passed)),
     }
     return G[order[:n]], info
 
@@ -364,14 +366,7 @@ def run_average(
 
 def _keys(rows: list[dict[str, Any]]) -> tuple[str, ...]:
     """The summarised row values: EMD and success, and the filter's pass rate if any."""
-    return (
-        ("emd", "success", "filter_pass")
-        if any("filter_pass" in r for r in rows)
-        else (
-            "emd",
-            "success",
-        )
-    )
+    return ("emd", "success") + (("filter_pass",) if any("filter_pass" in r for r in rows) else ())
 
 
 def _canonical(records: Sequence[Any], num_points: int | None, seed: int, dtype: Any) -> Any:
