@@ -353,16 +353,18 @@ def test_shipped_baseline_cards_give_the_results_of_their_own_weights() -> None:
 
 
 def test_filtered_results_on_a_card_are_those_of_its_files() -> None:
-    """A card's ``with_collision_filter`` numbers are the filtered evaluations' own, run
-    through the filter at the margin the setting names."""
+    """A card's ``with_collision_filter`` (and ``_dense``) numbers are the filtered
+    evaluations' own, run through the filter at the margin and with the extra points of the
+    view that the setting names."""
     import numpy as np
 
     from equigrasp.pretrained import PRETRAINED, model_card
 
-    cards = {n: model_card(n)["results"].get("with_collision_filter") for n in PRETRAINED}
-    cards = {n: c for n, c in cards.items() if c}
-    assert "partial" in cards
-    for name, card in cards.items():
+    keys = ("with_collision_filter", "with_collision_filter_dense")
+    cards = {(n, k): model_card(n)["results"].get(k) for n in PRETRAINED for k in keys}
+    cards = {nk: c for nk, c in cards.items() if c}
+    assert {("partial", k) for k in keys} <= set(cards)
+    for (name, key), card in cards.items():
         v4 = ROOT / card["v4_test"]["files"] / "partial.json"
         real = ROOT / card["real_objects"]["files"] / "partial.json"
         if not (v4.is_file() and real.is_file()):
@@ -371,6 +373,9 @@ def test_filtered_results_on_a_card_are_those_of_its_files() -> None:
             res = json.loads(path.read_text())
             assert res["settings"]["collision_filter"], path
             assert f"{1000 * res['settings']['collision_margin']:g} mm" in card["setting"]
+            extra = int(res["settings"].get("filter_points", 0))
+            assert (extra > 0) == key.endswith("_dense"), path
+            assert not extra or f"--filter-points {extra}" in card["setting"]
             assert res["provenance"]["model_steps"] == model_card(name)["training_steps"]
         res = json.loads(v4.read_text())["summary"]
         success = card["v4_test"]["simulated_success_pct"]

@@ -128,6 +128,40 @@ def test_partial_items_see_only_the_visible_surface(records: list[GraspRecord]) 
     assert train[0]["points"].shape == (512, 3)
 
 
+def test_extra_points_come_from_the_same_view(records: list[GraspRecord]) -> None:
+    """A denser render of a val item's view: on the moved surface, seen from the item's own
+    camera, reproducible, independent of the item's cloud; full clouds: surface samples."""
+    ds = GraspDataset(
+        records, "val", cloud="partial", num_rotations=2, num_views=3, dtype=torch.float64
+    )
+    for idx in (0, 7, len(ds) - 1):
+        item = ds[idx]
+        rec = records[item["object_index"]]
+        R, pose, view = (item[k].numpy() for k in ("rotation", "pose", "view"))
+        extra = ds.extra_points(idx, 2000)
+        assert extra.shape == (2000, 3)
+        np.testing.assert_array_equal(extra, ds.extra_points(idx, 2000))
+        assert _on_surface(rec.mesh, pose, extra) < 1e-9
+        canon = (extra - rec.mesh.centroid) @ R + rec.mesh.centroid
+        lo, hi = rec.mesh.bounds
+        cam = rec.mesh.centroid + max(0.8, float(np.linalg.norm(hi - lo))) * (R.T @ view)
+        assert visible_mask(rec.mesh, canon, cam).mean() > 0.98
+        # another view of the same object sees other parts of it
+        other = ds.extra_points(idx + 1 if idx + 1 < len(ds) else idx - 1, 2000)
+        assert not np.allclose(np.sort(extra, axis=0), np.sort(other, axis=0), atol=1e-3)
+        # not the item's own points
+        pts = item["points"].numpy()
+        assert np.abs(extra[: len(pts)] - pts).max() > 1e-3
+    full = GraspDataset(records, "test", cloud="full", num_rotations=2, dtype=torch.float64)
+    item = full[1]
+    extra = full.extra_points(1, 300)
+    assert _on_surface(records[item["object_index"]].mesh, item["pose"].numpy(), extra) < 1e-9
+    with pytest.raises(ValueError, match="positive integer"):
+        full.extra_points(1, 0)
+    with pytest.raises(ValueError, match="val/test items"):
+        GraspDataset(records, "train").extra_points(0, 10)
+
+
 def test_collate(records: list[GraspRecord]) -> None:
     ds = GraspDataset(records, "val", num_rotations=1, num_points=256)
     batch = collate_grasps([ds[i] for i in range(3)])

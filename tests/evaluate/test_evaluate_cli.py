@@ -404,6 +404,8 @@ def test_seeds_errors(model_dir: Path, capsys) -> None:
         (["--collision-filter", "--filter-draws", "0"], "--filter-draws must be an integer >= 1"),
         (["--collision-margin", "0.003"], "--collision-margin needs --collision-filter"),
         (["--filter-draws", "2"], "--filter-draws needs --collision-filter"),
+        (["--filter-points", "2000"], "--filter-points needs --collision-filter"),
+        (["--collision-filter", "--filter-points", "0"], "--filter-points must be an integer"),
         (["--collision-filter", "--seeds", "0,1"], "--seeds does not combine --collision-filter"),
         (
             ["--experiment", "timing", "--collision-filter"],
@@ -466,8 +468,8 @@ def test_collision_filter_keeps_grasps_whose_hand_holds_no_cloud_point(
     clouds: list[np.ndarray] = []
     real = experiments._draw
 
-    def spy(model, points, settings, index):
-        gen, info = real(model, points, settings, index)
+    def spy(model, points, settings, index, extra=None):
+        gen, info = real(model, points, settings, index, extra)
         clouds.append(points.double().numpy())
         draws.append(gen)
         return gen, info
@@ -537,3 +539,48 @@ def test_collision_filter_keeps_grasps_whose_hand_holds_no_cloud_point(
     md = next((tmp_path / "filtered").glob("*.md")).read_text()
     assert "Collision filter on the cloud given to the model (hand boxes grown by 10 mm" in md
     assert "filter_pass" not in plain["summary"]["mean"]
+
+
+def test_filter_points_add_a_denser_view_to_the_filtered_cloud(
+    model_dir: Path, tmp_path: Path, monkeypatch
+) -> None:
+    """With --filter-points the filter checks the model's cloud and that many more points of
+    the same view: no kept grasp holds one of either, the model still sees only its own
+    cloud, and the extra points drop grasps the model's cloud alone would have kept."""
+    from equigrasp.evaluate import experiments
+    from equigrasp.gripper import points_in_gripper
+
+    seen: list[tuple[np.ndarray, np.ndarray | None, np.ndarray]] = []
+    real = experiments._draw
+
+    def spy(model, points, settings, index, extra=None):
+        gen, info = real(model, points, settings, index, extra)
+        seen.append((points.double().numpy(), extra, gen))
+        return gen, info
+
+    monkeypatch.setattr(experiments, "_draw", spy)
+    opts = ["--no-sim", "--grasps", "12", "--collision-filter", "--collision-margin", "0.004"]
+    alone = _run(model_dir, tmp_path / "alone", *opts, "--filter-draws", "1")
+    kept_alone = [g for _, _, g in seen]
+    assert all(e is None for _, e, _ in seen)
+    seen.clear()
+    res = _run(
+        model_dir, tmp_path / "dense", *opts, "--filter-draws", "1", "--filter-points", "3000"
+    )
+    assert res["settings"]["filter_points"] == 3000
+    more_hits = False
+    for (cloud, extra, gen), row, before in zip(seen, res["rows"], kept_alone, strict=True):
+        assert extra is not None and extra.shape == (3000, 3)
+        both = np.concatenate([cloud, extra])
+        hits = points_in_gripper(both, gen, margin=0.004)
+        short = int(row["filter_short"])
+        assert (hits[: len(gen) - short] == 0).all()
+        # the same single draw as without the extra points, in another order
+        flat = [np.sort(g.reshape(len(g), -1), axis=0) for g in (gen, before)]
+        np.testing.assert_array_equal(*flat)
+        alone_hits = points_in_gripper(cloud, before, margin=0.004)
+        more_hits |= int((hits > 0).sum()) > int((alone_hits > 0).sum())
+    assert more_hits, "the extra points never dropped a grasp: the test checks nothing"
+    assert res["summary"]["mean"]["filter_pass"] <= alone["summary"]["mean"]["filter_pass"]
+    md = next((tmp_path / "dense").glob("*.md")).read_text()
+    assert "the cloud given to the model and 3000 more points of the same view" in md

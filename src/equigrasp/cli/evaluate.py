@@ -204,8 +204,15 @@ def _check_args(args: argparse.Namespace) -> None:
         raise ValueError(f"--collision-margin must be in (-0.05, 0.05) metres, got {margin}")
     if draws is not None and draws < 1:
         raise ValueError(f"--filter-draws must be an integer >= 1, got {draws}")
+    extra = getattr(args, "filter_points", None)
+    if extra is not None and not 1 <= extra <= 100_000:
+        raise ValueError(f"--filter-points must be an integer in [1, 100000], got {extra}")
     if not getattr(args, "collision_filter", False):
-        for option, given in (("--collision-margin", margin), ("--filter-draws", draws)):
+        for option, given in (
+            ("--collision-margin", margin),
+            ("--filter-draws", draws),
+            ("--filter-points", extra),
+        ):
             if given is not None:
                 raise ValueError(f"{option} needs --collision-filter")
     elif args.experiment not in ("average", "partial"):
@@ -272,6 +279,7 @@ def _check_compare_args(args: argparse.Namespace) -> None:
         ("--collision-filter", getattr(args, "collision_filter", False)),
         ("--collision-margin", getattr(args, "collision_margin", None) is not None),
         ("--filter-draws", getattr(args, "filter_draws", None) is not None),
+        ("--filter-points", getattr(args, "filter_points", None) is not None),
     ):
         if given:
             raise ValueError(f"{option} is for one model (--model), not for --compare")
@@ -532,6 +540,7 @@ def _run(args: argparse.Namespace) -> int:
         collision_filter=getattr(args, "collision_filter", False),
         collision_margin=float(getattr(args, "collision_margin", None) or 0.0),
         filter_draws=int(getattr(args, "filter_draws", None) or 4),
+        filter_points=int(getattr(args, "filter_points", None) or 0),
     )
     progress = not args.no_progress
     num_points = d.get("num_points")
@@ -745,6 +754,14 @@ def add_parser(subparsers: Any) -> None:
         type=int,
         default=None,
         help="--collision-filter: at most this many draws of --grasps each (default 4)",
+    )
+    p.add_argument(
+        "--filter-points",
+        type=int,
+        default=None,
+        help="--collision-filter: the filter also sees this many more points of the same "
+        "view (partial: a denser render from the same camera, as a depth capture has; full: "
+        "more surface samples); default 0, the model's cloud only",
     )
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--no-progress", action="store_true")

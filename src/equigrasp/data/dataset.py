@@ -162,16 +162,23 @@ class GraspDataset(Dataset):
 
     # ------------------------------------------------------------------ sampling
     def _cloud(
-        self, obj: int, R: np.ndarray, view_item: np.ndarray | None, rng: np.random.Generator
+        self,
+        obj: int,
+        R: np.ndarray,
+        view_item: np.ndarray | None,
+        rng: np.random.Generator,
+        n: int | None = None,
     ) -> np.ndarray:
-        """Canonical-frame cloud ``(N, 3)`` for rotation ``R`` and item-frame view."""
+        """Canonical-frame cloud ``(n, 3)`` (default ``num_points``) for rotation ``R`` and
+        item-frame view."""
         rec, c = self.records[obj], self.centers[obj]
+        n = self.num_points if n is None else int(n)
         if view_item is None:
-            return sample_surface(rec.mesh, self.num_points, rng)
+            return sample_surface(rec.mesh, n, rng)
         return sample_partial(
             rec.mesh,
             R.T @ view_item,
-            self.num_points,
+            n,
             rng,
             distance=self.partial_distance,
             center=c,
@@ -235,6 +242,25 @@ class GraspDataset(Dataset):
             "rotation_index": rot_i,
             "view_index": view_i,
         }
+
+    def extra_points(self, index: int, n: int) -> np.ndarray:
+        """``n`` more points ``(n, 3)`` float64 of val/test item ``index``'s view, in the
+        item's frame, drawn independently of its cloud: for partial clouds a render from
+        the same camera (what a denser depth capture of the same view adds), for full clouds
+        area-uniform surface samples. The same ``(index, n)`` gives the same points."""
+        if self.train:
+            raise ValueError("extra_points is for val/test items (train items are random)")
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n <= 0:
+            raise ValueError(f"extra_points: the point count must be a positive integer, got {n!r}")
+        obj, rot_i, view_i = self.locate(int(index))
+        rec, c = self.records[obj], self.centers[obj]
+        R = self.rotations[rot_i]
+        rng = np.random.default_rng(
+            [self.seed, zlib.crc32(rec.name.encode()), rot_i, max(view_i, 0), 13]
+        )
+        view = self.views[view_i] if self.cloud == "partial" else None
+        pts = self._cloud(obj, R, view, rng, n)
+        return (pts - c) @ R.T + c
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         index = int(index)

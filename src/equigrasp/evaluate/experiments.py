@@ -86,8 +86,12 @@ class EvalSettings:
             :mod:`equigrasp.gripper` grown by ``collision_margin`` m) holds none of the
             input cloud's points, drawing again (up to ``filter_draws`` draws of ``grasps``
             each, the first one the unfiltered draw) until ``grasps`` pass; a set still
-            short is filled with the drawn grasps holding the fewest points. Uses only the
-            cloud the model sees (for partial clouds: the seen points), never the mesh.
+            short is filled with the drawn grasps holding the fewest points. Uses the cloud
+            the model sees (for partial clouds: the seen points), never the mesh beyond it.
+        filter_points: the filter also sees this many more points of the same view
+            (:meth:`~equigrasp.data.dataset.GraspDataset.extra_points`: for partial clouds a
+            denser render from the same camera, as a depth capture holds thousands of points
+            where the model takes 512); 0 = the model's cloud only.
     """
 
     grasps: int = 100
@@ -103,6 +107,7 @@ class EvalSettings:
     collision_filter: bool = False
     collision_margin: float = 0.0
     filter_draws: int = 4
+    filter_points: int = 0
 
     def sim_config(self) -> Any:
         """The simulator's :class:`~equigrasp.sim.mujoco_sim.SimConfig` for these settings."""
@@ -235,12 +240,17 @@ def summarise(rows: list[dict[str, Any]], keys: Sequence[str] = ("emd", "success
 
 
 def _draw(
-    model: Any, points: torch.Tensor, settings: EvalSettings, index: int
+    model: Any,
+    points: torch.Tensor,
+    settings: EvalSettings,
+    index: int,
+    extra: np.ndarray | None = None,
 ) -> tuple[np.ndarray, dict[str, float] | None]:
     """``settings.grasps`` generated grasps ``(n, 4, 4)`` (float64) for ``points (N, 3)``,
     through the collision filter when ``settings.collision_filter`` (see
-    :class:`EvalSettings`), with ``{"filter_pass": % of drawn grasps passing, "filter_draws":
-    draws made, "filter_short": grasps filled in from failing ones}``; else ``None``."""
+    :class:`EvalSettings`; it checks ``points`` and ``extra (M, 3)`` if given), with
+    ``{"filter_pass": % of drawn grasps passing, "filter_draws": draws made, "filter_short":
+    grasps filled in from failing ones}``; else ``None``."""
     from equigrasp.gripper import points_in_gripper
 
     ref = next(model.parameters())
@@ -257,6 +267,8 @@ def _draw(
     if not settings.collision_filter:
         return sample((11,)), None
     cloud = points.double().cpu().numpy()
+    if extra is not None:
+        cloud = np.concatenate([cloud, np.asarray(extra, dtype=np.float64)])
     n = settings.grasps
     drawn: list[np.ndarray] = []
     hits: list[np.ndarray] = []
@@ -330,7 +342,12 @@ def run_average(
         if oracle:
             gen = _held_out(item["grasps"].double().numpy(), settings.grasps, item["name"], i)
         else:
-            gen, info = _draw(model, item["points"], settings, i)
+            extra = (
+                ds.extra_points(i, settings.filter_points)
+                if settings.collision_filter and settings.filter_points > 0
+                else None
+            )
+            gen, info = _draw(model, item["points"], settings, i, extra)
         row = {
             "name": item["name"],
             "category": item["category"],

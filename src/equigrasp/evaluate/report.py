@@ -94,8 +94,14 @@ def _filter_note(res: dict[str, Any]) -> str:
     passed = sum(float(r["filter_pass"]) * float(r["filter_draws"]) for r in rows)
     short = sum(int(r.get("filter_short", 0)) for r in rows)
     refs = " The held-out labelled grasps are not filtered." if res.get("references") else ""
+    extra = int(s.get("filter_points") or 0)
+    seen = (
+        f"the cloud given to the model and {extra} more points of the same view"
+        if extra
+        else "the cloud given to the model"
+    )
     return (
-        f" Collision filter on the cloud given to the model (hand boxes grown by "
+        f" Collision filter on {seen} (hand boxes grown by "
         f"{1000 * float(s['collision_margin']):g} mm, up to {s['filter_draws']} draws): "
         f"{_fmt(passed / drawn if drawn else None, 1)}% of all drawn grasps passed"
         + (f"; {short} grasps filled in from failing ones." if short else ".")
