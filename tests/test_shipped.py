@@ -367,9 +367,8 @@ def test_filtered_results_on_a_card_are_those_of_its_files() -> None:
     for (name, key), card in cards.items():
         v4 = ROOT / card["v4_test"]["files"] / "partial.json"
         real = ROOT / card["real_objects"]["files"] / "partial.json"
-        if not (v4.is_file() and real.is_file()):
-            continue
         for path in (v4, real):
+            assert path.is_file(), f"{name} card {key}: {path} is missing"
             res = json.loads(path.read_text())
             assert res["settings"]["collision_filter"], path
             assert f"{1000 * res['settings']['collision_margin']:g} mm" in card["setting"]

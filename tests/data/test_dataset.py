@@ -146,16 +146,24 @@ def test_extra_points_come_from_the_same_view(records: list[GraspRecord]) -> Non
         lo, hi = rec.mesh.bounds
         cam = rec.mesh.centroid + max(0.8, float(np.linalg.norm(hi - lo))) * (R.T @ view)
         assert visible_mask(rec.mesh, canon, cam).mean() > 0.98
-        # another view of the same object sees other parts of it
-        other = ds.extra_points(idx + 1 if idx + 1 < len(ds) else idx - 1, 2000)
-        assert not np.allclose(np.sort(extra, axis=0), np.sort(other, axis=0), atol=1e-3)
-        # not the item's own points
-        pts = item["points"].numpy()
-        assert np.abs(extra[: len(pts)] - pts).max() > 1e-3
+        # another view of the same object sees other parts of it: its points are mostly
+        # hidden from this item's camera
+        other_idx = idx + 1 if idx + 1 < len(ds) else idx - 1
+        other = ds.extra_points(other_idx, 2000)
+        assert ds.locate(other_idx)[0] == ds.locate(idx)[0]
+        canon_other = (other - rec.mesh.centroid) @ R + rec.mesh.centroid
+        assert visible_mask(rec.mesh, canon_other, cam).mean() < 0.9
+        # a draw of its own, not the item's cloud (same count: a reused key would repeat it)
+        assert not np.allclose(ds.extra_points(idx, ds.num_points), item["points"].numpy())
+    assert np.array_equal(ds.extra_points(-1, 50), ds.extra_points(len(ds) - 1, 50))
     full = GraspDataset(records, "test", cloud="full", num_rotations=2, dtype=torch.float64)
     item = full[1]
     extra = full.extra_points(1, 300)
     assert _on_surface(records[item["object_index"]].mesh, item["pose"].numpy(), extra) < 1e-9
+    # full clouds: one canonical draw, rotated with the object (items 0 and 1: two rotations)
+    c = records[0].mesh.centroid
+    back = [(full.extra_points(i, 300) - c) @ full[i]["rotation"].numpy() + c for i in (0, 1)]
+    np.testing.assert_allclose(back[0], back[1], atol=1e-12)
     with pytest.raises(ValueError, match="positive integer"):
         full.extra_points(1, 0)
     with pytest.raises(ValueError, match="val/test items"):

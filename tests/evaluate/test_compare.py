@@ -311,6 +311,10 @@ def test_a_model_sampled_at_its_own_precision(
         (["--compare", "a=full", "--model", "full"], "--compare names every model: leave out"),
         (["--compare", "a=full", "--experiment", "timing"], "--compare runs the average, "),
         (["--compare", "a=full", "--references"], "--references is for one model (--model)"),
+        (
+            ["--compare", "a=full", "--filter-points", "5"],
+            "--filter-points is for one model (--model)",
+        ),
         (["--compare", "a=/no/such/model"], "--compare a=/no/such/model: model file not found"),
         (
             ["--compare", "a=full", "b=paper_so3"],

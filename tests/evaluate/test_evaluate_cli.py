@@ -405,7 +405,8 @@ def test_seeds_errors(model_dir: Path, capsys) -> None:
         (["--collision-margin", "0.003"], "--collision-margin needs --collision-filter"),
         (["--filter-draws", "2"], "--filter-draws needs --collision-filter"),
         (["--filter-points", "2000"], "--filter-points needs --collision-filter"),
-        (["--collision-filter", "--filter-points", "0"], "--filter-points must be an integer"),
+        (["--collision-filter", "--filter-points", "-1"], "--filter-points must be an integer"),
+        (["--collision-filter", "--filter-points", "16385"], "in \\[0, 16384\\]"),
         (["--collision-filter", "--seeds", "0,1"], "--seeds does not combine --collision-filter"),
         (
             ["--experiment", "timing", "--collision-filter"],
@@ -541,25 +542,37 @@ def test_collision_filter_keeps_grasps_whose_hand_holds_no_cloud_point(
     assert "filter_pass" not in plain["summary"]["mean"]
 
 
+@pytest.mark.parametrize("experiment", ["average", "partial"])
 def test_filter_points_add_a_denser_view_to_the_filtered_cloud(
-    model_dir: Path, tmp_path: Path, monkeypatch
+    model_dir: Path, tmp_path: Path, monkeypatch, experiment: str
 ) -> None:
     """With --filter-points the filter checks the model's cloud and that many more points of
-    the same view: no kept grasp holds one of either, the model still sees only its own
-    cloud, and the extra points drop grasps the model's cloud alone would have kept."""
+    the same view (the item's own ``GraspDataset.extra_points``): no kept grasp holds one of
+    either, the model still sees only its own cloud, and the extra points drop grasps the
+    model's cloud alone would have kept."""
+    from equigrasp.data.dataset import GraspDataset
     from equigrasp.evaluate import experiments
     from equigrasp.gripper import points_in_gripper
 
     seen: list[tuple[np.ndarray, np.ndarray | None, np.ndarray]] = []
-    real = experiments._draw
+    made: dict[int, np.ndarray] = {}
+    real, real_extra = experiments._draw, GraspDataset.extra_points
 
     def spy(model, points, settings, index, extra=None):
         gen, info = real(model, points, settings, index, extra)
+        assert extra is None or extra is made[index], "not the item's own extra points"
         seen.append((points.double().numpy(), extra, gen))
         return gen, info
 
+    def spy_extra(self, index, n):
+        assert self.cloud == ("partial" if experiment == "partial" else "full")
+        made[index] = real_extra(self, index, n)
+        return made[index]
+
     monkeypatch.setattr(experiments, "_draw", spy)
+    monkeypatch.setattr(GraspDataset, "extra_points", spy_extra)
     opts = ["--no-sim", "--grasps", "12", "--collision-filter", "--collision-margin", "0.004"]
+    opts += ["--experiment", experiment]
     alone = _run(model_dir, tmp_path / "alone", *opts, "--filter-draws", "1")
     kept_alone = [g for _, _, g in seen]
     assert all(e is None for _, e, _ in seen)
@@ -582,5 +595,6 @@ def test_filter_points_add_a_denser_view_to_the_filtered_cloud(
         more_hits |= int((hits > 0).sum()) > int((alone_hits > 0).sum())
     assert more_hits, "the extra points never dropped a grasp: the test checks nothing"
     assert res["summary"]["mean"]["filter_pass"] <= alone["summary"]["mean"]["filter_pass"]
+    assert len(made) == len(res["rows"])
     md = next((tmp_path / "dense").glob("*.md")).read_text()
     assert "the cloud given to the model and 3000 more points of the same view" in md

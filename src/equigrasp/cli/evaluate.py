@@ -49,6 +49,10 @@ from typing import Any
 
 from equigrasp.pretrained import BASELINES, PRETRAINED
 
+# the most points `predict` checks (equigrasp.data.pointcloud.PRESAMPLE_POINTS; not imported
+# here: the parser is built without trimesh)
+MAX_FILTER_POINTS = 16384
+
 __all__ = ["add_parser"]
 
 EXPERIMENTS = ("average", "consistency", "partial", "timing")
@@ -205,8 +209,11 @@ def _check_args(args: argparse.Namespace) -> None:
     if draws is not None and draws < 1:
         raise ValueError(f"--filter-draws must be an integer >= 1, got {draws}")
     extra = getattr(args, "filter_points", None)
-    if extra is not None and not 1 <= extra <= 100_000:
-        raise ValueError(f"--filter-points must be an integer in [1, 100000], got {extra}")
+    if extra is not None and not 0 <= extra <= MAX_FILTER_POINTS:
+        raise ValueError(
+            f"--filter-points must be an integer in [0, {MAX_FILTER_POINTS}] (the most points "
+            f"`predict` checks), got {extra}"
+        )
     if not getattr(args, "collision_filter", False):
         for option, given in (
             ("--collision-margin", margin),
@@ -740,8 +747,9 @@ def add_parser(subparsers: Any) -> None:
         "--collision-filter",
         action="store_true",
         help="average/partial, one --model: keep only grasps whose open hand holds no point of "
-        "the cloud given to the model, drawing again until --grasps pass (what users of "
-        "`sample --filter-collisions` keep when they pass that cloud)",
+        "the cloud given to the model (and of --filter-points more points of its view), drawing "
+        "again until --grasps pass (what users of `sample --filter-collisions` keep when they "
+        "pass that cloud)",
     )
     p.add_argument(
         "--collision-margin",
@@ -761,7 +769,7 @@ def add_parser(subparsers: Any) -> None:
         default=None,
         help="--collision-filter: the filter also sees this many more points of the same "
         "view (partial: a denser render from the same camera, as a depth capture has; full: "
-        "more surface samples); default 0, the model's cloud only",
+        "more surface samples); default 0, the model's cloud only; at most 16384",
     )
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--no-progress", action="store_true")

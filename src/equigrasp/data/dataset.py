@@ -247,19 +247,27 @@ class GraspDataset(Dataset):
         """``n`` more points ``(n, 3)`` float64 of val/test item ``index``'s view, in the
         item's frame, drawn independently of its cloud: for partial clouds a render from
         the same camera (what a denser depth capture of the same view adds), for full clouds
-        area-uniform surface samples. The same ``(index, n)`` gives the same points."""
+        area-uniform surface samples, one canonical draw rotated (as the items' clouds are).
+        The same ``(index, n)`` gives the same points; negative indices count from the end."""
         if self.train:
             raise ValueError("extra_points is for val/test items (train items are random)")
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n <= 0:
             raise ValueError(f"extra_points: the point count must be a positive integer, got {n!r}")
-        obj, rot_i, view_i = self.locate(int(index))
+        index = int(index)
+        obj, rot_i, view_i = self.locate(index + len(self) if index < 0 else index)
         rec, c = self.records[obj], self.centers[obj]
         R = self.rotations[rot_i]
+        rot_key = rot_i if self.cloud == "partial" else 0
         rng = np.random.default_rng(
-            [self.seed, zlib.crc32(rec.name.encode()), rot_i, max(view_i, 0), 13]
+            [self.seed, zlib.crc32(rec.name.encode()), rot_key, max(view_i, 0), 13]
         )
         view = self.views[view_i] if self.cloud == "partial" else None
-        pts = self._cloud(obj, R, view, rng, n)
+        try:
+            pts = self._cloud(obj, R, view, rng, n)
+        except ValueError as exc:
+            raise ValueError(
+                f"{rec.name} ({rec.source}), rotation {rot_i}, view {view_i}: {exc}"
+            ) from exc
         return (pts - c) @ R.T + c
 
     def __getitem__(self, index: int) -> dict[str, Any]:

@@ -87,7 +87,7 @@ class EvalSettings:
             input cloud's points, drawing again (up to ``filter_draws`` draws of ``grasps``
             each, the first one the unfiltered draw) until ``grasps`` pass; a set still
             short is filled with the drawn grasps holding the fewest points. Uses the cloud
-            the model sees (for partial clouds: the seen points), never the mesh beyond it.
+            the model sees (for partial clouds: the seen points), never the unseen surface.
         filter_points: the filter also sees this many more points of the same view
             (:meth:`~equigrasp.data.dataset.GraspDataset.extra_points`: for partial clouds a
             denser render from the same camera, as a depth capture holds thousands of points
