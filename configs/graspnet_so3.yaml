@@ -29,7 +29,7 @@ train:
   grasps_per_cloud: 64
   lr: 2.0e-4
   weight_decay: 0.0
-  precision: bf16   # the backbones in bfloat16 (1.4x faster a step here; docs/speed.md)
+  precision: bf16   # the backbones in bfloat16 (1.4x faster a step with AMX; without it use full: docs/speed.md)
   checkpoint_every: 500
   log_every: 10
 val:

@@ -20,7 +20,7 @@ train:
   grasps_per_cloud: 200
   lr: 5.0e-4
   weight_decay: 0.0
-  precision: bf16   # the point-feature MLP in bfloat16 (2.0x faster a step here; docs/speed.md)
+  precision: bf16   # the point-feature MLP in bfloat16 (2.0x faster a step with AMX; without it use full: docs/speed.md)
   checkpoint_every: 500
   log_every: 10
 val:
