@@ -587,7 +587,7 @@ def per_object_table(result: dict[str, Any], kinds: dict[str, str] | None = None
         head.append("model failures: " + " / ".join(reasons))
     filtered = any("filter_pass" in o for o in result["summary"]["per_object"])
     if filtered:  # the collision filter's pass rate (mean over rotations/views)
-        head.append("model: collision filter passing %")
+        head.append("model: collision filter passing % (mean over views)")
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
 
     def fmt(x: Any, d: int) -> str:
