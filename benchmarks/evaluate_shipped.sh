@@ -63,7 +63,7 @@ FILTER=(--collision-filter --collision-margin 0.003)
   --experiment partial "${FILTER[@]}" --model "$M/partial" --label partial \
   --out "$OUT/partial/v4_filtered" > /dev/null 2>&1 &
 wait
-# and with 4096 more points of each view in the filter (a depth capture's density)
+# and with 4096 more points of each view in the filter (denser than the model's 512)
 mkdir -p "$OUT/real/partial_filtered_dense" "$OUT/partial/v4_filtered_dense"
 "$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --set data.root=real --experiment partial \
   "${FILTER[@]}" --filter-points 4096 --model "$M/partial" --label partial \

@@ -52,7 +52,7 @@ def main() -> None:
     keep = {f for f in EvalSettings.__dataclass_fields__ if f in s}
     settings = EvalSettings(**{k: s[k] for k in keep})
     names = {r["name"] for r in res["rows"]}
-    records = [r for r in load_records({"root": prov["data_root"]}, ["test"])["test"]]
+    records = load_records({"root": prov["data_root"]}, ["test"])["test"]
     records = [r for r in records if r.name in names]
     ds = GraspDataset(
         records,

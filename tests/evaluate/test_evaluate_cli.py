@@ -598,3 +598,10 @@ def test_filter_points_add_a_denser_view_to_the_filtered_cloud(
     assert len(made) == len(res["rows"])
     md = next((tmp_path / "dense").glob("*.md")).read_text()
     assert "the cloud given to the model and 3000 more points of the same view" in md
+
+
+def test_the_filter_points_cap_is_what_predict_checks() -> None:
+    from equigrasp.cli.evaluate import MAX_FILTER_POINTS
+    from equigrasp.data.pointcloud import PRESAMPLE_POINTS
+
+    assert MAX_FILTER_POINTS == PRESAMPLE_POINTS

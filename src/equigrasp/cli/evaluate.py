@@ -769,7 +769,7 @@ def add_parser(subparsers: Any) -> None:
         default=None,
         help="--collision-filter: the filter also sees this many more points of the same "
         "view (partial: a denser render from the same camera, as a depth capture has; full: "
-        "more surface samples); default 0, the model's cloud only; at most 16384",
+        f"more surface samples); default 0, the model's cloud only; at most {MAX_FILTER_POINTS}",
     )
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--no-progress", action="store_true")

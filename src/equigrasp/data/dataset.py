@@ -210,22 +210,8 @@ class GraspDataset(Dataset):
                 grasps = grasps[np.sort(rng.choice(len(grasps), self.max_grasps, replace=False))]
         else:
             R = self.rotations[rot_i]
-            # full clouds: one canonical sample per object, rotated (so rotations differ by
-            # the rotation alone); partial clouds: one sample per (rotation, view)
-            rot_key = rot_i if self.cloud == "partial" else 0
-            rng = np.random.default_rng(
-                [self.seed, zlib.crc32(rec.name.encode()), rot_key, max(view_i, 0), 7]
-            )
-            if self.cloud == "partial":
-                view = self.views[view_i]
-                try:
-                    pts = self._cloud(obj, R, view, rng)
-                except ValueError as exc:
-                    raise ValueError(
-                        f"{rec.name} ({rec.source}), rotation {rot_i}, view {view_i}: {exc}"
-                    ) from exc
-            else:
-                pts = self._cloud(obj, R, None, rng)
+            view = self.views[view_i] if self.cloud == "partial" else None
+            pts = self._fixed_cloud(obj, rot_i, view_i, self.num_points, 7)
         pose = object_pose(R, c)
         pts_item = (pts - c) @ R.T + c
         grasps_item = pose[None] @ grasps
@@ -255,20 +241,26 @@ class GraspDataset(Dataset):
             raise ValueError(f"extra_points: the point count must be a positive integer, got {n!r}")
         index = int(index)
         obj, rot_i, view_i = self.locate(index + len(self) if index < 0 else index)
-        rec, c = self.records[obj], self.centers[obj]
-        R = self.rotations[rot_i]
+        c = self.centers[obj]
+        pts = self._fixed_cloud(obj, rot_i, view_i, int(n), 13)
+        return (pts - c) @ self.rotations[rot_i].T + c
+
+    def _fixed_cloud(self, obj: int, rot_i: int, view_i: int, n: int, salt: int) -> np.ndarray:
+        """Canonical-frame cloud ``(n, 3)`` of a val/test item, seeded by the item and
+        ``salt``: full clouds one canonical sample per object, rotated (so rotations differ
+        by the rotation alone); partial clouds one sample per (rotation, view)."""
+        rec = self.records[obj]
         rot_key = rot_i if self.cloud == "partial" else 0
         rng = np.random.default_rng(
-            [self.seed, zlib.crc32(rec.name.encode()), rot_key, max(view_i, 0), 13]
+            [self.seed, zlib.crc32(rec.name.encode()), rot_key, max(view_i, 0), salt]
         )
         view = self.views[view_i] if self.cloud == "partial" else None
         try:
-            pts = self._cloud(obj, R, view, rng, n)
+            return self._cloud(obj, self.rotations[rot_i], view, rng, n)
         except ValueError as exc:
             raise ValueError(
                 f"{rec.name} ({rec.source}), rotation {rot_i}, view {view_i}: {exc}"
             ) from exc
-        return (pts - c) @ R.T + c
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         index = int(index)
