@@ -16,6 +16,8 @@ Usage (the full check of docs/speed.md; the reduced one uses ``--objects 2``)::
     python benchmarks/solver_steps.py --objects 5 --seed 0 \\
         --solvers rkmk4,euler --steps 20,12,10,8,6,4 --precisions full,bf16 \\
         --out docs/results/solver_steps/objects5_seed0
+    python benchmarks/solver_steps.py --combine docs/results/solver_steps/objects5_seed{0,1,2} \\
+        --out docs/results/solver_steps/objects5.md
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ from typing import Any
 import numpy as np
 
 REFERENCE = ("full", "rkmk4", 20)
+SUCCESS_BAR = 0.5  # points of simulated success a faster default may lose, on every seed
+EMD_BAR = 0.005  # EMD it may gain
 
 
 def _default_model() -> str:
@@ -112,6 +116,70 @@ def write_markdown(results: dict[str, Any], path: Path) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
+def combine_markdown(dirs: list[Path], path: Path) -> dict[str, Any]:
+    """One table over several seeds' sweeps (``results.json`` in each of ``dirs``).
+
+    Per setting and seed: the paired differences from the reference and their standard
+    errors; the setting passes when on every seed its success is at most ``SUCCESS_BAR``
+    points below the reference and its EMD at most ``EMD_BAR`` above. Returns
+    ``{setting: {"seeds": [...], "passes": bool}}``.
+    """
+    sweeps = [json.loads((d / "results.json").read_text()) for d in dirs]
+    for d, sw in zip(dirs, sweeps, strict=True):
+        if _key(*REFERENCE) not in sw["runs"]:
+            raise ValueError(f"{d}: no reference run {_key(*REFERENCE)} to compare with")
+    keys = [k for k in sweeps[0]["runs"] if all(k in sw["runs"] for sw in sweeps)]
+    first = sweeps[0]
+    lines = [
+        "# Grasp quality against solver and steps, over seeds",
+        "",
+        f"Model `{first['model']}`; {first['objects']} test objects per category of benchmark "
+        f"{first['data_root']}, {first['rotations']} rotations, {first['grasps']} grasps per "
+        f"object-rotation (all simulated), guidance {first['guidance']}; seeds "
+        + ", ".join(str(sw["seed"]) for sw in sweeps)
+        + ". Each cell: the paired difference from full precision, rkmk4, 20 steps at that "
+        "seed, +- its standard error over (object, rotation) rows. A setting passes when on "
+        f"every seed success is at most {SUCCESS_BAR} points below the reference and EMD at "
+        f"most {EMD_BAR} above.",
+        "",
+        "| setting | field evals | "
+        + " | ".join(f"seed {sw['seed']}: d success / d EMD" for sw in sweeps)
+        + " | mean d success | mean d EMD | passes |",
+        "|---|---|" + "---|" * len(sweeps) + "---|---|---|",
+    ]
+    verdicts: dict[str, Any] = {}
+    for key in keys:
+        _, solver, steps = key.split("/")
+        evals = int(steps) * (4 if solver == "rkmk4" else 1)
+        cells, per_seed = [], []
+        for sw in sweeps:
+            ref = sw["runs"][_key(*REFERENCE)]["rows"]
+            ds, se_s = _paired(sw["runs"][key]["rows"], ref, "success")
+            de, se_e = _paired(sw["runs"][key]["rows"], ref, "emd")
+            per_seed.append(
+                {
+                    "seed": sw["seed"],
+                    "d_success": ds,
+                    "se_success": se_s,
+                    "d_emd": de,
+                    "se_emd": se_e,
+                }
+            )
+            cells.append(f"{ds:+.2f} +- {se_s:.2f} / {de:+.4f} +- {se_e:.4f}")
+        ok = all(r["d_success"] >= -SUCCESS_BAR and r["d_emd"] <= EMD_BAR for r in per_seed)
+        verdicts[key] = {"seeds": per_seed, "passes": ok}
+        mean_s = float(np.mean([r["d_success"] for r in per_seed]))
+        mean_e = float(np.mean([r["d_emd"] for r in per_seed]))
+        lines.append(
+            f"| {key} | {evals} | "
+            + " | ".join(cells)
+            + f" | {mean_s:+.2f} | {mean_e:+.4f} | {'yes' if ok else 'no'} |"
+        )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines) + "\n")
+    return verdicts
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--model", help="model folder (default: the shipped full-cloud model)")
@@ -126,7 +194,20 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--data-root", default="v1", help="benchmark version of the test labels")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument(
+        "--combine",
+        type=Path,
+        nargs="+",
+        metavar="DIR",
+        help="instead of sweeping: one table over these sweeps' folders (seeds), to --out (.md)",
+    )
     args = ap.parse_args(argv)
+    if args.combine:
+        for d in args.combine:
+            if not (d / "results.json").is_file():
+                raise FileNotFoundError(f"--combine: no results.json in {d}")
+        combine_markdown(list(args.combine), args.out)
+        return
 
     solvers = [s for s in args.solvers.split(",") if s]
     precisions = [s for s in args.precisions.split(",") if s]
