@@ -82,7 +82,13 @@ def write_markdown(results: dict[str, Any], path: Path) -> None:
         "# Grasp quality against solver, steps and precision",
         "",
         f"Model `{results['model']}`; {results['objects']} test objects per category of "
-        f"benchmark {results['data_root']}, {results['rotations']} rotations, seed "
+        f"benchmark {results['data_root']}, {results['rotations']} rotations"
+        + (
+            f" x {results['views']} rendered partial views"
+            if results.get("cloud") == "partial"
+            else ""
+        )
+        + ", seed "
         f"{results['seed']}, {results['grasps']} grasps per object-rotation (all simulated), "
         f"guidance {results['guidance']}. Differences are paired (same clouds, rotations and "
         "prior samples) against full precision, rkmk4, 20 steps; +- is the standard error "
@@ -192,6 +198,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--guidance", type=float, default=2.0)
     ap.add_argument("--grasps", type=int, default=100)
     ap.add_argument("--data-root", default="v1", help="benchmark version of the test labels")
+    ap.add_argument(
+        "--cloud",
+        choices=("full", "partial"),
+        default="full",
+        help="full clouds, or rendered partial views (--views per rotation; for `partial`)",
+    )
+    ap.add_argument("--views", type=int, default=3, help="partial views per rotation")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument(
@@ -249,7 +262,11 @@ def main(argv: list[str] | None = None) -> None:
         guidance=args.guidance,
         grasps=args.grasps,
         data_root=args.data_root,
+        views=args.views,
     )
+    if results.get("runs") and results.get("cloud", "full") != args.cloud:
+        raise ValueError(f"{path} holds a sweep on {results['cloud']} clouds, not {args.cloud}")
+    results["cloud"] = args.cloud
     results.setdefault("runs", {})
     plan = [(p, s, n) for p in precisions for s in solvers for n in steps]
     if REFERENCE not in plan and _key(*REFERENCE) not in results["runs"]:
@@ -272,9 +289,10 @@ def main(argv: list[str] | None = None) -> None:
             model,
             records,
             settings,
-            cloud="full",
+            cloud=args.cloud,
             num_points=d.get("num_points"),
             rotations=args.rotations,
+            views=args.views,
             progress=False,
         )
         keep = ("name", "category", "rotation_index", "view_index", "emd", "success")

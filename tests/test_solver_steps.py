@@ -102,3 +102,20 @@ def test_combine_refuses_a_sweep_without_the_reference(tmp_path: Path, solver_st
 def test_cli_refuses_a_folder_without_results(tmp_path: Path, solver_steps: Any) -> None:
     with pytest.raises(FileNotFoundError, match=r"no results\.json"):
         solver_steps.main(["--combine", str(tmp_path), "--out", str(tmp_path / "c.md")])
+
+
+def test_partial_views_sweep_runs_and_refuses_mixing_clouds(
+    tmp_path: Path, solver_steps: Any
+) -> None:
+    from equigrasp.pretrained import MODELS_DIR
+
+    out = tmp_path / "sweep"
+    common = ["--model", str(MODELS_DIR / "partial"), "--objects", "1", "--rotations", "1",
+              "--grasps", "2", "--solvers", "euler", "--steps", "1", "--out", str(out)]  # fmt: skip
+    solver_steps.main([*common, "--cloud", "partial", "--views", "1"])
+    res = json.loads((out / "results.json").read_text())
+    assert res["cloud"] == "partial" and set(res["runs"]) == {"full/rkmk4/20", "full/euler/1"}
+    assert len(res["runs"]["full/euler/1"]["rows"]) == 4  # one object per category, one view
+    assert "rendered partial views" in (out / "results.md").read_text()
+    with pytest.raises(ValueError, match="holds a sweep on partial clouds"):
+        solver_steps.main([*common, "--cloud", "full"])
