@@ -109,6 +109,23 @@ def test_predict_is_the_low_level_sample_with_the_same_seed(
     assert not np.allclose(gen.predict(mug, 8, seed=4, steps=5).poses, g.poses)
 
 
+def test_predict_defaults_to_rkmk4_with_12_steps(gen: GraspGenerator, mug: np.ndarray) -> None:
+    """The sampling default chosen in docs/speed.md (Fewer ODE steps): RKMK4 x 12."""
+    from equigrasp.inference import FLOW_DEFAULTS
+
+    assert FLOW_DEFAULTS == {"guidance": 2.0, "steps": 12, "solver": "rkmk4"}
+    g = gen.predict(mug, 4, seed=1)
+    ref = gen.model.sample(
+        torch.as_tensor(mug, dtype=torch.float32),
+        4,
+        steps=12,
+        solver="rkmk4",
+        guidance=2.0,
+        generator=torch.Generator().manual_seed(1),
+    )
+    np.testing.assert_allclose(g.poses, ref.double().numpy(), atol=1e-4)
+
+
 def test_a_far_away_frame_changes_nothing_but_the_offset(
     gen: GraspGenerator, mug: np.ndarray
 ) -> None:

@@ -89,7 +89,7 @@ TRAINING_SPREAD: dict[str, tuple[float, float]] = {
 }
 _TRAINING_POINTS = {"full": 1024, "partial": 512}
 #: EquiGraspFlow's ODE options of :meth:`GraspGenerator.predict` and their defaults.
-FLOW_DEFAULTS: dict[str, Any] = {"guidance": 2.0, "steps": 20, "solver": "rkmk4"}
+FLOW_DEFAULTS: dict[str, Any] = {"guidance": 2.0, "steps": 12, "solver": "rkmk4"}
 # Closing region between the open finger pads, in the hand frame.
 _BETWEEN_X = FINGER_BOX.lo[0]
 _BETWEEN_Y = FINGER_BOX.hi[1]
@@ -431,7 +431,7 @@ class GraspGenerator:
                 samples, GraspNet's latents; ``None``: torch's global generator).
             guidance: classifier-free guidance weight (default 2.0). EquiGraspFlow only,
                 like ``steps`` and ``solver``: a baseline refuses them (leave them ``None``).
-            steps: ODE steps (default 20).
+            steps: ODE steps (default 12: as good as 20 at 0.6x the work, docs/speed.md).
             solver: ``"rkmk4"`` (default) or ``"euler"``.
             filter_collisions: mark grasps whose open hand (palm and fingers, the boxes of
                 ``equigrasp.gripper`` grown by ``collision_margin``) contains cloud points.

@@ -210,6 +210,9 @@ def test_sample_cli_records_the_ode_options_of_equigraspflow(
     meta = json.loads((tmp_path / "g.json").read_text())
     assert meta["model_type"] == "equigraspflow"
     assert (meta["guidance"], meta["steps"], meta["solver"]) == (2.0, 2, "rkmk4")
+    assert main([*argv[:-2], "--out", str(tmp_path / "d.json")]) == 0  # the defaults
+    meta = json.loads((tmp_path / "d.json").read_text())
+    assert (meta["guidance"], meta["steps"], meta["solver"]) == (2.0, 12, "rkmk4")
 
 
 def test_demo_refuses_a_baseline_folder(folders: dict[str, Path], tmp_path: Path, capsys) -> None:

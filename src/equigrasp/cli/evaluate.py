@@ -703,7 +703,12 @@ def add_parser(subparsers: Any) -> None:
         default=None,
         help="guidance weight (default 2.0; consistency 2.5; EquiGraspFlow only)",
     )
-    p.add_argument("--steps", type=int, default=None, help="ODE steps (default 20)")
+    p.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="ODE steps (default 20, the paper's protocol; predict and sample default to 12)",
+    )
     p.add_argument(
         "--solver", default=None, choices=("rkmk4", "euler"), help="ODE solver (default rkmk4)"
     )

@@ -9,7 +9,7 @@ The model is ``full`` (the default, for full clouds of the object) unless ``--mo
 another shipped model (``partial`` for one camera's view) or a model folder: EquiGraspFlow's,
 or a baseline's trained with ``equigrasp train`` (``model.type`` graspnet or se3dif), which
 writes the same files. ``--guidance``, ``--steps`` and ``--solver`` are EquiGraspFlow's ODE
-options (defaults 2.0, 20, rkmk4); a baseline samples with its own sampler and refuses them.
+options (defaults 2.0, 12, rkmk4); a baseline samples with its own sampler and refuses them.
 The cloud (``.ply``, ``.pcd``, ``.xyz``/``.txt``, ``.npy``, ``.npz``; metres) goes through
 the same checks as ``GraspGenerator.predict`` (equigrasp.inference): an ``(N, 3)`` array as
 stored, finite, not degenerate, of an object's size; it is down-sampled to the model's
@@ -293,7 +293,7 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument(
         "--guidance", type=float, default=None, help=f"guidance weight beta (2.0; {flow_only})"
     )
-    p.add_argument("--steps", type=int, default=None, help=f"ODE steps (20; {flow_only})")
+    p.add_argument("--steps", type=int, default=None, help=f"ODE steps (12; {flow_only})")
     p.add_argument(
         "--solver",
         default=None,
