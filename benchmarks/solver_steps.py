@@ -60,6 +60,12 @@ def _key(precision: str, solver: str, steps: int) -> str:
     return f"{precision}/{solver}/{steps}"
 
 
+def _field_evals(key: str) -> int:
+    """Field evaluations of one setting ``precision/solver/steps`` (RKMK4: 4 per step)."""
+    _, solver, steps = key.split("/")
+    return int(steps) * (4 if solver == "rkmk4" else 1)
+
+
 def _paired(rows: list[dict[str, Any]], ref: list[dict[str, Any]], key: str) -> tuple[float, float]:
     """Mean and standard error of ``row[key] - ref[key]`` over matching (name, rotation) rows."""
     base = {(r["name"], r["rotation_index"], r["view_index"]): r[key] for r in ref}
@@ -99,7 +105,7 @@ def write_markdown(results: dict[str, Any], path: Path) -> None:
     ]
     for key, run in results["runs"].items():
         precision, solver, steps = key.split("/")
-        evals = int(steps) * (4 if solver == "rkmk4" else 1)
+        evals = _field_evals(key)
         mean = run["summary"]["mean"]
         if ref is not None:
             de, se_e = _paired(run["rows"], ref["rows"], "emd")
@@ -155,8 +161,7 @@ def combine_markdown(dirs: list[Path], path: Path) -> dict[str, Any]:
     ]
     verdicts: dict[str, Any] = {}
     for key in keys:
-        _, solver, steps = key.split("/")
-        evals = int(steps) * (4 if solver == "rkmk4" else 1)
+        evals = _field_evals(key)
         cells, per_seed = [], []
         for sw in sweeps:
             ref = sw["runs"][_key(*REFERENCE)]["rows"]
