@@ -34,13 +34,17 @@ def test_commands_registered_and_dispatched_to_their_modules() -> None:
         funcs = _funcs(commands[name])
         assert funcs and {f.__module__ for f in funcs} == {module}, name
     # data's own sub-commands
-    assert list(_subparsers(commands["data"])) == ["generate", "pack"]
+    assert list(_subparsers(commands["data"])) == ["generate", "pack", "robust"]
     data = importlib.import_module("equigrasp.cli.data")
     args = build_parser().parse_args(["data", "pack", "a", "b"])
     assert args.func is data._cmd_pack and (args.src, args.dest) == ("a", "b")
+    args = build_parser().parse_args(["data", "robust", "v5", "d", "--categories", "mug"])
+    assert args.func is data._cmd_robust and (args.trials, args.position_mm) == (2, 2.0)
 
 
-@pytest.mark.parametrize("argv", [["--help"], ["data", "generate", "--help"], ["label", "-h"]])
+@pytest.mark.parametrize(
+    "argv", [["--help"], ["data", "generate", "--help"], ["data", "robust", "-h"], ["label", "-h"]]
+)
 def test_help_loads_no_simulator_model_or_mesh_library(argv: list[str]) -> None:
     """``--help`` of the CLI and of its commands builds every parser without importing
     MuJoCo, PyTorch or trimesh (each command imports its library only when it runs)."""

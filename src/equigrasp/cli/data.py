@@ -1,5 +1,7 @@
 """``equigrasp data generate``: label procedural objects into an ACRONYM-format dataset;
-``equigrasp data pack``: the compact benchmark of such a folder.
+``equigrasp data pack``: the compact benchmark of such a folder; ``equigrasp data robust``:
+the labels of a compact benchmark that also hold under pose noise
+(:mod:`equigrasp.sim.robustify`).
 
 For every (split, category, index) an object is built with ``make_object(category, seed)``,
 antipodal candidates are sampled and pre-filtered (:mod:`equigrasp.sim.antipodal`),
@@ -143,8 +145,40 @@ def _cmd_pack(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_robust(args: argparse.Namespace) -> int:
+    from equigrasp.data.sources import benchmark_root
+    from equigrasp.sim.robustify import robustify_benchmark
+
+    src = benchmark_root(args.src)
+    cats = tuple(c for c in args.categories.split(",") if c)
+    splits = tuple(s for s in args.splits.split(",") if s)
+    stats = robustify_benchmark(
+        src,
+        args.dest,
+        args.work or str(Path(args.dest).with_name(Path(args.dest).name + "_work")),
+        cats,
+        splits,
+        trials=args.trials,
+        position_std=args.position_mm / 1000.0,
+        rotation_std_deg=args.rotation_deg,
+        min_successes=args.min_successes,
+        workers=args.workers,
+        base=benchmark_root(args.base) if args.base else None,
+        progress=not args.no_progress,
+    )
+    for split in splits:
+        for cat, st in stats[split].items():
+            print(
+                f"{split} {cat}: {st['labels']} of {st['labels_in']} labels kept "
+                f"({st['objects']} of {st['objects_in']} objects), "
+                f"{st['simulated']} copies simulated, {st['cpu_s']:.0f} CPU-s"
+            )
+    print(f"wrote {args.dest}")
+    return 0
+
+
 def add_parser(subparsers: Any) -> None:
-    """Register ``data`` with the sub-commands ``generate`` and ``pack``."""
+    """Register ``data`` with the sub-commands ``generate``, ``pack`` and ``robust``."""
     data = subparsers.add_parser("data", help="build datasets (procedural benchmark labelling)")
     sub = data.add_subparsers(dest="data_command", metavar="<data command>")
     data.set_defaults(func=lambda a: (data.print_help(), 2)[1])
@@ -258,3 +292,25 @@ def add_parser(subparsers: Any) -> None:
         "start training early); --min-successes defaults to 1 here",
     )
     p.set_defaults(func=_cmd_pack)
+
+    r = sub.add_parser(
+        "robust",
+        help="keep the stored labels of a benchmark that also hold under pose noise",
+        description="Re-simulate each stored success of SRC's CATEGORIES in SPLITS under "
+        "noise, TRIALS copies one after another, and keep it only if every copy holds "
+        "(equigrasp.sim.robustify). DEST is an overlay that replaces those categories. "
+        "Resumable: per-object results go to --work.",
+    )
+    r.add_argument("src", help="a benchmark folder or a built-in name (v1 ... v5)")
+    r.add_argument("dest", help="the new benchmark folder")
+    r.add_argument("--categories", required=True, help="comma-separated, e.g. mug")
+    r.add_argument("--splits", default="train", help="splits to relabel (default: train)")
+    r.add_argument("--trials", type=int, default=2, help="noisy copies each label must survive")
+    r.add_argument("--position-mm", type=float, default=2.0, help="noise per axis (mm)")
+    r.add_argument("--rotation-deg", type=float, default=2.0, help="noise per axis (degrees)")
+    r.add_argument("--min-successes", type=int, default=50, help="drop objects with fewer")
+    r.add_argument("--workers", type=int, default=1, help="processes (one per core)")
+    r.add_argument("--base", default=None, help="overlay base (default: SRC's base)")
+    r.add_argument("--work", default=None, help="work folder (default: DEST_work)")
+    r.add_argument("--no-progress", action="store_true")
+    r.set_defaults(func=_cmd_robust)
