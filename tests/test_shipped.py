@@ -232,6 +232,38 @@ def test_shipped_benchmark_v5_has_robust_training_mugs_over_v4() -> None:
     )
 
 
+def test_shipped_benchmark_v6_keeps_the_v5_training_mug_labels_that_hold_at_2mm() -> None:
+    """Benchmark v6 is an overlay on v4 whose training mug labels are a subset of v5's (those
+    that held 2 copies at 2 mm / 2 deg), per mug; its validation and test mugs are v5's."""
+    import numpy as np
+
+    from equigrasp.data.sources import BUILTIN_BENCHMARKS
+
+    root, v5 = BUILTIN_BENCHMARKS["v6"], BUILTIN_BENCHMARKS["v5"]
+    index = json.loads((root / "index.json").read_text())
+    assert index["base"] == {"root": "../benchmark_v4", "replace_categories": ["mug"]}
+    rb = index["labelling"]["robustify"]
+    assert (rb["trials"], rb["position_std"], rb["rotation_std_deg"]) == (2, 0.002, 2.0)
+    assert rb["splits"] == ["train"]
+    for split in ("val", "test"):
+        new, old = np.load(root / f"{split}.npz"), np.load(v5 / f"{split}.npz")
+        for key in ("seed", "offsets", "pos"):
+            np.testing.assert_array_equal(new[key], old[key])
+        # quaternions pass through a rotation matrix when written: equal to 1e-7
+        assert np.abs(np.sum(new["quat"] * old["quat"], axis=1)).min() > 1 - 1e-6
+    new, old = np.load(root / "train.npz"), np.load(v5 / "train.npz")
+    np.testing.assert_array_equal(new["seed"], old["seed"])  # every mug kept
+    on, oo = new["offsets"], old["offsets"]
+    for i in range(len(new["seed"])):
+        a, b = slice(on[i], on[i + 1]), slice(oo[i], oo[i + 1])
+        assert 50 <= a.stop - a.start <= b.stop - b.start
+        row = {p.tobytes(): j for j, p in enumerate(old["pos"][b])}  # positions round-trip
+        j = [row[p.tobytes()] for p in new["pos"][a]]  # KeyError: not one of v5's labels
+        dot = np.abs(np.sum(new["quat"][a] * old["quat"][b][j], axis=1))  # q and -q alike
+        assert dot.min() > 1 - 1e-6
+    assert len(new["pos"]) < 0.95 * len(old["pos"])
+
+
 @pytest.mark.parametrize("name", sorted(SHIPPED))
 def test_shipped_model_card_matches_its_training_record(name: str) -> None:
     """Every shipped model has a card (purpose, data, steps, augmentation, results, the

@@ -1,8 +1,8 @@
 """The pretrained models shipped in ``equigrasp/assets/models`` (see the README's results).
 
 - ``full`` (the default): the best full-cloud model. Moment channels, SO(3) augmentation,
-  40750 training steps on the built-in procedural benchmarks, the last 11600 on the wider
-  shapes of v4 and v5 (the best on real objects).
+  43250 training steps on the built-in procedural benchmarks, the last 14100 on the wider
+  shapes of v4, v5 and v6 (the best on real objects).
 - ``full_noaug``: the same architecture trained without augmentation (6650 steps), for the
   ``none`` versus ``so3`` comparison.
 - ``partial``: partial views (one camera), 512 points, moment channels, no augmentation.

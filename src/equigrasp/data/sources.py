@@ -38,6 +38,7 @@ BUILTIN_BENCHMARKS: dict[str, Path] = {
     "v3": _ASSETS / "benchmark_v3",
     "v4": _ASSETS / "benchmark_v4",  # generator 2 (equigrasp.data.objects_v2)
     "v5": _ASSETS / "benchmark_v5",  # v4 with robust labels for its training mugs
+    "v6": _ASSETS / "benchmark_v6",  # v5's training mug labels that also hold at 2 mm / 2 deg
     "real": _ASSETS / "real_v1",  # real meshes (equigrasp.data.real), test split only
 }
 DEFAULT_BENCHMARK_ROOT = BUILTIN_BENCHMARKS["v1"]
