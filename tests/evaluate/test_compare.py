@@ -318,7 +318,7 @@ def test_a_model_sampled_at_its_own_precision(
         (["--compare", "a=/no/such/model"], "--compare a=/no/such/model: model file not found"),
         (
             ["--compare", "a=full", "b=paper_so3"],
-            "--compare: a and b are tested on different objects (data.root: 'v5' vs 'v1'); "
+            "--compare: a and b are tested on different objects (data.root: 'v6' vs 'v1'); "
             "choose one with --set data.KEY=VALUE",
         ),
         ([], "evaluate needs --model MODEL (or --compare LABEL=MODEL ...)"),

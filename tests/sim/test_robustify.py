@@ -62,18 +62,10 @@ def _base(root: Path) -> tuple[Path, list]:
 def test_robustify_keeps_what_holds_and_overlays_the_base(tmp_path: Path) -> None:
     base, grasps = _base(tmp_path / "base")
     dest = tmp_path / "robust"
-    stats = robustify_benchmark(
-        base,
-        dest,
-        tmp_path / "work",
-        ("mug",),
-        ("train",),
-        trials=2,
-        position_std=0.0,
-        rotation_std_deg=0.0,
-        min_successes=5,
-        progress=False,
-    )
+    # no noise: each copy is the grasp itself, so exactly the grasps that hold survive
+    kw = {"trials": 2, "position_std": 0.0, "rotation_std_deg": 0.0, "progress": False}
+    work = tmp_path / "work"
+    stats = robustify_benchmark(base, dest, work, ("mug",), ("train",), min_successes=5, **kw)
     assert stats["train"]["mug"]["labels_in"] == 8
     assert stats["train"]["mug"]["labels"] == 6  # the 2 far ones fail their first copy
     assert stats["train"]["mug"]["simulated"] == 8 + 6
@@ -96,16 +88,7 @@ def test_robustify_keeps_what_holds_and_overlays_the_base(tmp_path: Path) -> Non
     robustify._run_job = boom
     try:
         again = robustify_benchmark(
-            base,
-            tmp_path / "robust2",
-            tmp_path / "work",
-            ("mug",),
-            ("train",),
-            trials=2,
-            position_std=0.0,
-            rotation_std_deg=0.0,
-            min_successes=7,
-            progress=False,
+            base, tmp_path / "robust2", work, ("mug",), ("train",), min_successes=7, **kw
         )
     finally:
         robustify._run_job = old
