@@ -24,7 +24,7 @@ import numpy as np
 
 from equigrasp._io import atomic_write
 from equigrasp.sim.label import perturb_grasps
-from equigrasp.sim.settings import SimConfig
+from equigrasp.sim.settings import RobustConfig, SimConfig
 
 __all__ = ["RobustifyJob", "robust_mask", "robustify_benchmark"]
 
@@ -157,8 +157,7 @@ def robustify_benchmark(
 
     if trials < 1:
         raise ValueError(f"trials must be >= 1, got {trials}")
-    if position_std < 0 or rotation_std_deg < 0:
-        raise ValueError("noise must be >= 0")
+    RobustConfig(trials, position_std, rotation_std_deg).validate()  # the labeller's checks
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
     bad = [c for c in categories if c not in CATEGORIES]
@@ -168,9 +167,9 @@ def robustify_benchmark(
     if bad or not splits:
         raise ValueError(f"unknown splits {bad}; known: {list(SPLITS)}")
     src, dest, work = Path(src), Path(dest), Path(work)
-    index = json.loads((src / "index.json").read_text()) if (src / "index.json").is_file() else None
-    if index is None:
+    if not (src / "index.json").is_file():
         raise ValueError(f"{src}: not a benchmark folder (no index.json)")
+    index = json.loads((src / "index.json").read_text())
     if base is None:
         base = (src / index["base"]["root"]).resolve() if "base" in index else src
     sim = sim or SimConfig()
