@@ -9,7 +9,12 @@ import pytest
 
 from equigrasp.cli import main
 from equigrasp.cli.data import add_parser
-from equigrasp.data.benchmark import grasps_to_quat_pos, load_benchmark, quat_pos_to_grasps
+from equigrasp.data.benchmark import (
+    benchmark_categories,
+    grasps_to_quat_pos,
+    load_benchmark,
+    quat_pos_to_grasps,
+)
 from equigrasp.sim.generate import DEFAULT_COUNTS, generate, pack
 from equigrasp.sim.mujoco_sim import SimConfig
 
@@ -311,6 +316,17 @@ def test_overlay_benchmark_replaces_one_category(tmp_path, capsys):
     assert [r.category for r in only_mugs["train"]] == ["mug"]
     only_pencils = load_benchmark(tmp_path / "v2", categories=("pencil",))
     assert [r.meta["num_candidates"] for r in only_pencils["test"]] == [10]
+
+    # an overlay on an overlay: the base's base still gives its categories (the mugs)
+    pack(tmp_path / "b", tmp_path / "v2b", base=tmp_path / "v2")
+    assert benchmark_categories(tmp_path / "v2b") == ("mug", "pencil")
+    v2b = load_benchmark(tmp_path / "v2b")
+    for split in ("train", "test"):
+        assert [(r.name, r.category) for r in v2b[split]] == [
+            (r.name, r.category) for r in v2[split]
+        ]
+        for a, b in zip(v2b[split], v2[split], strict=True):
+            np.testing.assert_array_equal(a.grasps, b.grasps)
 
     # a missing base is a clear error, and packing onto a non-benchmark base is refused
     import shutil

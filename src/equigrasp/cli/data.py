@@ -301,7 +301,7 @@ def add_parser(subparsers: Any) -> None:
         "(equigrasp.sim.robustify). DEST is an overlay that replaces those categories. "
         "Resumable: per-object results go to --work.",
     )
-    r.add_argument("src", help="a benchmark folder or a built-in name (v1 ... v5)")
+    r.add_argument("src", help="a benchmark folder or a built-in name (v1, v2, ..., real)")
     r.add_argument("dest", help="the new benchmark folder")
     r.add_argument("--categories", required=True, help="comma-separated, e.g. mug")
     r.add_argument("--splits", default="train", help="splits to relabel (default: train)")

@@ -173,6 +173,21 @@ def write_benchmark(
     return sizes
 
 
+def benchmark_categories(root: str | Path) -> tuple[str, ...]:
+    """Every category a benchmark folder gives, its overlay bases' included (base's first).
+
+    An overlay's ``index.json`` lists only the categories stored in it; the others come from
+    its base, which may itself be an overlay.
+    """
+    root = Path(root)
+    index = json.loads((root / "index.json").read_text())
+    own = tuple(index.get("categories", ()))
+    if "base" not in index:
+        return own
+    below = benchmark_categories(root / index["base"]["root"])
+    return tuple(c for c in below if c not in own) + own
+
+
 def load_benchmark(
     root: str | Path,
     splits: tuple[str, ...] = SPLITS,
@@ -242,7 +257,7 @@ def load_benchmark(
         base_root = root / b["root"]
         if not (base_root / "index.json").is_file():
             raise FileNotFoundError(f"{index_path}: its base benchmark {base_root} is missing")
-        wanted = categories or json.loads((base_root / "index.json").read_text())["categories"]
+        wanted = categories or benchmark_categories(base_root)
         keep = tuple(c for c in wanted if c not in replaced)  # never rebuild replaced objects
         if keep:
             below = load_benchmark(base_root, splits=splits, categories=keep)
