@@ -163,3 +163,17 @@ def test_module_entry_point() -> None:
     assert r.stderr == (
         "equigrasp: error: --resume needs --out DIR (or --config to find the run folder)\n"
     )
+
+
+@pytest.mark.parametrize(
+    ("sim_set", "msg"), [("density=-1", "density and object_mass must be > 0"), ("mass=2", "mass")]
+)
+def test_data_robust_rejects_bad_simulator_settings_before_work(
+    tmp_path, capsys, sim_set: str, msg: str
+) -> None:
+    dest = tmp_path / "d"
+    argv = ["data", "robust", "v5", str(dest), "--categories", "mug", "--sim-set", sim_set]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("equigrasp: error:") and msg in err and err.count("\n") == 1
+    assert list(tmp_path.iterdir()) == []  # no benchmark and no work folder

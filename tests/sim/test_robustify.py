@@ -13,6 +13,7 @@ from equigrasp.data.benchmark import load_benchmark, write_benchmark
 from equigrasp.data.sources import benchmark_root
 from equigrasp.sim import robustify
 from equigrasp.sim.robustify import robust_mask, robustify_benchmark
+from equigrasp.sim.settings import SimConfig
 
 
 class _SignSim:
@@ -96,9 +97,29 @@ def test_robustify_keeps_what_holds_and_overlays_the_base(tmp_path: Path) -> Non
     assert [r.category for r in load_benchmark(tmp_path / "robust2")["val"]] == ["pencil", "mug"]
 
 
+def test_robustify_with_a_heavier_object_keeps_fewer_and_says_so(tmp_path: Path) -> None:
+    base, _ = _base(tmp_path / "base")
+    kw = {"trials": 1, "position_std": 0.0, "rotation_std_deg": 0.0, "progress": False}
+    heavy = SimConfig(density=150.0 * 200)  # the mug at about 60 kg: nothing holds it
+    stats = robustify_benchmark(
+        base,
+        tmp_path / "heavy",
+        tmp_path / "w",
+        ("mug",),
+        ("train",),
+        min_successes=1,
+        sim=heavy,
+        **kw,
+    )
+    assert stats["train"]["mug"]["labels_in"] == 8 and stats["train"]["mug"]["labels"] < 6
+    index = json.loads((tmp_path / "heavy" / "index.json").read_text())
+    assert index["labelling"]["robustify"]["sim_overrides"] == {"density": 30000.0}
+
+
 @pytest.mark.parametrize(
     ("kw", "msg"),
     [
+        ({"sim": SimConfig(density=0.0)}, "density"),
         ({"trials": 0}, "trials"),
         ({"categories": ("cup",)}, "unknown categories"),
         ({"splits": ("dev",)}, "unknown splits"),

@@ -150,6 +150,8 @@ def _cmd_robust(args: argparse.Namespace) -> int:
     from equigrasp.sim.robustify import robustify_benchmark
 
     src = benchmark_root(args.src)
+    sim = dataclasses.replace(SimConfig(), **parse_sim_overrides(args.sim_set or []))
+    sim.validate()  # before any work
     cats = tuple(c for c in args.categories.split(",") if c)
     splits = tuple(s for s in args.splits.split(",") if s)
     stats = robustify_benchmark(
@@ -164,6 +166,7 @@ def _cmd_robust(args: argparse.Namespace) -> int:
         min_successes=args.min_successes,
         workers=args.workers,
         base=benchmark_root(args.base) if args.base else None,
+        sim=sim,
         progress=not args.no_progress,
     )
     for split in splits:
@@ -308,6 +311,14 @@ def add_parser(subparsers: Any) -> None:
     r.add_argument("--trials", type=int, default=2, help="noisy copies each label must survive")
     r.add_argument("--position-mm", type=float, default=2.0, help="noise per axis (mm)")
     r.add_argument("--rotation-deg", type=float, default=2.0, help="noise per axis (degrees)")
+    r.add_argument(
+        "--sim-set",
+        nargs="+",
+        action="extend",
+        metavar="KEY=VALUE",
+        help="simulator settings of the copies other than SimConfig's defaults, e.g. "
+        "density=300: keep the labels that also hold an object twice as heavy",
+    )
     r.add_argument("--min-successes", type=int, default=50, help="drop objects with fewer")
     r.add_argument("--workers", type=int, default=1, help="processes (one per core)")
     r.add_argument("--base", default=None, help="overlay base (default: SRC's base)")

@@ -24,7 +24,7 @@ import numpy as np
 
 from equigrasp._io import atomic_write
 from equigrasp.sim.label import perturb_grasps
-from equigrasp.sim.settings import RobustConfig, SimConfig
+from equigrasp.sim.settings import RobustConfig, SimConfig, config_to_dict
 
 __all__ = ["RobustifyJob", "robust_mask", "robustify_benchmark"]
 
@@ -256,6 +256,9 @@ def robustify_benchmark(
             "position_std": position_std,
             "rotation_std_deg": rotation_std_deg,
             "min_successes": min_successes,
+            "sim_overrides": {
+                k: v for k, v in config_to_dict(sim).items() if v != config_to_dict(SimConfig())[k]
+            },
             "stats": stats,
         },
     }

@@ -161,6 +161,8 @@ class SimConfig:
             raise ValueError("finger_force must be > 0")
         if np.linalg.norm(self.shake_rotation_axis) == 0:
             raise ValueError("shake_rotation_axis must be non-zero")
+        if not self.density > 0 or (self.object_mass is not None and not self.object_mass > 0):
+            raise ValueError("density and object_mass must be > 0")
 
 
 #: The paper's object counts per split, in the order of CATEGORIES.
