@@ -95,6 +95,12 @@ def test_robustify_keeps_what_holds_and_overlays_the_base(tmp_path: Path) -> Non
         robustify._run_job = old
     assert again["train"]["mug"]["objects"] == 0  # 6 < 7: dropped from the robust split
     assert [r.category for r in load_benchmark(tmp_path / "robust2")["val"]] == ["pencil", "mug"]
+    # resumed with other settings: refused before any simulation, the work files kept
+    with pytest.raises(ValueError, match="made with other settings"):
+        robustify_benchmark(
+            base, tmp_path / "robust3", work, ("mug",), ("train",), **(kw | {"trials": 3})
+        )
+    assert not (tmp_path / "robust3").exists() and len(list(work.iterdir())) == 1
 
 
 def test_robustify_with_a_heavier_object_keeps_fewer_and_says_so(tmp_path: Path) -> None:

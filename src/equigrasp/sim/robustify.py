@@ -41,6 +41,8 @@ class RobustifyJob:
         rotation_std_deg: rotation noise per axis (degrees).
         out: the work file (``.npz``) for this object.
         sim: simulator settings.
+        settings: the test's settings as JSON, stored with the result (a resumed run
+            refuses results made with other settings).
     """
 
     category: str
@@ -52,6 +54,7 @@ class RobustifyJob:
     rotation_std_deg: float
     out: str
     sim: SimConfig = dataclasses.field(default_factory=SimConfig)
+    settings: str = ""
 
 
 def robust_mask(
@@ -101,7 +104,7 @@ def _run_job(job: RobustifyJob) -> None:
     cpu = time.process_time() - cpu0
     atomic_write(
         Path(job.out),
-        lambda p: np.savez(p, keep=keep, simulated=n_sim, cpu_s=cpu),
+        lambda p: np.savez(p, keep=keep, simulated=n_sim, cpu_s=cpu, settings=job.settings),
     )
 
 
@@ -175,13 +178,30 @@ def robustify_benchmark(
     sim = sim or SimConfig()
     sim.validate()
     data = load_benchmark(src, categories=tuple(categories))
+    settings = json.dumps(
+        {
+            "trials": trials,
+            "position_std": position_std,
+            "rotation_std_deg": rotation_std_deg,
+            "sim": config_to_dict(sim),
+        },
+        sort_keys=True,
+    )
     work.mkdir(parents=True, exist_ok=True)
 
     jobs = []
     for split in splits:
         for r in data[split]:
             out = work / f"{r.name}.npz"
-            if not out.is_file():
+            if out.is_file():
+                with np.load(out) as z:
+                    made = str(z["settings"]) if "settings" in z.files else "unknown"
+                if made != settings:
+                    raise ValueError(
+                        f"{out} was made with other settings ({made}); give another --work "
+                        "folder or delete it"
+                    )
+            else:
                 jobs.append(
                     RobustifyJob(
                         r.category,
@@ -193,6 +213,7 @@ def robustify_benchmark(
                         rotation_std_deg,
                         str(out),
                         sim,
+                        settings,
                     )
                 )
     bar = tqdm(total=len(jobs), disable=not progress, desc="robust labels", unit="obj")
