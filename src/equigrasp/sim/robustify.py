@@ -268,6 +268,7 @@ def robustify_benchmark(
                 }
             )
         objects[split] = objs
+    default = config_to_dict(SimConfig())
     info = {
         **index.get("labelling", {}),
         "robustify": {
@@ -277,9 +278,7 @@ def robustify_benchmark(
             "position_std": position_std,
             "rotation_std_deg": rotation_std_deg,
             "min_successes": min_successes,
-            "sim_overrides": {
-                k: v for k, v in config_to_dict(sim).items() if v != config_to_dict(SimConfig())[k]
-            },
+            "sim_overrides": {k: v for k, v in config_to_dict(sim).items() if v != default[k]},
             "stats": stats,
         },
     }
