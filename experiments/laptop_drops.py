@@ -27,10 +27,9 @@ import torch
 from equigrasp.core.model import EquiGraspFlow
 from equigrasp.data.pointcloud import sample_surface
 from equigrasp.data.sources import load_records
+from equigrasp.gripper import GRASP_CENTER_Z
 from equigrasp.pretrained import resolve_model
 from equigrasp.sim.mujoco_sim import SimConfig, as_sim_object, evaluate_grasps
-
-TCP = 0.1034  # metres along the approach axis: the point between the finger pads
 
 
 def _width(record: object) -> float:
@@ -40,7 +39,7 @@ def _width(record: object) -> float:
 
 def _pads(T: np.ndarray) -> np.ndarray:
     """``(G, 3)`` pad centres of ``T (G, 4, 4)``."""
-    return T[:, :3, 3] + TCP * T[:, :3, 2]
+    return T[:, :3, 3] + GRASP_CENTER_Z * T[:, :3, 2]
 
 
 def _median(x: np.ndarray) -> float:

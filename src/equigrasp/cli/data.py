@@ -151,7 +151,6 @@ def _cmd_robust(args: argparse.Namespace) -> int:
 
     src = benchmark_root(args.src)
     sim = dataclasses.replace(SimConfig(), **parse_sim_overrides(args.sim_set or []))
-    sim.validate()  # before any work
     cats = tuple(c for c in args.categories.split(",") if c)
     splits = tuple(s for s in args.splits.split(",") if s)
     stats = robustify_benchmark(
