@@ -1,0 +1,119 @@
+"""Paired comparison of two ``equigrasp evaluate`` results on the same objects.
+
+Usage: ``python scripts/compare_evaluations.py OLD.json NEW.json [--metric success|emd]``
+
+Rows are paired by ``(name, rotation_index, view_index)``: the same object, rotation and
+view, so the objects' own difficulty cancels. Per object the paired differences
+``d = NEW - OLD`` are averaged over its rotations and views (these are not independent),
+and each category reports the mean of the per-object ``d`` with its standard error over
+objects. The overall line averages the categories with equal weight, as the results tables
+do, with the standard error ``sqrt(sum SE_c^2) / C``. Rows present in only one file are
+counted and left out. Both files must have been made with the same settings apart from the
+model (the script says which settings differ).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+Key = tuple[str, int, int]
+
+
+def _rows(path: Path, metric: str) -> tuple[dict[Key, tuple[str, float]], dict]:
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise SystemExit(f"{path}: not a readable evaluation JSON ({err})") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("rows"), list):
+        raise SystemExit(f"{path}: no 'rows' list (not an `equigrasp evaluate` result)")
+    out: dict[Key, tuple[str, float]] = {}
+    for r in doc["rows"]:
+        if r.get(metric) is None:
+            continue
+        key = (str(r["name"]), int(r.get("rotation_index", 0)), int(r.get("view_index", -1)))
+        out[key] = (str(r["category"]), float(r[metric]))
+    if not out:
+        raise SystemExit(f"{path}: no row has '{metric}'")
+    return out, doc.get("settings", {})
+
+
+def compare(old: Path, new: Path, metric: str = "success") -> dict:
+    """Paired differences NEW - OLD per category and overall.
+
+    Returns ``{"categories": {cat: {"objects", "old", "new", "d", "se"}}, "overall": {...},
+    "unpaired": int, "settings_differ": [keys]}``; ``old``/``new`` are the paired rows'
+    means, ``se`` is NaN for a category with one object.
+    """
+    a, sa = _rows(old, metric)
+    b, sb = _rows(new, metric)
+    common = sorted(set(a) & set(b))
+    if not common:
+        raise SystemExit(f"{old} and {new} share no (object, rotation, view) row")
+    per_obj: dict[str, dict[str, list[tuple[float, float]]]] = defaultdict(
+        lambda: defaultdict(list)
+    )
+    for key in common:
+        cat, va = a[key]
+        per_obj[cat][key[0]].append((va, b[key][1]))
+    cats: dict[str, dict] = {}
+    for cat in sorted(per_obj):
+        objs = per_obj[cat]
+        d = [sum(n - o for o, n in v) / len(v) for v in objs.values()]
+        olds = [sum(o for o, _ in v) / len(v) for v in objs.values()]
+        news = [sum(n for _, n in v) / len(v) for v in objs.values()]
+        k = len(d)
+        mean = sum(d) / k
+        se = math.sqrt(sum((x - mean) ** 2 for x in d) / (k - 1) / k) if k > 1 else math.nan
+        cats[cat] = {
+            "objects": k,
+            "old": sum(olds) / k,
+            "new": sum(news) / k,
+            "d": mean,
+            "se": se,
+        }
+    c = len(cats)
+    overall = {
+        "objects": sum(v["objects"] for v in cats.values()),
+        "old": sum(v["old"] for v in cats.values()) / c,
+        "new": sum(v["new"] for v in cats.values()) / c,
+        "d": sum(v["d"] for v in cats.values()) / c,
+        "se": math.sqrt(sum(v["se"] ** 2 for v in cats.values())) / c,
+    }
+    skip = {"label"}
+    differ = sorted(k for k in set(sa) | set(sb) if k not in skip and sa.get(k) != sb.get(k))
+    return {
+        "categories": cats,
+        "overall": overall,
+        "unpaired": len(set(a) ^ set(b)),
+        "settings_differ": differ,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("old", type=Path)
+    p.add_argument("new", type=Path)
+    p.add_argument("--metric", choices=["success", "emd"], default="success")
+    args = p.parse_args(argv)
+    res = compare(args.old, args.new, args.metric)
+    print(f"{args.metric}: {args.new} - {args.old}, paired per object (mean d +- SE)")
+    print(f"{'category':<12} {'objects':>7} {'old':>8} {'new':>8} {'d':>8} {'SE':>7}")
+    for name, v in [*res["categories"].items(), ("overall", res["overall"])]:
+        print(
+            f"{name:<12} {v['objects']:>7d} {v['old']:>8.3f} {v['new']:>8.3f} "
+            f"{v['d']:>+8.3f} {v['se']:>7.3f}"
+        )
+    if res["unpaired"]:
+        print(f"{res['unpaired']} rows in only one file, left out")
+    if res["settings_differ"]:
+        print("settings that differ: " + ", ".join(res["settings_differ"]))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,87 @@
+"""``scripts/compare_evaluations.py``: paired differences against a hand computation."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "compare_evaluations.py"
+
+
+def _load():
+    spec = importlib.util.spec_from_file_location("compare_evaluations", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _write(path: Path, rows: list[tuple[str, str, int, float]], **settings) -> Path:
+    doc = {
+        "settings": {"seed": 0, **settings},
+        "rows": [
+            {"name": n, "category": c, "rotation_index": r, "view_index": -1, "success": s}
+            for n, c, r, s in rows
+        ],
+    }
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def test_paired_means_and_standard_errors(tmp_path: Path, capsys) -> None:
+    mod = _load()
+    old = _write(
+        tmp_path / "old.json",
+        [
+            ("m1", "mug", 0, 80.0),
+            ("m1", "mug", 1, 70.0),
+            ("m2", "mug", 0, 50.0),
+            ("m3", "mug", 0, 90.0),
+            ("l1", "laptop", 0, 60.0),
+            ("l2", "laptop", 0, 40.0),
+            ("only_old", "laptop", 0, 10.0),
+        ],
+    )
+    new = _write(
+        tmp_path / "new.json",
+        [
+            ("m1", "mug", 0, 90.0),  # m1: d = (10 + 0) / 2 = 5
+            ("m1", "mug", 1, 70.0),
+            ("m2", "mug", 0, 56.0),  # m2: d = 6
+            ("m3", "mug", 0, 91.0),  # m3: d = 1
+            ("l1", "laptop", 0, 70.0),  # l1: d = 10
+            ("l2", "laptop", 0, 44.0),  # l2: d = 4
+        ],
+        seed=1,
+    )
+    res = mod.compare(old, new)
+    mug, lap = res["categories"]["mug"], res["categories"]["laptop"]
+    assert mug["objects"] == 3 and lap["objects"] == 2
+    assert mug["d"] == pytest.approx(4.0)
+    # sample std of (5, 6, 1) is sqrt(7); SE = sqrt(7 / 3)
+    assert mug["se"] == pytest.approx(math.sqrt(7.0 / 3.0))
+    assert lap["d"] == pytest.approx(7.0)
+    assert lap["se"] == pytest.approx(3.0)  # std of (10, 4) = sqrt(18), / sqrt(2)
+    assert mug["old"] == pytest.approx((75.0 + 50.0 + 90.0) / 3)
+    assert res["overall"]["d"] == pytest.approx(5.5)
+    assert res["overall"]["se"] == pytest.approx(math.sqrt(7.0 / 3.0 + 9.0) / 2)
+    assert res["unpaired"] == 1
+    assert res["settings_differ"] == ["seed"]
+    assert mod.main([str(old), str(new)]) == 0
+    out = capsys.readouterr().out
+    assert "overall" in out and "+5.500" in out and "settings that differ: seed" in out
+
+
+def test_bad_input_is_one_line(tmp_path: Path) -> None:
+    mod = _load()
+    bad = tmp_path / "bad.json"
+    bad.write_text("{}")
+    good = _write(tmp_path / "good.json", [("a", "mug", 0, 1.0)])
+    with pytest.raises(SystemExit, match="no 'rows' list"):
+        mod.compare(bad, good)
+    other = _write(tmp_path / "other.json", [("b", "mug", 0, 1.0)])
+    with pytest.raises(SystemExit, match="share no"):
+        mod.compare(good, other)
