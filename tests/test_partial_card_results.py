@@ -3,24 +3,21 @@
 from __future__ import annotations
 
 import copy
-import importlib.util
 import json
 import shutil
 from pathlib import Path
 
 import pytest
 
+from tests.scripts import load_script
+
 ROOT = Path(__file__).resolve().parents[1]
-SCRIPT = ROOT / "scripts" / "partial_card_results.py"
 RESULTS = ROOT / "docs" / "results"
 CARD = ROOT / "src" / "equigrasp" / "assets" / "models" / "partial" / "config.json"
 
 
 def _load():
-    spec = importlib.util.spec_from_file_location("partial_card_results", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("scripts/partial_card_results.py")
 
 
 def test_shipped_card_holds_the_shipped_results() -> None:

@@ -2,23 +2,18 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "solver_steps.py"
+from tests.scripts import load_script
 
 
 @pytest.fixture(scope="module")
 def solver_steps() -> Any:
-    spec = importlib.util.spec_from_file_location("solver_steps", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("benchmarks/solver_steps.py")
 
 
 def _rows(success: list[float], emd: list[float]) -> list[dict[str, Any]]:
