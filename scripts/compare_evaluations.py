@@ -6,10 +6,11 @@ Rows are paired by ``(name, rotation_index, view_index)``: the same object, rota
 view, so the objects' own difficulty cancels. Per object the paired differences
 ``d = NEW - OLD`` are averaged over its rotations and views (these are not independent),
 and each category reports the mean of the per-object ``d`` with its standard error over
-objects. The overall line averages the categories with equal weight, as the results tables
-do, with the standard error ``sqrt(sum SE_c^2) / C``. Rows present in only one file are
-counted and left out. Both files must have been made with the same settings apart from the
-model (the script says which settings differ).
+objects (``benchmarks/solver_steps.py`` takes the SE over rows instead, which treats an
+object's rotations as independent). The overall line averages the categories with equal
+weight, as the results tables do, with the standard error ``sqrt(sum SE_c^2) / C``. Rows
+present in only one file are counted and left out. Both files must have been made with the
+same settings apart from the model (the script says which settings differ).
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ import math
 import sys
 from collections import defaultdict
 from pathlib import Path
+
+import numpy as np
 
 Key = tuple[str, int, int]
 
@@ -62,18 +65,16 @@ def compare(old: Path, new: Path, metric: str = "success") -> dict:
         per_obj[cat][key[0]].append((va, b[key][1]))
     cats: dict[str, dict] = {}
     for cat in sorted(per_obj):
-        objs = per_obj[cat]
-        d = [sum(n - o for o, n in v) / len(v) for v in objs.values()]
-        olds = [sum(o for o, _ in v) / len(v) for v in objs.values()]
-        news = [sum(n for _, n in v) / len(v) for v in objs.values()]
+        # (objects, 2): each object's mean (old, new) over its rotations and views
+        on = np.array([np.mean(v, axis=0) for v in per_obj[cat].values()])
+        d = on[:, 1] - on[:, 0]
         k = len(d)
-        mean = sum(d) / k
-        se = math.sqrt(sum((x - mean) ** 2 for x in d) / (k - 1) / k) if k > 1 else math.nan
+        se = float(d.std(ddof=1) / math.sqrt(k)) if k > 1 else math.nan
         cats[cat] = {
             "objects": k,
-            "old": sum(olds) / k,
-            "new": sum(news) / k,
-            "d": mean,
+            "old": float(on[:, 0].mean()),
+            "new": float(on[:, 1].mean()),
+            "d": float(d.mean()),
             "se": se,
         }
     c = len(cats)
