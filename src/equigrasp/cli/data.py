@@ -30,7 +30,8 @@ fraction of copies that held is stored per grasp under
 Resumable: an object whose stats file exists is skipped; every file is written to a temp
 file and renamed. ``equigrasp data pack OUT DEST`` builds the compact benchmark later.
 Object seeds: ``seed * 100000 + i`` with ``i`` running over one category's objects, train
-first, then val, then test (so names never collide across splits).
+first, then val, then test (so names never collide across splits); with ``--only`` the
+``i``-th seed from ``seed * 100000`` on whose generator-2 options match.
 """
 
 from __future__ import annotations
@@ -113,6 +114,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
             min_fraction=args.robust_min,
         ),
         generator=args.generator,
+        only=tuple(args.only or ()),
     )
     print(
         f"{man['objects']} objects ({man['objects_labelled_now']} labelled now, "
@@ -140,7 +142,9 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 def _cmd_pack(args: argparse.Namespace) -> int:
     from equigrasp.sim.generate import pack
 
-    sizes = pack(args.src, args.dest, args.min_successes, base=args.base, so_far=args.so_far)
+    sizes = pack(
+        args.src, args.dest, args.min_successes, base=args.base, so_far=args.so_far, add=args.add
+    )
     print(f"wrote {args.dest}: " + ", ".join(f"{k} {v / 1e6:.2f} MB" for k, v in sizes.items()))
     return 0
 
@@ -225,6 +229,15 @@ def add_parser(subparsers: Any) -> None:
         "ranges, equigrasp.data.objects_v2)",
     )
     g.add_argument(
+        "--only",
+        nargs="+",
+        action="extend",
+        metavar="OPTION=VALUE",
+        help="generator 2: only objects whose sampled options take these values, e.g. "
+        "handle=0 (mugs without a handle: cups); the i-th object gets the i-th matching "
+        "seed, so the others keep the generator's distribution",
+    )
+    g.add_argument(
         "--gravity",
         action=argparse.BooleanOptionalAction,
         default=None,
@@ -286,6 +299,12 @@ def add_parser(subparsers: Any) -> None:
         default=None,
         help="an existing compact benchmark: write DEST as an overlay on it, in which the "
         "categories of SRC replace the base's (e.g. relabelled pencils)",
+    )
+    p.add_argument(
+        "--add",
+        action="store_true",
+        help="with --base: add SRC's objects to the base's objects of the same categories "
+        "and splits instead of replacing them (e.g. more training cups for the mugs)",
     )
     p.add_argument(
         "--so-far",

@@ -32,7 +32,7 @@ carry ``"generator": 2`` so that ``make_object(category, params=obj.params)`` re
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -44,6 +44,8 @@ __all__ = [
     "GENERATOR_VERSION",
     "PARAM_RANGES_V2",
     "build_parts_v2",
+    "matching_seeds_v2",
+    "parse_only",
     "sample_params_v2",
     "validate_params_v2",
 ]
@@ -249,6 +251,58 @@ def sample_params_v2(category: str, seed: int) -> dict[str, Any]:
     _SAMPLERS[category](d)
     d.out.update(RESOLUTION_V2[category])
     return d.out
+
+
+def parse_only(category: str, items: Sequence[str]) -> dict[str, int]:
+    """``["handle=0", ...]`` to ``{"handle": 0}``: discrete generator-v2 options that every
+    object must take (:func:`matching_seeds_v2`).
+
+    Raises ``ValueError`` naming the first item that is not ``OPTION=VALUE`` with an option
+    of :data:`CHOICES_V2` for ``category`` and one of its values.
+    """
+    options = CHOICES_V2.get(category)
+    if options is None:
+        raise ValueError(f"unknown category {category!r}")
+    out: dict[str, int] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or key not in options:
+            known = ", ".join(sorted(options)) or "none"
+            raise ValueError(
+                f"--only {item!r}: expected OPTION=VALUE with a {category} option of "
+                f"generator 2 ({known})"
+            )
+        values = options[key][0]
+        try:
+            val = int(text)
+        except ValueError:
+            val = None
+        if val not in values:
+            raise ValueError(f"--only {item!r}: {category} {key} takes one of {values}")
+        out[key] = val
+    return out
+
+
+def matching_seeds_v2(category: str, first: int, count: int, only: dict[str, int]) -> list[int]:
+    """The first ``count`` seeds ``first, first + 1, ...`` whose generator-v2 parameters take
+    every option value of ``only`` (e.g. ``{"handle": 0}``: cups without a handle).
+
+    The objects are exactly those :func:`sample_params_v2` draws from these seeds, so they
+    keep the generator's distribution of every other parameter (conditioned on ``only``)
+    and rebuild from their seed. Looks at most 100000 seeds (one ``data generate --seed``
+    block); raises ``ValueError`` if fewer match.
+    """
+    seeds: list[int] = []
+    for s in range(first, first + 100000):
+        if len(seeds) == count:
+            break
+        p = sample_params_v2(category, s)
+        if all(p[k] == v for k, v in only.items()):
+            seeds.append(s)
+    if len(seeds) < count:
+        raise ValueError(f"only {len(seeds)} of 100000 {category} seeds from {first} match {only}")
+    return seeds
 
 
 def validate_params_v2(category: str, params: dict[str, Any]) -> dict[str, Any]:

@@ -47,23 +47,37 @@ def make_jobs(
     antipodal: AntipodalConfig | None = None,
     robust: RobustConfig | None = None,
     generator: int = 1,
+    only: Sequence[str] = (),
 ) -> list[Job]:
     """All jobs: ``counts[split][k]`` objects of ``categories[k]`` per split, built by
-    object generator ``generator`` (1 or 2, :func:`equigrasp.data.objects.make_object`)."""
+    object generator ``generator`` (1 or 2, :func:`equigrasp.data.objects.make_object`).
+
+    Object ``i`` of a category has seed ``seed * 100000 + i``. With ``only`` (generator 2;
+    e.g. ``["handle=0"]``) it has the ``i``-th seed from ``seed * 100000`` on whose
+    parameters take those options (:func:`equigrasp.data.objects_v2.matching_seeds_v2`).
+    """
+    from equigrasp.data.objects_v2 import matching_seeds_v2, parse_only
+
+    if only and generator != 2:
+        raise ValueError("--only selects generator-2 options; add --generator 2")
     jobs = []
     for k, cat in enumerate(categories):
+        total = [int(counts[split][k]) for split in SPLITS]
+        if min(total) < 0:
+            raise ValueError("object counts must be >= 0")
+        if only:
+            seeds = matching_seeds_v2(cat, seed * 100000, sum(total), parse_only(cat, only))
+        else:
+            seeds = [seed * 100000 + i for i in range(sum(total))]
         i = 0
-        for split in SPLITS:
-            n = int(counts[split][k])
-            if n < 0:
-                raise ValueError("object counts must be >= 0")
+        for split, n in zip(SPLITS, total, strict=True):
             for _ in range(n):
                 jobs.append(
                     Job(
                         split,
                         cat,
                         i,
-                        seed * 100000 + i,
+                        seeds[i],
                         candidates,
                         str(out),
                         sim or SimConfig(),
@@ -137,22 +151,30 @@ def interleave(jobs: Sequence[Job]) -> list[Job]:
     return [j for *_, j in sorted(keyed, key=lambda t: t[:3])]
 
 
-def _check_generator(out: Path, generator: int) -> None:
-    """Record the object generator in ``OUT/generator.json``, or refuse to resume a folder
-    made by another generator (its objects of the same names would differ)."""
+def _check_generator(out: Path, generator: int, only: Sequence[str] = ()) -> None:
+    """Record the object generator (and ``only``) in ``OUT/generator.json``, or refuse to
+    resume a folder made by another generator or selection (its objects would differ)."""
     path = out / "generator.json"
     if path.is_file():
-        theirs = int(json.loads(path.read_text())["generator"])
+        rec = json.loads(path.read_text())
+        theirs = int(rec["generator"])
         if theirs != generator:
             raise ValueError(
                 f"{out} holds objects of generator {theirs}; resume with --generator "
                 f"{theirs} or use a new --out"
             )
+        if list(rec.get("only", [])) != list(only):
+            theirs_only = " ".join(rec.get("only", [])) or "(none)"
+            raise ValueError(
+                f"{out} holds objects selected with --only {theirs_only}; "
+                "resume with the same --only or use a new --out"
+            )
         return
     if generator != 1 and (out / "stats").is_dir() and any((out / "stats").iterdir()):
         raise ValueError(f"{out} holds objects of generator 1; use a new --out")
     out.mkdir(parents=True, exist_ok=True)
-    _atomic(path, lambda p: p.write_text(json.dumps({"generator": generator})))
+    rec = {"generator": generator, **({"only": list(only)} if only else {})}
+    _atomic(path, lambda p: p.write_text(json.dumps(rec)))
 
 
 def _check_sim_settings(out: Path, sim: SimConfig) -> None:
@@ -191,11 +213,14 @@ def generate(
     shard: tuple[int, int] | None = None,
     robust: RobustConfig | None = None,
     generator: int = 1,
+    only: Sequence[str] = (),
 ) -> dict[str, Any]:
     """Label objects (see the module docstring); returns the manifest dict.
 
     ``splits`` restricts the work to some splits; object names and seeds are those of the
     full ``counts`` (so a benchmark can be built split by split, in several runs).
+    ``only`` (generator 2) keeps the objects whose parameters take the given options, e.g.
+    ``["handle=0"]`` (see :func:`make_jobs`).
     """
     from equigrasp.data.acronym import write_split
 
@@ -212,7 +237,10 @@ def generate(
     robust.validate()
     if generator not in (1, 2):
         raise ValueError(f"unknown object generator {generator!r}; expected 1 or 2")
-    jobs = make_jobs(out, counts, categories, candidates, seed, sim, antipodal, robust, generator)
+    only = tuple(only)
+    jobs = make_jobs(
+        out, counts, categories, candidates, seed, sim, antipodal, robust, generator, only
+    )
     if splits is not None:
         unknown = set(splits) - set(SPLITS)
         if unknown:
@@ -224,7 +252,7 @@ def generate(
             raise ValueError(f"shard must be i/n with 0 <= i < n, got {i}/{n}")
         jobs = jobs[i::n]
     _check_sim_settings(out, sim or SimConfig())
-    _check_generator(out, generator)
+    _check_generator(out, generator, only)
     remove_stale_temps(out)
     todo = interleave([j for j in jobs if not _done(out, j)])
     skipped = len(jobs) - len(todo)
@@ -275,6 +303,7 @@ def generate(
             "antipodal": dataclasses.asdict(antipodal or AntipodalConfig()),
             "robust": dataclasses.asdict(robust),
             "generator": generator,
+            "only": list(only),
         },
         "objects": len(jobs),
         "objects_labelled_now": len(todo),
@@ -295,6 +324,7 @@ def pack(
     min_successes: int | None = None,
     base: str | Path | None = None,
     so_far: bool = False,
+    add: bool = False,
 ) -> dict[str, int]:
     """Build the compact benchmark (:mod:`equigrasp.data.benchmark`) from a generated folder.
 
@@ -307,14 +337,18 @@ def pack(
     label (``data generate --splits``) keeps ``dest``'s packed file if there is one, and
     otherwise takes the base's own objects of those categories (labels as stored there, to
     float32 rounding), so that relabelling only the training objects leaves validation and
-    test as they were.
+    test as they were. With ``add`` (needs ``base``) the objects of ``src`` are added to the
+    base's objects of the same categories and splits instead of replacing them (base's
+    first), e.g. more objects of one kind for a category's training split.
     Returns ``{file: bytes}``.
     """
     from equigrasp.data.acronym import read_acronym_grasps, read_split
 
     src = Path(src)
+    if add and base is None:
+        raise ValueError("adding objects to a benchmark needs its folder: give --base")
     if so_far:
-        return _pack_so_far(src, dest, min_successes, base)
+        return _pack_so_far(src, dest, min_successes, base, add)
     if not (src / "manifest.json").is_file():
         raise FileNotFoundError(
             f"{src}: no manifest.json (the labelling has not finished); pack the objects "
@@ -342,6 +376,10 @@ def pack(
             tf, ok = read_acronym_grasps(src / "grasps" / f"{name}.h5")
             if ok.sum() >= ms:
                 objects[split].append(_packed(st, tf, ok))
+        if add:
+            below, rec = _from_base(base, split, manifest["settings"])  # type: ignore[arg-type]
+            objects[split] = below + objects[split]
+            infos[split] = {**info, "added_to": rec}
     return write_benchmark(dest, objects, infos, base=base)
 
 
@@ -382,7 +420,11 @@ def _packed(st: dict[str, Any], tf: np.ndarray, ok: np.ndarray) -> dict[str, Any
 
 
 def _pack_so_far(
-    src: Path, dest: str | Path, min_successes: int | None, base: str | Path | None
+    src: Path,
+    dest: str | Path,
+    min_successes: int | None,
+    base: str | Path | None,
+    add: bool = False,
 ) -> dict[str, int]:
     """:func:`pack` of the objects labelled so far (see there)."""
     from equigrasp.data.acronym import read_acronym_grasps
@@ -402,4 +444,11 @@ def _pack_so_far(
     for name in ("generator.json", "sim.json"):
         if (src / name).is_file():
             info[name.removesuffix(".json")] = json.loads((src / name).read_text())
-    return write_benchmark(dest, objects, {s: info for s in SPLITS}, base=base)
+    infos = {s: info for s in SPLITS}
+    if add:
+        cats = sorted({o["category"] for objs in objects.values() for o in objs or []})
+        for split in SPLITS:
+            below, rec = _from_base(base, split, {"categories": cats})  # type: ignore[arg-type]
+            objects[split] = below + (objects[split] or [])
+            infos[split] = {**info, "added_to": rec}
+    return write_benchmark(dest, objects, infos, base=base)

@@ -79,6 +79,14 @@ def check_generate_args(args: argparse.Namespace) -> None:
         i, n = args.shard
         if not 0 <= i < n:
             raise ValueError(f"--shard must be i/n with 0 <= i < n, got {i}/{n}")
+    only = getattr(args, "only", None) or []
+    if only:
+        from equigrasp.data.objects_v2 import parse_only
+
+        if args.generator != 2:
+            raise ValueError("--only selects generator-2 options; add --generator 2")
+        for cat in cats:
+            parse_only(cat, only)
     _at_least("--robust-trials", args.robust_trials, 0)
     _non_negative("--robust-position-mm", args.robust_position_mm)
     _non_negative("--robust-rotation-deg", args.robust_rotation_deg)
