@@ -140,10 +140,12 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 
 
 def _cmd_pack(args: argparse.Namespace) -> int:
+    from equigrasp.data.sources import benchmark_root
     from equigrasp.sim.generate import pack
 
+    base = benchmark_root(args.base) if args.base else None
     sizes = pack(
-        args.src, args.dest, args.min_successes, base=args.base, so_far=args.so_far, add=args.add
+        args.src, args.dest, args.min_successes, base=base, so_far=args.so_far, add=args.add
     )
     print(f"wrote {args.dest}: " + ", ".join(f"{k} {v / 1e6:.2f} MB" for k, v in sizes.items()))
     return 0
@@ -297,8 +299,9 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument(
         "--base",
         default=None,
-        help="an existing compact benchmark: write DEST as an overlay on it, in which the "
-        "categories of SRC replace the base's (e.g. relabelled pencils)",
+        help="an existing compact benchmark (a folder or a built-in name such as v6): write "
+        "DEST as an overlay on it, in which the categories of SRC replace the base's (e.g. "
+        "relabelled pencils)",
     )
     p.add_argument(
         "--add",
