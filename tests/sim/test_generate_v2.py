@@ -6,7 +6,7 @@ import pytest
 
 from equigrasp.data.benchmark import load_benchmark
 from equigrasp.data.objects import make_object
-from equigrasp.sim.generate import generate, interleave, make_jobs
+from equigrasp.sim.generate import generate, interleave, make_jobs, pack
 
 
 def test_interleave_mixes_streams_in_proportion() -> None:
@@ -124,6 +124,9 @@ def test_pack_add_appends_to_the_bases_objects_of_the_category(tmp_path, capsys)
     assert index["base"]["replace_categories"] == ["mug"]
     assert "added_to" in index["labelling"]["train"]
     with pytest.raises(ValueError, match="--base"):
-        from equigrasp.sim.generate import pack
-
         pack(tmp_path / "c", tmp_path / "x", add=True)
+    # adding a folder with nothing labelled yet is refused (it would copy every category)
+    (tmp_path / "empty" / "stats").mkdir(parents=True)
+    with pytest.raises(ValueError, match="no object"):
+        pack(tmp_path / "empty", tmp_path / "x", base=tmp_path / "v", so_far=True, add=True)
+    assert not (tmp_path / "x").exists()

@@ -447,6 +447,8 @@ def _pack_so_far(
     infos = {s: info for s in SPLITS}
     if add:
         cats = sorted({o["category"] for objs in objects.values() for o in objs or []})
+        if not cats:  # an empty selection would take every category of the base
+            raise ValueError(f"{src}: no object with >= {ms} successes labelled yet to add")
         for split in SPLITS:
             below, rec = _from_base(base, split, {"categories": cats})  # type: ignore[arg-type]
             objects[split] = below + (objects[split] or [])
