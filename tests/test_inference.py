@@ -25,8 +25,14 @@ from equigrasp.data.pointcloud import (
     sample_partial,
     sample_surface,
 )
-from equigrasp.gripper import FINGER_BOX, GRASP_CENTER_Z, MAX_OPENING, PALM_BOX
-from equigrasp.inference import FAR_TCP_DISTANCE, GraspGenerationError
+from equigrasp.gripper import (
+    FINGER_BOX,
+    GRASP_CENTER_Z,
+    MAX_OPENING,
+    PALM_BOX,
+    points_in_gripper,
+)
+from equigrasp.inference import COLLISION_MARGIN, FAR_TCP_DISTANCE, GraspGenerationError
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -89,14 +95,17 @@ def test_predict_returns_checked_numpy_grasps(gen: GraspGenerator, mug: np.ndarr
         assert count == gap.sum()
         want = min(2 * np.abs(local[gap, 0]).max(), MAX_OPENING) if gap.any() else MAX_OPENING
         assert width == pytest.approx(want, abs=1e-12)
-    assert g.valid.all() and g.collision_points is None and g.table_clearance is None
+    # the default collision filter: none of the returned hands holds a cloud point
+    assert g.valid.all() and g.table_clearance is None and 1 <= g.draws <= 4
+    assert (points_in_gripper(mug, g.poses, margin=COLLISION_MARGIN) == 0).all()
+    np.testing.assert_array_equal(g.collision_points, 0)
     np.testing.assert_array_equal(g.points, mug)  # 1024 distinct points: used as given
 
 
 def test_predict_is_the_low_level_sample_with_the_same_seed(
     gen: GraspGenerator, mug: np.ndarray
 ) -> None:
-    g = gen.predict(torch.as_tensor(mug), 8, seed=3, steps=5)
+    g = gen.predict(torch.as_tensor(mug), 8, seed=3, steps=5, filter_collisions=False)
     ref = gen.model.sample(
         torch.as_tensor(mug, dtype=torch.float32),
         8,
@@ -105,8 +114,31 @@ def test_predict_is_the_low_level_sample_with_the_same_seed(
     )
     # the same draws; predict centres the cloud in float64 first (float32 rounding apart)
     np.testing.assert_allclose(g.poses, ref.double().numpy(), atol=1e-4)
-    np.testing.assert_array_equal(gen.predict(mug, 8, seed=3, steps=5).poses, g.poses)
-    assert not np.allclose(gen.predict(mug, 8, seed=4, steps=5).poses, g.poses)
+    raw = {"seed": 3, "steps": 5, "filter_collisions": False}
+    np.testing.assert_array_equal(gen.predict(mug, 8, **raw).poses, g.poses)
+    assert not np.allclose(gen.predict(mug, 8, **{**raw, "seed": 4}).poses, g.poses)
+
+
+def test_the_filter_keeps_the_first_draw_and_draws_again_to_fill(
+    gen: GraspGenerator, mug: np.ndarray
+) -> None:
+    """With the default filter, ``predict`` returns the first draw's passing grasps in order,
+    then those of further draws (other seeds) until ``num_grasps`` pass."""
+    raw = gen.predict(mug, 16, seed=1, steps=3, filter_collisions=False)
+    passing = raw.poses[points_in_gripper(mug, raw.poses, margin=COLLISION_MARGIN) == 0]
+    assert 0 < len(passing) < 16  # a 3-step model's draw: some hands hold mug points
+    g = gen.predict(mug, 16, seed=1, steps=3)
+    np.testing.assert_array_equal(g.poses[: len(passing)], passing)
+    assert len(g) == 16 and g.draws >= 2 and g.valid.all()
+    assert (points_in_gripper(mug, g.poses, margin=COLLISION_MARGIN) == 0).all()
+    # the later draws are new grasps, and the same seed gives the same ones
+    assert not np.isclose(g.poses[len(passing) :, None], passing[None]).all(axis=(2, 3)).any()
+    np.testing.assert_array_equal(gen.predict(mug, 16, seed=1, steps=3).poses, g.poses)
+    with pytest.warns(RuntimeWarning, match=f"only {len(passing)} of 16 grasps pass .* 1 draw "):
+        one = gen.predict(mug, 16, seed=1, steps=3, max_draws=1)
+    np.testing.assert_array_equal(one.poses, passing)
+    with pytest.raises(ValueError, match="max_draws must be in"):
+        gen.predict(mug, 16, max_draws=0)
 
 
 def test_predict_defaults_to_rkmk4_with_12_steps(gen: GraspGenerator, mug: np.ndarray) -> None:
@@ -351,9 +383,11 @@ class _FixedPoses(torch.nn.Module):
         self.w = torch.nn.Parameter(torch.zeros(1, dtype=torch.float64))
         self.poses = torch.as_tensor(poses, dtype=torch.float64)
         self.seen: torch.Tensor | None = None
+        self.asked: list[int] = []
 
     def sample(self, points: torch.Tensor, num_grasps: int, **_: object) -> torch.Tensor:
         self.seen = points
+        self.asked.append(num_grasps)
         return self.poses[:num_grasps].clone()
 
 
@@ -400,12 +434,21 @@ def test_opening_collisions_and_table_from_the_gripper_geometry() -> None:
     lift = np.array([0.0, 0.05, 0.0, 0.0])
     np.testing.assert_allclose(g.table_clearance, PALM_BOX.lo[2] - floor + 0.001 + lift)
     np.testing.assert_array_equal(g.valid, [False, False, False, False])
-    g = gen.predict(cloud, 4, table_plane=(0, 0, 1, 0.1), keep_invalid=True)  # table far below
+    g = gen.predict(  # table far below
+        cloud, 4, filter_collisions=False, table_plane=(0, 0, 1, 0.1), keep_invalid=True
+    )
     assert g.valid.all() and g.collision_points is None
     np.testing.assert_allclose(g.quaternion[2], [0, 0, np.sin(np.pi / 4), np.cos(np.pi / 4)])
-    kept = gen.predict(cloud, 4, filter_collisions=True)
-    assert len(kept) == 2 and kept.valid.all() and kept.requested == 4
+    with pytest.warns(RuntimeWarning, match="only 2 of 4 grasps pass the filters after 1 draw "):
+        kept = gen.predict(cloud, 4, collision_margin=0.0, max_draws=1)
+    assert len(kept) == 2 and kept.valid.all() and kept.requested == 4 and kept.draws == 1
     np.testing.assert_array_equal(kept.poses, g.poses[[0, 2]])
+    # the stand-in draws the same four every time: a second draw fills the four; it asks for
+    # the shortfall (2) at the pass rate so far (1/2) with a quarter to spare: 5
+    gen.model.asked.clear()
+    kept = gen.predict(cloud, 4, collision_margin=0.0)
+    assert len(kept) == 4 and kept.draws == 2 and gen.model.asked == [4, 5]
+    np.testing.assert_array_equal(kept.poses, g.poses[[0, 2, 0, 2]])
     assert 2 * FINGER_BOX.lo[0] <= MAX_OPENING  # the opening estimate's region fits the hand
 
 
@@ -418,7 +461,7 @@ def test_non_finite_and_far_off_poses_are_dropped_or_refused() -> None:
     far[0, 3] += 2.0
     gen = _generator(np.stack([ok, ok, ok, nan, far]))
     with pytest.warns(RuntimeWarning, match=r"dropped 1 non-finite and 1 far-off .* of 5 grasps"):
-        g = gen.predict(cloud, 5)
+        g = gen.predict(cloud, 5, filter_collisions=False)
     assert len(g) == 3 and np.isfinite(g.poses).all()
     gen = _generator(np.stack([ok, nan, nan, far, far]))
     with pytest.raises(GraspGenerationError, match=r"2 non-finite and 2 far-off .* of 5 grasps"):
@@ -498,7 +541,7 @@ if given is not None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             try:
-                g = gen.predict(points, 4, seed=0, steps=2)
+                g = gen.predict(points, 4, seed=0, steps=2, filter_collisions=False)
             except ValueError as exc:
                 assert str(exc) and "\n" not in str(exc)
                 event("refused", str(exc).split(":")[1][:20])
@@ -540,7 +583,7 @@ if given is not None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             try:
-                g = gen.predict(points, 4, seed=0, steps=3)
+                g = gen.predict(points, 4, seed=0, steps=3, filter_collisions=False)
             except ValueError as exc:  # e.g. a 2x pencil is longer than any training object
                 assert str(exc) and "\n" not in str(exc)
                 event("refused", str(exc).split(":")[1][:20])
@@ -568,6 +611,6 @@ def test_collision_filter_keeps_labelled_grasps_and_flags_pushed_ones() -> None:
         centre = prepare_cloud(cloud, 1024).points.mean(0)
         poses[:, :3, 3] -= centre  # the stand-in model works in the centred frame
         gen = GraspGenerator(_FixedPoses(poses), num_points=1024)
-        g = gen.predict(cloud, len(poses), filter_collisions=True, keep_invalid=True)
+        g = gen.predict(cloud, len(poses), collision_margin=0.0, keep_invalid=True)
         assert g.valid[:40].all(), cat
         assert (~g.valid[40:]).mean() > 0.9, (cat, g.collision_points[40:])

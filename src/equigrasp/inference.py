@@ -59,6 +59,7 @@ from equigrasp.gripper import (
 )
 
 __all__ = [
+    "COLLISION_MARGIN",
     "FAR_TCP_DISTANCE",
     "FLOW_DEFAULTS",
     "MAX_GRASPS",
@@ -75,6 +76,9 @@ __all__ = [
 MAX_GRASPS = 10_000
 #: Default distance (m) by which pre-grasp poses are backed off along the approach axis.
 PREGRASP_DISTANCE = 0.10
+#: ``predict``'s collision-filter margin (m), chosen on benchmark v4's val split, on whole
+#: clouds and on partial views (docs/notes/collision_filter.md).
+COLLISION_MARGIN = 0.003
 #: A grasp whose TCP is farther than this (m) from every cloud point is "far off" and
 #: dropped. On the built-in benchmark's test objects the largest such distance is 0.019 m for
 #: ``full`` on full clouds and 0.111 m for ``partial`` on partial views (grasps on the
@@ -126,6 +130,7 @@ class Grasps:
         pregrasp_distance: the back-off of ``pregrasp`` (m).
         points: ``(n, 3)`` the cloud the model was given.
         requested: grasps asked for.
+        draws: the model's draws made to fill ``requested`` through the filters.
     """
 
     poses: np.ndarray
@@ -141,6 +146,7 @@ class Grasps:
     pregrasp_distance: float
     points: np.ndarray
     requested: int
+    draws: int = 1
 
     def __len__(self) -> int:
         return len(self.poses)
@@ -162,7 +168,7 @@ class Grasps:
         per_grasp = {
             f.name: getattr(self, f.name)[idx]
             for f in fields(self)
-            if f.name not in ("pregrasp_distance", "points", "requested")
+            if f.name not in ("pregrasp_distance", "points", "requested", "draws")
             and getattr(self, f.name) is not None
         }
         return replace(self, **per_grasp)
@@ -182,6 +188,13 @@ def _rotations_to_quaternions(R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     q = rot.as_quat()  # scalar last: x y z w
     q = np.where(q[:, 3:4] < 0.0, -q, q)
     return rot.as_matrix(), q
+
+
+def _draw_seed(seed: int, draw: int) -> int:
+    """The torch seed of ``predict``'s draw ``draw``: ``seed`` itself for the first."""
+    if draw == 0:
+        return seed
+    return int(np.random.SeedSequence([abs(seed), int(seed < 0), draw]).generate_state(1)[0])
 
 
 def _local(points: np.ndarray, poses: np.ndarray) -> np.ndarray:
@@ -413,9 +426,10 @@ class GraspGenerator:
         guidance: float | None = None,
         steps: int | None = None,
         solver: str | None = None,
-        filter_collisions: bool = False,
+        filter_collisions: bool = True,
         table_plane: Any = None,
-        collision_margin: float = 0.0,
+        collision_margin: float = COLLISION_MARGIN,
+        max_draws: int = 4,
         keep_invalid: bool = False,
         pregrasp_distance: float = PREGRASP_DISTANCE,
         allow_out_of_range: bool = False,
@@ -423,21 +437,30 @@ class GraspGenerator:
         """Grasps for one cloud ``points (N, 3)`` (numpy or torch, metres).
 
         Args:
-            num_grasps: grasps to sample, 1 to ``MAX_GRASPS``. Fewer can come back: any
-                non-finite or far-off grasp (TCP more than ``FAR_TCP_DISTANCE`` from every
-                cloud point) is dropped with a warning, and filtered ones unless
-                ``keep_invalid``.
+            num_grasps: grasps to return, 1 to ``MAX_GRASPS``. With a filter on (the
+                default) the model draws again with other seeds until that many pass, at
+                most ``max_draws`` draws; fewer come back, with a warning, when they do not.
+                Any non-finite or far-off grasp (TCP more than ``FAR_TCP_DISTANCE`` from
+                every cloud point) is dropped with a warning.
             seed: seed of the model's random draws (EquiGraspFlow's and SE(3)-DiF's prior
                 samples, GraspNet's latents; ``None``: torch's global generator).
             guidance: classifier-free guidance weight (default 2.0). EquiGraspFlow only,
                 like ``steps`` and ``solver``: a baseline refuses them (leave them ``None``).
             steps: ODE steps (default 12: as good as 20 at 0.6x the work, docs/speed.md).
             solver: ``"rkmk4"`` (default) or ``"euler"``.
-            filter_collisions: mark grasps whose open hand (palm and fingers, the boxes of
-                ``equigrasp.gripper`` grown by ``collision_margin``) contains cloud points.
+            filter_collisions: drop grasps whose open hand (palm and fingers, the boxes of
+                ``equigrasp.gripper`` grown by ``collision_margin``, m; default 3 mm)
+                contains cloud points (docs/notes/collision_filter.md: on whole clouds and
+                on partial views it removes nearly all initial collisions at the same EMD).
+                ``False``: the model's own draw, as in the paper's evaluation.
             table_plane: ``(a, b, c, d)`` of the table ``a x + b y + c z + d = 0`` with the
-                normal towards the object: mark grasps with a hand-box corner below it.
-            keep_invalid: return the marked grasps too (see ``Grasps.valid``).
+                normal towards the object: drop grasps with a hand-box corner below it.
+            max_draws: draws at most, 1 to 100, to fill ``num_grasps`` through the filters.
+                The first draw is the unfiltered one of ``seed`` (``num_grasps`` grasps); a
+                later draw ``d`` samples the shortfall at the pass rate so far, plus a
+                quarter, with a seed derived from ``(seed, d)``.
+            keep_invalid: one draw, returned whole, the grasps that fail a filter marked
+                (see ``Grasps.valid``).
             pregrasp_distance: back-off (m) of the pre-grasp poses along -z.
             allow_out_of_range: warn instead of refusing a cloud far outside the training
                 clouds' size.
@@ -460,20 +483,65 @@ class GraspGenerator:
                 f"collision_margin must be in (-0.05, 0.05) m, got {collision_margin!r}"
             )
 
+        filtering = bool(filter_collisions) or table_plane is not None
+        draws = _positive_int(max_draws, "max_draws", 100)
+        if keep_invalid or not filtering:
+            draws = 1
         cloud = self.prepare(points, allow_out_of_range=allow_out_of_range)
         plane = None if table_plane is None else _check_plane(table_plane, cloud.dense)
 
         ref = next(self.model.parameters())
         centre = cloud.points.mean(axis=0)  # centred in float64: far-away frames stay exact
         pts = torch.as_tensor(cloud.points - centre, dtype=ref.dtype, device=ref.device)
-        gen = None
-        if seed is not None:
-            gen = torch.Generator(device=ref.device)
-            gen.manual_seed(int(seed))
-        out = self.model.sample(pts, n, generator=gen, **options)
-        poses = out.detach().to("cpu", torch.float64).numpy().copy()
-        poses[:, :3, 3] += centre
-        poses = self._check_output(poses, cloud, n)
+        drawn: list[np.ndarray] = []
+        marks: list[tuple[np.ndarray, np.ndarray | None, np.ndarray | None]] = []
+        passed = total = 0
+        size = n
+        for d in range(draws):
+            gen = None
+            if seed is not None:
+                gen = torch.Generator(device=ref.device)
+                gen.manual_seed(_draw_seed(int(seed), d))
+            out = self.model.sample(pts, size, generator=gen, **options)
+            poses = out.detach().to("cpu", torch.float64).numpy().copy()
+            poses[:, :3, 3] += centre
+            poses = self._check_output(poses, cloud, size)
+            valid = np.ones(len(poses), dtype=bool)
+            hits = clearance = None
+            if filter_collisions:
+                hits = points_in_gripper(
+                    cloud.dense, poses, margin=float(collision_margin), chunk=16
+                )
+                valid &= hits == 0
+            if plane is not None:
+                clearance = _table_clearance(poses, plane)
+                valid &= clearance >= 0.0
+            drawn.append(poses)
+            marks.append((valid, hits, clearance))
+            passed += int(valid.sum())
+            total += len(valid)
+            if passed >= n:
+                break
+            # the next draw: the shortfall at the pass rate so far, with a quarter to spare
+            rate = max(passed / max(total, 1), 0.05)
+            size = min(MAX_GRASPS, math.ceil(1.25 * (n - passed) / rate))
+        poses = np.concatenate(drawn)
+        valid = np.concatenate([m[0] for m in marks])
+        hits = None if marks[0][1] is None else np.concatenate([m[1] for m in marks])
+        clearance = None if marks[0][2] is None else np.concatenate([m[2] for m in marks])
+        if not keep_invalid:
+            keep = np.flatnonzero(valid)[:n]
+            poses, valid = poses[keep], valid[keep]
+            hits = None if hits is None else hits[keep]
+            clearance = None if clearance is None else clearance[keep]
+            if filtering and len(keep) < n:
+                warnings.warn(
+                    f"{self.name}: only {len(keep)} of {n} grasps pass the filters after "
+                    f"{len(drawn)} draw{'s' * (len(drawn) > 1)} (raise max_draws, or "
+                    "keep_invalid=True to see the rest)",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
 
         R, quat = _rotations_to_quaternions(poses[:, :3, :3])
         poses[:, :3, :3] = R
@@ -483,15 +551,7 @@ class GraspGenerator:
         pre = poses.copy()
         pre[:, :3, 3] -= float(pregrasp_distance) * poses[:, :3, 2]
         width, between = _between_fingers(cloud.dense, poses)
-        valid = np.ones(len(poses), dtype=bool)
-        hits = clearance = None
-        if filter_collisions:
-            hits = points_in_gripper(cloud.dense, poses, margin=float(collision_margin), chunk=16)
-            valid &= hits == 0
-        if plane is not None:
-            clearance = _table_clearance(poses, plane)
-            valid &= clearance >= 0.0
-        grasps = Grasps(
+        return Grasps(
             poses=poses,
             position=poses[:, :3, 3].copy(),
             quaternion=quat,
@@ -505,8 +565,8 @@ class GraspGenerator:
             pregrasp_distance=float(pregrasp_distance),
             points=cloud.points,
             requested=n,
+            draws=len(drawn),
         )
-        return grasps if keep_invalid else grasps.filtered()
 
     def _sampler_options(self, **given: Any) -> dict[str, Any]:
         """The keywords of ``model.sample`` besides the generator: EquiGraspFlow's ODE options

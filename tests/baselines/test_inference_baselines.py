@@ -29,6 +29,9 @@ from tests.baselines.tiny import MODELS
 
 KINDS = ("graspnet", "se3dif")
 SHIFT = np.array([0.4, -0.2, 0.7])  # the cloud's frame is not centred
+# the untrained tiny models put every hand into the cloud, so the default collision filter
+# would drop every grasp: these tests are about the models' own samples
+RAW = {"filter_collisions": False}
 
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -78,7 +81,7 @@ def test_predict_returns_the_models_samples_as_poses(
     gen = GraspGenerator.from_pretrained(folders[kind], num_points=0)
     assert gen.baseline == kind
     assert isinstance(gen.model, GraspNetVAE if kind == "graspnet" else SE3DiF)
-    res = gen.predict(cloud, 12, seed=3)
+    res = gen.predict(cloud, 12, seed=3, **RAW)
     assert len(res) == 12 and res.requested == 12
     assert res.poses.shape == res.tcp.shape == res.pregrasp.shape == (12, 4, 4)
     assert res.position.shape == (12, 3) and res.quaternion.shape == (12, 4)
@@ -108,9 +111,9 @@ def test_seeded_predict_is_reproducible(
     kind: str, folders: dict[str, Path], cloud: np.ndarray
 ) -> None:
     gen = GraspGenerator.from_pretrained(folders[kind])
-    a, b = gen.predict(cloud, 8, seed=5), gen.predict(cloud, 8, seed=5)
+    a, b = gen.predict(cloud, 8, seed=5, **RAW), gen.predict(cloud, 8, seed=5, **RAW)
     np.testing.assert_array_equal(a.poses, b.poses)
-    c = gen.predict(cloud, 8, seed=6)
+    c = gen.predict(cloud, 8, seed=6, **RAW)
     assert np.abs(c.poses - a.poses).max() > 1e-3  # the seed reaches the model's draws
 
 
@@ -125,10 +128,10 @@ def test_ode_options_are_refused_for_a_baseline(
     gen = GraspGenerator.from_pretrained(folders[kind])
     names = ", ".join(option)
     with pytest.raises(ValueError, match=f"^{names}: EquiGraspFlow's ODE sampler options") as e:
-        gen.predict(cloud, 4, seed=0, **option)
+        gen.predict(cloud, 4, seed=0, **RAW, **option)
     assert f"is a {kind} baseline" in str(e.value) and "\n" not in str(e.value)
     # None (the default) means "not set": accepted
-    assert len(gen.predict(cloud, 4, seed=0, steps=None, guidance=None, solver=None)) == 4
+    assert len(gen.predict(cloud, 4, seed=0, **RAW, steps=None, guidance=None, solver=None)) == 4
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -168,6 +171,7 @@ def test_sample_cli_writes_the_same_files(
 ) -> None:
     points = save_point_cloud(tmp_path / "cloud.ply", cloud)
     base = ["sample", "--model", str(folders[kind]), "--points", str(points), "--num", "6"]
+    base.append("--no-filter-collisions")
     out = ["--out", str(tmp_path / "g.npz"), "--png", str(tmp_path / "v.png")]
     out += ["--html", str(tmp_path / "v.html"), "--html-cdn"]
     assert main([*base, *out]) == 0
@@ -188,7 +192,7 @@ def test_sample_cli_writes_the_same_files(
     assert (tmp_path / "v.html").stat().st_size > 1000
     # the same seed through the library gives the same grasps
     gen = GraspGenerator.from_pretrained(folders[kind])
-    want = gen.predict(cloud, 6, seed=0, keep_invalid=True)
+    want = gen.predict(cloud, 6, seed=0, **RAW, keep_invalid=True)
     np.testing.assert_allclose(z["grasps"], want.poses, atol=1e-12)
 
     assert main([*base, "--out", str(tmp_path / "g.json")]) == 0

@@ -84,12 +84,21 @@ def test_sample_filters_mark_collisions_and_the_table(
     bottom = float(mug_points[:, 2].min())
     plane = f"0,0,1,{-bottom + 0.001}"  # the table 1 mm under the mug
     argv = ["sample", "--points", str(cloud_file), "--num", "16", "--steps", "4"]
-    argv += ["--filter-collisions", "--table-plane", plane, "--out", str(tmp_path / "f.npz")]
+    argv += ["--keep-invalid", "--table-plane", plane, "--out", str(tmp_path / "f.npz")]
     assert main(argv) == 0
     z = np.load(tmp_path / "f.npz")
     ok = (z["collision_points"] == 0) & (z["table_clearance"] >= 0)
     np.testing.assert_array_equal(z["valid"], ok)
-    assert z["grasps"].shape == (16, 4, 4)  # the CLI keeps every grasp, with the mask
+    assert z["grasps"].shape == (16, 4, 4) and not ok.all()  # one whole draw, with the mask
+    assert json.loads(str(z["meta"]))["collision_margin"] == 0.003  # the filter's default
+    # without --keep-invalid: 16 grasps that pass both filters, drawn again to fill them
+    filled = [a for a in argv[:-1] if a != "--keep-invalid"]
+    assert main([*filled, str(tmp_path / "d.npz")]) == 0
+    d = np.load(tmp_path / "d.npz")
+    assert d["grasps"].shape == (16, 4, 4) and d["valid"].all()
+    assert (d["collision_points"] == 0).all() and (d["table_clearance"] >= 0).all()
+    np.testing.assert_array_equal(d["grasps"][: ok.sum()], z["grasps"][ok])  # the first draw's
+    assert json.loads(str(d["meta"]))["draws"] >= 2
     # a margin reaches the filter: grown boxes hold at least the points of the plain ones
     out = str(tmp_path / "m.npz")
     assert main([*argv[:-1], out, "--collision-margin", "0.01"]) == 0
@@ -128,7 +137,11 @@ def test_sample_errors(cloud_file: Path, mug_points: np.ndarray, tmp_path: Path,
             [*base, "--filter-collisions", "--collision-margin", "0.2"],
             "--collision-margin must be in (-0.05, 0.05)",
         ),
-        ([*base, "--collision-margin", "0.003"], "--collision-margin needs --filter-collisions"),
+        (
+            [*base, "--no-filter-collisions", "--collision-margin", "0.003"],
+            "--collision-margin has no effect with --no-filter-collisions",
+        ),
+        ([*base, "--max-draws", "0"], "--max-draws must be in [1, 100], got 0"),
         ([*base, "--device", cuda], f"--device='{cuda}' but"),
         ([*base, "--device", "gpu"], "--device"),
         ([*base, "--steps", "0"], "--steps must be in [1, 1000]"),

@@ -14,9 +14,12 @@ The cloud (``.ply``, ``.pcd``, ``.xyz``/``.txt``, ``.npy``, ``.npz``; metres) go
 the same checks as ``GraspGenerator.predict`` (equigrasp.inference): an ``(N, 3)`` array as
 stored, finite, not degenerate, of an object's size; it is down-sampled to the model's
 training point count (``--points-count``; voxel grid, seed 0) and the grasps are returned in
-the cloud's own frame. A ``.npy`` holding a pickled dict (e.g. a RealSense capture) is only
-read with ``--key NAME``, which is the explicit opt-in to unpickling: pass it only for files
-you trust.
+the cloud's own frame. Grasps whose open hand (its boxes grown by ``--collision-margin``,
+3 mm) holds a cloud point are dropped, and the model draws again until ``--num`` pass (at
+most ``--max-draws`` draws); ``--no-filter-collisions`` writes the model's own draw,
+``--keep-invalid`` one whole draw with the failing grasps marked ``valid = false``. A
+``.npy`` holding a pickled dict (e.g. a RealSense capture) is only read with ``--key NAME``,
+which is the explicit opt-in to unpickling: pass it only for files you trust.
 
 Outputs: ``.npz`` with ``grasps (n, 4, 4)`` (hand poses: origin at the hand base, +z
 approach, x closing), ``pregrasps (n, 4, 4)`` (moved back by ``--pregrasp`` metres along the
@@ -115,7 +118,9 @@ def _check_args(args: argparse.Namespace) -> None:
                 f"--collision-margin must be in (-0.05, 0.05) metres, got {args.collision_margin}"
             )
         if not args.filter_collisions:
-            raise ValueError("--collision-margin needs --filter-collisions")
+            raise ValueError("--collision-margin has no effect with --no-filter-collisions")
+    if not 1 <= args.max_draws <= 100:
+        raise ValueError(f"--max-draws must be in [1, 100], got {args.max_draws}")
     if args.out and Path(args.out).suffix.lower() not in (".npz", ".json"):
         raise ValueError(f"--out must end in .npz or .json, got {args.out}")
     if args.device is not None:
@@ -176,6 +181,9 @@ def _run(args: argparse.Namespace) -> int:
     gen = GraspGenerator.from_pretrained(
         args.model, device=args.device or "cpu", dtype=dtype, num_points=args.points_count
     )
+    from equigrasp.inference import COLLISION_MARGIN
+
+    margin = COLLISION_MARGIN if args.collision_margin is None else args.collision_margin
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -187,9 +195,10 @@ def _run(args: argparse.Namespace) -> int:
             steps=args.steps,
             solver=args.solver,
             filter_collisions=args.filter_collisions,
-            collision_margin=args.collision_margin or 0.0,
+            collision_margin=margin,
             table_plane=_table_plane(args.table_plane),
-            keep_invalid=True,
+            max_draws=args.max_draws,
+            keep_invalid=args.keep_invalid,
             pregrasp_distance=args.pregrasp,
             allow_out_of_range=args.allow_out_of_range,
         )
@@ -202,6 +211,7 @@ def _run(args: argparse.Namespace) -> int:
         f"{len(res)} grasps from {len(pts)} points (input {len(raw)}) in {dt * 1e3:.0f} ms; "
         f"cloud centre {np.round(pts.mean(0), 4).tolist()} m"
         + (f"; {int(res.valid.sum())} pass the filters" if filtered else "")
+        + (f" ({res.draws} draws)" if res.draws > 1 else "")
     )
     flow = {k: getattr(args, k) for k in FLOW_DEFAULTS}
     if gen.baseline is None:  # EquiGraspFlow: the ODE options used; a baseline has none
@@ -215,7 +225,8 @@ def _run(args: argparse.Namespace) -> int:
         "seed": args.seed,
         "pregrasp_offset": args.pregrasp,
         "filter_collisions": bool(args.filter_collisions),
-        "collision_margin": (args.collision_margin or 0.0) if args.filter_collisions else None,
+        "collision_margin": margin if args.filter_collisions else None,
+        "draws": res.draws,
         "frame": "input cloud, metres; hand frame: origin at the hand base, +z approach, x closing",
     }
     arrays = {
@@ -309,14 +320,27 @@ def add_parser(subparsers: Any) -> None:
     )
     p.add_argument(
         "--filter-collisions",
-        action="store_true",
-        help="mark grasps whose open hand contains cloud points (valid = false)",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="drop grasps whose open hand contains cloud points (default on; "
+        "--no-filter-collisions: the model's own draw)",
     )
     p.add_argument(
         "--collision-margin",
         type=float,
         default=None,
-        help="--filter-collisions: grow the hand's boxes by this much (metres; default 0)",
+        help="grow the hand's boxes by this much for the filter (metres; default 0.003)",
+    )
+    p.add_argument(
+        "--max-draws",
+        type=int,
+        default=4,
+        help="draws at most to fill --num through the filters (default 4)",
+    )
+    p.add_argument(
+        "--keep-invalid",
+        action="store_true",
+        help="one draw, written whole, the grasps that fail a filter marked valid = false",
     )
     p.add_argument(
         "--table-plane",
