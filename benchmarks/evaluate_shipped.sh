@@ -54,11 +54,24 @@ wait
 "$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N" --set data.root=v4 \
   --experiment partial --model "$M/partial" --label partial --out "$OUT/partial/v4" > /dev/null 2>&1 &
 wait
-# the same two through the 3 mm collision filter on the seen points
-mkdir -p "$OUT/real/partial_filtered" "$OUT/partial/v4_filtered"
+# full through the 3 mm collision filter on its input cloud (predict's default) on v1, v4
+# and the real set
 FILTER=(--collision-filter --collision-margin 0.003)
+mkdir -p "$OUT/full/filtered" "$OUT/full/v4_filtered" "$OUT/real/filtered"
+"${EV[@]}" --model "$M/full" --label full "${FILTER[@]}" --out "$OUT/full/filtered" \
+  > "$OUT/full/filtered/average.log" 2>&1 &
+"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N" --set data.root=v4 \
+  "${FILTER[@]}" --model "$M/full" --label full --out "$OUT/full/v4_filtered" \
+  > "$OUT/full/v4_filtered/average.log" 2>&1 &
+wait
+# partial on the same two through the filter on the seen points
+mkdir -p "$OUT/real/partial_filtered" "$OUT/partial/v4_filtered"
+"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --set data.root=real --references \
+  "${FILTER[@]}" --model "$M/full" --label full --out "$OUT/real/filtered" \
+  > "$OUT/real/filtered/average.log" 2>&1 &
 "$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --set data.root=real --experiment partial \
   "${FILTER[@]}" --model "$M/partial" --label partial --out "$OUT/real/partial_filtered" > /dev/null 2>&1 &
+wait
 "$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N" --set data.root=v4 \
   --experiment partial "${FILTER[@]}" --model "$M/partial" --label partial \
   --out "$OUT/partial/v4_filtered" > /dev/null 2>&1 &

@@ -26,6 +26,7 @@ CATS = ("laptop", "mug", "bowl", "pencil")
 #: (folder under the results root, experiment, description) of each shipped model.
 MODELS: tuple[tuple[str, str, str], ...] = (
     ("full", "average", "moment channels, SO(3) aug. (default)"),
+    ("full/filtered", "average", "3 mm collision filter (`predict`'s default)"),
     ("full_noaug", "average", "moment channels, no aug."),
     ("partial", "partial", "partial clouds, moment channels, no aug."),
     ("paper_so3", "average", "paper architecture, SO(3) aug."),
