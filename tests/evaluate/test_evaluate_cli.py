@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from equigrasp.cli import main
+from equigrasp.inference import COLLISION_MARGIN
 from equigrasp.sim.mujoco_sim import SimConfig
 from tests.train.helpers import tiny_model_dir
 
@@ -527,6 +528,9 @@ def test_collision_filter_keeps_grasps_whose_hand_holds_no_cloud_point(
         assert row["filter_short"] == int((h > 0).sum())
         np.testing.assert_array_equal(gen, first[np.argsort(h, kind="stable")])
     assert any(r["filter_short"] > 0 for r in res["rows"]), "no set was short"
+    # without --collision-margin the filter takes predict's margin
+    res = _run(model_dir, tmp_path / "default", "--no-sim", "--grasps", "12", "--collision-filter")
+    assert res["settings"]["collision_margin"] == COLLISION_MARGIN == 0.003
     # a second draw is a new one (another seed), made only when the first fell short
     seen.clear()
     res = _run(model_dir, tmp_path / "two", *wide, "--filter-draws", "2")

@@ -545,7 +545,7 @@ def _run(args: argparse.Namespace) -> int:
         sim_overrides=sim_overrides,
         precision=getattr(args, "precision", "full"),
         collision_filter=getattr(args, "collision_filter", False),
-        collision_margin=float(getattr(args, "collision_margin", None) or 0.0),
+        collision_margin=_collision_margin(args),
         filter_draws=int(getattr(args, "filter_draws", None) or 4),
         filter_points=int(getattr(args, "filter_points", None) or 0),
     )
@@ -613,6 +613,16 @@ def _run(args: argparse.Namespace) -> int:
     print(paths["md"].read_text())
     print("wrote " + ", ".join(str(p) for p in paths.values()))
     return 0
+
+
+def _collision_margin(args: argparse.Namespace) -> float:
+    """``--collision-margin``, by default ``predict``'s margin when filtering, else 0."""
+    from equigrasp.inference import COLLISION_MARGIN
+
+    margin = getattr(args, "collision_margin", None)
+    if margin is not None:
+        return float(margin)
+    return COLLISION_MARGIN if getattr(args, "collision_filter", False) else 0.0
 
 
 def add_parser(subparsers: Any) -> None:
@@ -753,14 +763,15 @@ def add_parser(subparsers: Any) -> None:
         action="store_true",
         help="average/partial, one --model: keep only grasps whose open hand holds no point of "
         "the cloud given to the model (and of --filter-points more points of its view), drawing "
-        "again until --grasps pass (what users of `sample --filter-collisions` keep when they "
-        "pass that cloud)",
+        "again until --grasps pass (what `predict` and `equigrasp sample` return by default "
+        "for that cloud)",
     )
     p.add_argument(
         "--collision-margin",
         type=float,
         default=None,
-        help="--collision-filter: grow the hand's boxes by this much (metres; default 0)",
+        help="--collision-filter: grow the hand's boxes by this much (metres; default 0.003, "
+        "predict's)",
     )
     p.add_argument(
         "--filter-draws",
