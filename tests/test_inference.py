@@ -385,6 +385,9 @@ class _FixedPoses(torch.nn.Module):
         self.seen: torch.Tensor | None = None
         self.asked: list[int] = []
 
+    def encode(self, points: torch.Tensor) -> torch.Tensor:
+        return torch.zeros(1, 1, 3, dtype=torch.float64)
+
     def sample(self, points: torch.Tensor, num_grasps: int, **_: object) -> torch.Tensor:
         self.seen = points
         self.asked.append(num_grasps)

@@ -497,12 +497,16 @@ class GraspGenerator:
         marks: list[tuple[np.ndarray, np.ndarray | None, np.ndarray | None]] = []
         passed = total = 0
         size = n
+        code: dict[str, Any] = {}
+        if draws > 1 and self.baseline is None:  # EquiGraspFlow: one encoder pass for all draws
+            with torch.no_grad():
+                code["code"] = self.model.encode(pts)
         for d in range(draws):
             gen = None
             if seed is not None:
                 gen = torch.Generator(device=ref.device)
                 gen.manual_seed(_draw_seed(int(seed), d))
-            out = self.model.sample(pts, size, generator=gen, **options)
+            out = self.model.sample(pts, size, generator=gen, **options, **code)
             poses = out.detach().to("cpu", torch.float64).numpy().copy()
             poses[:, :3, 3] += centre
             poses = self._check_output(poses, cloud, size)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -63,6 +64,38 @@ def test_sample_matches_reference(solver: str, guidance: float) -> None:
     fast = m.sample(P, 9, steps=6, guidance=guidance, solver=solver, initial=T0)
     slow = ref.sample(m, P, T0, steps=6, guidance=guidance, solver=solver)
     assert (fast - slow).abs().max() / slow.abs().max() < 1e-10
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_sample_with_a_given_code_is_the_same_sample(dtype: torch.dtype) -> None:
+    """``code=encode(P)`` (under no_grad, as ``sample`` runs) skips the encoder and changes
+    nothing, bit for bit (moment channels too)."""
+    for cfg in (SMALL, dataclasses.replace(SMALL, moment_channels=True)):
+        m = model(cfg, dtype=dtype)
+        P = cloud(128, 3, dtype=dtype)
+        batch = cloud(128, 4, batch=2, dtype=dtype)
+        with torch.no_grad():
+            code, batch_code = m.encode(P), m.encode(batch)
+            other_code = m.encode(cloud(128, 9, dtype=dtype))
+        for n, seed in ((7, 0), (3, 1)):
+            want = m.sample(P, n, steps=3, generator=torch.Generator().manual_seed(seed))
+            got = m.sample(P, n, steps=3, generator=torch.Generator().manual_seed(seed), code=code)
+            torch.testing.assert_close(got, want, rtol=0, atol=0)
+            # the code is used: another cloud's code gives other grasps
+            other = m.sample(P, n, steps=3, generator=torch.Generator().manual_seed(seed),
+                             code=other_code)  # fmt: skip
+            assert (other - want).abs().max() > 1e-3
+        T0 = m.sample(batch, 4, steps=1)  # (2, 4, 4, 4) start poses near the clouds
+        torch.testing.assert_close(
+            m.sample(batch, 4, steps=2, code=batch_code, initial=T0),
+            m.sample(batch, 4, steps=2, initial=T0),
+            rtol=0,
+            atol=0,
+        )
+        with pytest.raises(ValueError, match=r"code must have shape \(1, \d+, 3\)"):
+            m.sample(P, 2, code=code[..., :2])
+        with pytest.raises(ValueError, match=r"code must have shape \(2, "):
+            m.sample(batch, 2, code=code)
 
 
 def test_batched_sampling_equals_single() -> None:

@@ -336,6 +336,7 @@ class EquiGraspFlow(nn.Module):
         generator: torch.Generator | None = None,
         graphs: Sequence[Tensor] | None = None,
         precision: str | None = None,
+        code: Tensor | None = None,
     ) -> Tensor:
         """Generate grasps for ``points (B, N, 3)`` (or ``(N, 3)``) in metres.
 
@@ -353,6 +354,11 @@ class EquiGraspFlow(nn.Module):
                 (float32 models: bfloat16 matmuls in the field and the encoder's last layer,
                 float32 kNN, nonlinearities and Lie-group updates; see
                 :mod:`equigrasp.core.fast`); default :attr:`precision`.
+            code: ``encode(points, precision=...)`` of these same points at the same
+                precision, ``(B, C_z, 3)`` (or ``(C_z, 3)``): skips the encoder, for several
+                draws from one cloud. Computed under ``torch.no_grad()``, as ``sample``
+                runs, the result is bit for bit the one without it (with autograd on, the
+                encoder's kernels round differently).
 
         Returns:
             ``(B, n, 4, 4)`` grasp poses (``(n, 4, 4)`` for an unbatched cloud), metres.
@@ -384,14 +390,24 @@ class EquiGraspFlow(nn.Module):
             R0, x0 = from_homogeneous(T0)
             x0 = (x0 - mu.unsqueeze(1)) * s
         moment = self.moments(scaled) if self.config.moment_channels else None
+        z = None
+        if code is not None:
+            z = _as_tensor(code, "code", p.dtype, p.device)
+            z = z.unsqueeze(0) if z.dim() == 2 else z
+            want = (B, self.config.z_channels, 3)
+            if tuple(z.shape) != want:
+                raise ValueError(f"code must have shape {want} (encode()), got {tuple(z.shape)}")
+            z = z.transpose(-1, -2)
         if bf16:
-            z, _ = fast.encode(self.encoder, scaled, graphs)
+            if z is None:
+                z, _ = fast.encode(self.encoder, scaled, graphs)
             cond = self.field.condition(z, moment=moment)
             R, x = fast.integrate(
                 fast.guided_field(self.field, cond, float(guidance)), R0, x0, steps, solver
             )
         else:
-            z, _ = self._encode_scaled(scaled, graphs)
+            if z is None:
+                z, _ = self._encode_scaled(scaled, graphs)
             field = self._guided_field(z, float(guidance), moment=moment)
             R, x = integrate(field, R0, x0, steps, solver)
         out = to_homogeneous(R, x / s + mu.unsqueeze(1))
