@@ -6,7 +6,8 @@ work (model loaded, inputs built). Times are medians over repeats after one warm
 the first call (model load + first sample) is reported on its own. Each scenario runs at
 both precisions, ``full`` (float32, the reference) and ``bf16`` (the bfloat16 fast path of
 :mod:`equigrasp.core.fast`), with the shipped default model (``--random`` for random
-weights). The machine's float32 and bfloat16 matmul speeds (a 4096x2048 @ 2048x2048
+weights); ``predict_100`` is ``GraspGenerator.predict`` with all its defaults (12 steps, the
+collision filter and its refill draws) on a procedural mug. The machine's float32 and bfloat16 matmul speeds (a 4096x2048 @ 2048x2048
 product) are measured in the same run, so numbers from different machines can be compared.
 
 Usage::
@@ -179,6 +180,28 @@ def scenario(
                     ode = lambda: integrate(field, R0, x0, steps, "rkmk4")  # noqa: E731
                 out["encoder_seconds"], _ = _median_time(enc, repeats)
                 out["ode_seconds"], _ = _median_time(ode, repeats)
+    elif name == "predict_100":
+        # GraspGenerator.predict with every default (12 RKMK4 steps, the 3 mm collision filter
+        # drawing again until 100 pass) on a procedural mug's 1024-point surface cloud
+        import warnings
+
+        from equigrasp.data.objects import make_object
+        from equigrasp.data.pointcloud import sample_surface
+        from equigrasp.inference import GraspGenerator
+
+        model.precision = pr
+        gen = GraspGenerator(model, name=label)
+        mug = sample_surface(make_object("mug", 3).mesh, 1024, 0)
+        draws: list[int] = []
+
+        def run() -> None:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                draws.append(gen.predict(mug, 100, seed=len(draws)).draws)
+
+        run()  # warm-up
+        out["seconds"], out["all"] = _median_time(run, repeats)
+        out["draws"] = draws[1:]
     elif name == "train_4x1000":
         P = _cloud(4)
         g = torch.Generator().manual_seed(1)
@@ -312,6 +335,7 @@ def main() -> None:
             ("sample_100", pr, reps, False),
             ("sample_100_steps12", pr, reps, False),
             ("sample_100_euler20", pr, reps, False),
+            ("predict_100", pr, reps, False),
             ("sample_1000", pr, max(3, reps - 2), False),
             ("sample_8x100", pr, max(3, reps - 2), False),
             ("train_4x1000", pr, 3, False),
