@@ -6,9 +6,10 @@ work (model loaded, inputs built). Times are medians over repeats after one warm
 the first call (model load + first sample) is reported on its own. Each scenario runs at
 both precisions, ``full`` (float32, the reference) and ``bf16`` (the bfloat16 fast path of
 :mod:`equigrasp.core.fast`), with the shipped default model (``--random`` for random
-weights); ``predict_100`` is ``GraspGenerator.predict`` with all its defaults (12 steps, the
-collision filter and its refill draws) on a procedural mug. The machine's float32 and bfloat16 matmul speeds (a 4096x2048 @ 2048x2048
-product) are measured in the same run, so numbers from different machines can be compared.
+weights); ``predict_100`` is ``GraspGenerator.predict`` with all its defaults (12 steps,
+the collision filter and its refill draws) on a procedural mug. The machine's float32 and
+bfloat16 matmul speeds (a 4096x2048 @ 2048x2048 product) are measured in the same run, so
+numbers from different machines can be compared.
 
 Usage::
 

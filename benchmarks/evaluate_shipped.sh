@@ -64,11 +64,11 @@ mkdir -p "$OUT/full/filtered" "$OUT/full/v4_filtered" "$OUT/real/filtered"
   "${FILTER[@]}" --model "$M/full" --label full --out "$OUT/full/v4_filtered" \
   > "$OUT/full/v4_filtered/average.log" 2>&1 &
 wait
-# partial on the same two through the filter on the seen points
-mkdir -p "$OUT/real/partial_filtered" "$OUT/partial/v4_filtered"
 "$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --set data.root=real --references \
   "${FILTER[@]}" --model "$M/full" --label full --out "$OUT/real/filtered" \
   > "$OUT/real/filtered/average.log" 2>&1 &
+# partial on the same two through the filter on the seen points
+mkdir -p "$OUT/real/partial_filtered" "$OUT/partial/v4_filtered"
 "$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --set data.root=real --experiment partial \
   "${FILTER[@]}" --model "$M/partial" --label partial --out "$OUT/real/partial_filtered" > /dev/null 2>&1 &
 wait

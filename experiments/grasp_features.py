@@ -1,7 +1,8 @@
 """Which features of a generated grasp, seen in the model's own cloud, tell its simulated outcome.
 
 Usage: ``python experiments/grasp_features.py [MODEL] [--root v4] [--split val]
-[--objects 5] [--grasps 300] [--out FILE.npz]`` then ``--load FILE.npz`` to print again.
+[--objects 5] [--grasps 300] [--categories laptop,mug,bowl,pencil] [--recentre]
+[--threads 1] [--out FILE.npz]`` then ``--load FILE.npz`` to print again.
 
 For the first ``--objects`` objects of each category of ``--split`` (canonical pose, one
 1024-point surface sampling: the model's input and the only geometry the features see),
@@ -54,28 +55,31 @@ def _normals(points: np.ndarray, k: int = 12) -> np.ndarray:
     return vt[:, -1, :]
 
 
+def _in_pad_sweep(loc: np.ndarray) -> np.ndarray:
+    """``(N,)`` which points ``loc (N, 3)`` (hand frame) lie in the volume the pads sweep."""
+    return (
+        (np.abs(loc[:, 0]) <= PAD_BOX.lo[0])
+        & (np.abs(loc[:, 1]) <= PAD_BOX.hi[1])
+        & (loc[:, 2] >= PAD_BOX.lo[2])
+        & (loc[:, 2] <= PAD_BOX.hi[2])
+    )
+
+
 def features(points: np.ndarray, poses: np.ndarray) -> dict[str, np.ndarray]:
     """The features above for ``poses (G, 4, 4)`` on ``points (N, 3)``: each ``(G,)``."""
     normals = _normals(points)
     out = {k: np.zeros(len(poses)) for k in FEATURES}
     out["hits0"] = points_in_gripper(points, poses, margin=0.0).astype(float)
     out["hits3"] = points_in_gripper(points, poses, margin=0.003).astype(float)
-    x_in = PAD_BOX.lo[0]
     tcp = poses[:, :3, 3] + GRASP_CENTER_Z * poses[:, :3, 2]
     out["lever"] = 1000.0 * np.linalg.norm(tcp - points.mean(0), axis=1)
     for g, T in enumerate(poses):
         R, t = T[:3, :3], T[:3, 3]
         loc = (points - t) @ R
-        inside = (
-            (np.abs(loc[:, 0]) <= x_in)
-            & (np.abs(loc[:, 1]) <= PAD_BOX.hi[1])
-            & (loc[:, 2] >= PAD_BOX.lo[2])
-            & (loc[:, 2] <= PAD_BOX.hi[2])
-        )
+        inside = _in_pad_sweep(loc)
         out["pad"][g] = inside.sum()
         if inside.sum() < 2:
             out["offset"][g] = np.nan
-            out["align"][g] = 0.0
             continue
         p = loc[inside]
         n = normals[inside] @ R
@@ -96,12 +100,7 @@ def recentred(points: np.ndarray, poses: np.ndarray) -> np.ndarray:
     out = poses.copy()
     for g, T in enumerate(poses):
         loc = (points - T[:3, 3]) @ T[:3, :3]
-        inside = (
-            (np.abs(loc[:, 0]) <= PAD_BOX.lo[0])
-            & (np.abs(loc[:, 1]) <= PAD_BOX.hi[1])
-            & (loc[:, 2] >= PAD_BOX.lo[2])
-            & (loc[:, 2] <= PAD_BOX.hi[2])
-        )
+        inside = _in_pad_sweep(loc)
         if inside.sum() >= 2:
             mid = 0.5 * (loc[inside, 0].max() + loc[inside, 0].min())
             out[g, :3, 3] += mid * T[:3, 0]

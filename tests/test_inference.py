@@ -127,9 +127,15 @@ def test_the_filter_keeps_the_first_draw_and_draws_again_to_fill(
     raw = gen.predict(mug, 16, seed=1, steps=3, filter_collisions=False)
     passing = raw.poses[points_in_gripper(mug, raw.poses, margin=COLLISION_MARGIN) == 0]
     assert 0 < len(passing) < 16  # a 3-step model's draw: some hands hold mug points
-    g = gen.predict(mug, 16, seed=1, steps=3)
+    encoded: list[int] = []
+    hook = gen.model.encoder.register_forward_hook(lambda *_: encoded.append(1))
+    try:
+        g = gen.predict(mug, 16, seed=1, steps=3)
+    finally:
+        hook.remove()
     np.testing.assert_array_equal(g.poses[: len(passing)], passing)
     assert len(g) == 16 and g.draws >= 2 and g.valid.all()
+    assert len(encoded) == 1  # one encoder pass for all the draws
     assert (points_in_gripper(mug, g.poses, margin=COLLISION_MARGIN) == 0).all()
     # the later draws are new grasps, and the same seed gives the same ones
     assert not np.isclose(g.poses[len(passing) :, None], passing[None]).all(axis=(2, 3)).any()
@@ -453,6 +459,41 @@ def test_opening_collisions_and_table_from_the_gripper_geometry() -> None:
     assert len(kept) == 4 and kept.draws == 2 and gen.model.asked == [4, 5]
     np.testing.assert_array_equal(kept.poses, g.poses[[0, 2, 0, 2]])
     assert 2 * FINGER_BOX.lo[0] <= MAX_OPENING  # the opening estimate's region fits the hand
+
+
+class _Draws(_FixedPoses):
+    """A stand-in whose successive draws are the given pose sets, in turn."""
+
+    def __init__(self, *draws: np.ndarray) -> None:
+        super().__init__(draws[0])
+        self.draws = [torch.as_tensor(d, dtype=torch.float64) for d in draws]
+
+    def sample(self, points: torch.Tensor, num_grasps: int, **_: object) -> torch.Tensor:
+        self.asked.append(num_grasps)
+        return self.draws[min(len(self.asked), len(self.draws)) - 1][:num_grasps].clone()
+
+
+def test_refill_draws_drop_bad_grasps_and_no_pass_gives_none() -> None:
+    cloud = _box_cloud()
+    ok = np.eye(4)
+    ok[:3, 3] = -cloud.mean(0)
+    into = ok.copy()
+    into[2, 3] += 0.05  # the palm in the box
+    far = ok.copy()
+    far[0, 3] += 2.0
+    # a refill that is all far off is dropped, not refused: the first draw's grasp stays
+    gen = GraspGenerator(_Draws(np.stack([ok, into]), np.stack([far] * 8)), num_points=0)
+    with pytest.warns(RuntimeWarning) as caught:
+        g = gen.predict(cloud, 2, collision_margin=0.0, max_draws=3)
+    assert len(g) == 1 and g.draws == 3 and gen.model.asked == [2, 3, 3]
+    np.testing.assert_allclose(g.poses[0], np.eye(4), atol=1e-12)
+    messages = " ".join(str(w.message) for w in caught)
+    assert "dropped 3 far-off" in messages and "only 1 of 2 grasps pass" in messages
+    # nothing passes: no grasp, a warning, and draws of at most 4 times the grasps asked
+    gen = GraspGenerator(_Draws(np.stack([into] * 40)), num_points=0)
+    with pytest.warns(RuntimeWarning, match="only 0 of 10 grasps pass the filters after 4 draws"):
+        none = gen.predict(cloud, 10, collision_margin=0.0)
+    assert len(none) == 0 and none.poses.shape == (0, 4, 4) and gen.model.asked == [10, 40, 40, 40]
 
 
 def test_non_finite_and_far_off_poses_are_dropped_or_refused() -> None:

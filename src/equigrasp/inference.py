@@ -458,7 +458,9 @@ class GraspGenerator:
             max_draws: draws at most, 1 to 100, to fill ``num_grasps`` through the filters.
                 The first draw is the unfiltered one of ``seed`` (``num_grasps`` grasps); a
                 later draw ``d`` samples the shortfall at the pass rate so far, plus a
-                quarter, with a seed derived from ``(seed, d)``.
+                quarter (at most ``4 * num_grasps``), with a seed derived from
+                ``(seed, d)``; its non-finite or far-off grasps are dropped, never refused.
+                An EquiGraspFlow model encodes the cloud once for all draws.
             keep_invalid: one draw, returned whole, the grasps that fail a filter marked
                 (see ``Grasps.valid``).
             pregrasp_distance: back-off (m) of the pre-grasp poses along -z.
@@ -497,8 +499,10 @@ class GraspGenerator:
         marks: list[tuple[np.ndarray, np.ndarray | None, np.ndarray | None]] = []
         passed = total = 0
         size = n
+        from equigrasp.core.model import EquiGraspFlow
+
         code: dict[str, Any] = {}
-        if draws > 1 and self.baseline is None:  # EquiGraspFlow: one encoder pass for all draws
+        if draws > 1 and isinstance(self.model, EquiGraspFlow):  # one encoder pass for all
             with torch.no_grad():
                 code["code"] = self.model.encode(pts)
         for d in range(draws):
@@ -509,7 +513,7 @@ class GraspGenerator:
             out = self.model.sample(pts, size, generator=gen, **options, **code)
             poses = out.detach().to("cpu", torch.float64).numpy().copy()
             poses[:, :3, 3] += centre
-            poses = self._check_output(poses, cloud, size)
+            poses = self._check_output(poses, cloud, size, refuse=d == 0)
             valid = np.ones(len(poses), dtype=bool)
             hits = clearance = None
             if filter_collisions:
@@ -526,9 +530,10 @@ class GraspGenerator:
             total += len(valid)
             if passed >= n:
                 break
-            # the next draw: the shortfall at the pass rate so far, with a quarter to spare
+            # the next draw: the shortfall at the pass rate so far, with a quarter to spare,
+            # at most 4 times the grasps asked for
             rate = max(passed / max(total, 1), 0.05)
-            size = min(MAX_GRASPS, math.ceil(1.25 * (n - passed) / rate))
+            size = min(MAX_GRASPS, 4 * n, math.ceil(1.25 * (n - passed) / rate))
         poses = np.concatenate(drawn)
         valid = np.concatenate([m[0] for m in marks])
         hits = None if marks[0][1] is None else np.concatenate([m[1] for m in marks])
@@ -541,8 +546,8 @@ class GraspGenerator:
             if filtering and len(keep) < n:
                 warnings.warn(
                     f"{self.name}: only {len(keep)} of {n} grasps pass the filters after "
-                    f"{len(drawn)} draw{'s' * (len(drawn) > 1)} (raise max_draws, or "
-                    "keep_invalid=True to see the rest)",
+                    f"{len(drawn)} draw{'s' * (len(drawn) > 1)} (raise max_draws; "
+                    "keep_invalid=True returns one whole draw, the failing grasps marked)",
                     RuntimeWarning,
                     stacklevel=2,
                 )
@@ -594,8 +599,11 @@ class GraspGenerator:
         opts["steps"] = _positive_int(opts["steps"], "steps", 1000)
         return opts
 
-    def _check_output(self, poses: np.ndarray, cloud: PreparedCloud, n: int) -> np.ndarray:
-        """Drop non-finite and far-off poses; refuse when fewer than half are left."""
+    def _check_output(
+        self, poses: np.ndarray, cloud: PreparedCloud, n: int, refuse: bool = True
+    ) -> np.ndarray:
+        """Drop non-finite and far-off poses; refuse when fewer than half are left (only
+        when ``refuse``: a refill draw of ``predict`` drops them and keeps what passed)."""
         from scipy.spatial import cKDTree
 
         finite = np.isfinite(poses).all(axis=(1, 2))
@@ -613,7 +621,7 @@ class GraspGenerator:
                 f"{bad_far} far-off (TCP more than {FAR_TCP_DISTANCE} m from every cloud point)"
             )
         what = " and ".join(parts) + f" of {n} grasps"
-        if good.sum() * 2 < n:
+        if refuse and good.sum() * 2 < n:
             raise GraspGenerationError(
                 f"{self.name}: the model gave {what} for this cloud (spread "
                 f"{cloud.spread[0]:.3g} m, {cloud.distinct_points} distinct points): it is "

@@ -198,7 +198,13 @@ def test_sample_cli_writes_the_same_files(
     assert main([*base, "--out", str(tmp_path / "g.json")]) == 0
     data = json.loads((tmp_path / "g.json").read_text())
     np.testing.assert_allclose(np.array(data["grasps"]), z["grasps"], atol=1e-12)
+    # with the default filter none of these hands passes: no grasp, no picture, a word why
     capsys.readouterr()
+    filtered = [a for a in base if a != "--no-filter-collisions"]
+    assert main([*filtered, "--png", str(tmp_path / "none.png"), "--max-draws", "2"]) == 0
+    captured = capsys.readouterr()
+    assert "0 pass the filters" in captured.out and "only 0 of 6 grasps pass" in captured.err
+    assert "no grasp to draw" in captured.err and not (tmp_path / "none.png").exists()
     assert main([*base, "--steps", "4", "--guidance", "1.5"]) == 2
     err = capsys.readouterr().err
     assert f"--guidance, --steps: EquiGraspFlow's ODE sampler options; the {kind} model" in err

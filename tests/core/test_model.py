@@ -96,6 +96,20 @@ def test_sample_with_a_given_code_is_the_same_sample(dtype: torch.dtype) -> None
             m.sample(P, 2, code=code[..., :2])
         with pytest.raises(ValueError, match=r"code must have shape \(2, "):
             m.sample(batch, 2, code=code)
+        with pytest.raises(ValueError, match="code and graphs"):
+            m.sample(P, 2, code=code, graphs=m.encode(P, return_graphs=True)[1])
+
+
+def test_sample_with_a_given_code_on_the_bf16_path() -> None:
+    """The same on the bfloat16 fast path, with the code of ``encode(precision="bf16")``."""
+    m = model(SMALL, dtype=torch.float32)
+    P = cloud(128, 3, dtype=torch.float32)
+    with torch.no_grad():
+        code = m.encode(P, precision="bf16")
+    g = lambda: torch.Generator().manual_seed(2)  # noqa: E731
+    want = m.sample(P, 5, steps=2, generator=g(), precision="bf16")
+    got = m.sample(P, 5, steps=2, generator=g(), precision="bf16", code=code)
+    torch.testing.assert_close(got, want, rtol=0, atol=0)
 
 
 def test_batched_sampling_equals_single() -> None:

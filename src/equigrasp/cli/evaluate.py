@@ -763,8 +763,8 @@ def add_parser(subparsers: Any) -> None:
         action="store_true",
         help="average/partial, one --model: keep only grasps whose open hand holds no point of "
         "the cloud given to the model (and of --filter-points more points of its view), drawing "
-        "again until --grasps pass (what `predict` and `equigrasp sample` return by default "
-        "for that cloud)",
+        "again until --grasps pass (predict's default filter; a set still short after "
+        "--filter-draws is filled with the grasps holding fewest points)",
     )
     p.add_argument(
         "--collision-margin",

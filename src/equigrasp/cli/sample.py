@@ -170,7 +170,7 @@ def _read_points(path: Path, key: str | None) -> np.ndarray:
 def _run(args: argparse.Namespace) -> int:
     import torch
 
-    from equigrasp.inference import FLOW_DEFAULTS, GraspGenerator
+    from equigrasp.inference import COLLISION_MARGIN, FLOW_DEFAULTS, GraspGenerator
 
     _check_args(args)
     pts_path = Path(args.points)
@@ -181,8 +181,6 @@ def _run(args: argparse.Namespace) -> int:
     gen = GraspGenerator.from_pretrained(
         args.model, device=args.device or "cpu", dtype=dtype, num_points=args.points_count
     )
-    from equigrasp.inference import COLLISION_MARGIN
-
     margin = COLLISION_MARGIN if args.collision_margin is None else args.collision_margin
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
@@ -251,6 +249,9 @@ def _run(args: argparse.Namespace) -> int:
             lists = {k: v.tolist() for k, v in arrays.items()}
             out.write_text(json.dumps({**meta, **lists}, indent=1))
         print(f"wrote {out}")
+    if len(res) == 0 and (args.html or args.png):
+        print("equigrasp: no grasp to draw: none passed the filters", file=sys.stderr)
+        return 0
     from equigrasp.evaluate.viz import save_html, save_png
 
     title = f"{len(res)} grasps on {pts_path.name}"
@@ -346,7 +347,7 @@ def add_parser(subparsers: Any) -> None:
         "--table-plane",
         default=None,
         metavar="A,B,C,D",
-        help="table plane A x + B y + C z + D = 0 (normal towards the object): mark grasps "
+        help="table plane A x + B y + C z + D = 0 (normal towards the object): drop grasps "
         "whose hand goes below it",
     )
     p.add_argument(

@@ -354,10 +354,11 @@ class EquiGraspFlow(nn.Module):
                 (float32 models: bfloat16 matmuls in the field and the encoder's last layer,
                 float32 kNN, nonlinearities and Lie-group updates; see
                 :mod:`equigrasp.core.fast`); default :attr:`precision`.
-            code: ``encode(points, precision=...)`` of these same points at the same
-                precision, ``(B, C_z, 3)`` (or ``(C_z, 3)``): skips the encoder, for several
-                draws from one cloud. Computed under ``torch.no_grad()``, as ``sample``
-                runs, the result is bit for bit the one without it (with autograd on, the
+            code: the tensor ``encode(points, precision=...)`` returns for these same
+                points at this precision, ``(B, C_z, 3)`` (or ``(C_z, 3)``): skips the
+                encoder (``graphs`` then has no use and is refused), for several draws from
+                one cloud. Computed under ``torch.no_grad()``, as ``sample`` runs, it gives
+                bit for bit the grasps of a call without it (with autograd on, the
                 encoder's kernels round differently).
 
         Returns:
@@ -392,6 +393,8 @@ class EquiGraspFlow(nn.Module):
         moment = self.moments(scaled) if self.config.moment_channels else None
         z = None
         if code is not None:
+            if graphs is not None:
+                raise ValueError("code and graphs: a given code needs no kNN graph; pass one")
             z = _as_tensor(code, "code", p.dtype, p.device)
             z = z.unsqueeze(0) if z.dim() == 2 else z
             want = (B, self.config.z_channels, 3)
