@@ -482,7 +482,8 @@ def test_refill_draws_drop_bad_grasps_and_no_pass_gives_none() -> None:
     far = ok.copy()
     far[0, 3] += 2.0
     # a refill that is all far off is dropped, not refused: the first draw's grasp stays
-    gen = GraspGenerator(_Draws(np.stack([ok, into]), np.stack([far] * 8)), num_points=0)
+    spread = {"num_points": 0, "spread_range": (0.005, 0.2)}  # the box is small: no warning
+    gen = GraspGenerator(_Draws(np.stack([ok, into]), np.stack([far] * 8)), **spread)
     with pytest.warns(RuntimeWarning) as caught:
         g = gen.predict(cloud, 2, collision_margin=0.0, max_draws=3)
     assert len(g) == 1 and g.draws == 3 and gen.model.asked == [2, 3, 3]
@@ -490,7 +491,7 @@ def test_refill_draws_drop_bad_grasps_and_no_pass_gives_none() -> None:
     messages = " ".join(str(w.message) for w in caught)
     assert "dropped 3 far-off" in messages and "only 1 of 2 grasps pass" in messages
     # nothing passes: no grasp, a warning, and draws of at most 4 times the grasps asked
-    gen = GraspGenerator(_Draws(np.stack([into] * 40)), num_points=0)
+    gen = GraspGenerator(_Draws(np.stack([into] * 40)), **spread)
     with pytest.warns(RuntimeWarning, match="only 0 of 10 grasps pass the filters after 4 draws"):
         none = gen.predict(cloud, 10, collision_margin=0.0)
     assert len(none) == 0 and none.poses.shape == (0, 4, 4) and gen.model.asked == [10, 40, 40, 40]
