@@ -474,6 +474,8 @@ class GraspGenerator:
         """
         import torch
 
+        from equigrasp.core.model import EquiGraspFlow
+
         n = _positive_int(num_grasps, "num_grasps", MAX_GRASPS)
         options = self._sampler_options(guidance=guidance, steps=steps, solver=solver)
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
@@ -499,8 +501,6 @@ class GraspGenerator:
         marks: list[tuple[np.ndarray, np.ndarray | None, np.ndarray | None]] = []
         passed = total = 0
         size = n
-        from equigrasp.core.model import EquiGraspFlow
-
         code: dict[str, Any] = {}
         if draws > 1 and isinstance(self.model, EquiGraspFlow):  # one encoder pass for all
             with torch.no_grad():
