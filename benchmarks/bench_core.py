@@ -5,7 +5,8 @@ Prints one JSON object. Every scenario runs in a fresh subprocess so that its pe
 work (model loaded, inputs built). Times are medians over repeats after one warm-up call;
 the first call (model load + first sample) is reported on its own. Each scenario runs at
 both precisions, ``full`` (float32, the reference) and ``bf16`` (the bfloat16 fast path of
-:mod:`equigrasp.core.fast`), with the shipped default model (``--random`` for random
+:mod:`equigrasp.core.fast`), and the training step also at ``fast32`` (that fast path with
+float32 matmuls), with the shipped default model (``--random`` for random
 weights); ``predict_100`` is ``GraspGenerator.predict`` with all its defaults (12 steps,
 the collision filter and its refill draws) on a procedural mug. The machine's float32 and
 bfloat16 matmul speeds (a 4096x2048 @ 2048x2048 product) are measured in the same run, so
@@ -19,8 +20,8 @@ Usage::
 ``--reference`` also times the plain per-edge reference of ``tests/core/reference.py``
 (slow: minutes) for the speed-up ratio; ``--compile`` adds timings with the per-edge
 kernels compiled by ``torch.compile`` (:func:`equigrasp.core.fast.compile_encoder`) and, for
-``bf16``, the field too (:func:`equigrasp.core.fast.compile_field`); each compiled
-scenario's ``first_call`` includes its compilation (minutes).
+the fast paths, the field too (:func:`equigrasp.core.fast.compile_field`), at all three
+precisions; each compiled scenario's ``first_call`` includes its compilation (minutes).
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
-PRECISIONS = ("full", "bf16")
+PRECISIONS = ("full", "bf16", "fast32")
 
 
 def _rss_mb() -> float:
@@ -136,7 +137,7 @@ def scenario(
         from equigrasp.core.fast import compile_encoder, compile_field
 
         compile_encoder(True)
-        if precision == "bf16":
+        if precision != "full":
             compile_field(True)
     pr = precision
     if name == "first_call":
@@ -167,11 +168,12 @@ def scenario(
                 scaled, _ = model._normalise(P)
                 moment = model.moments(scaled) if model.config.moment_channels else None
                 R0, x0 = sample_prior((1, n))
-                if pr == "bf16":
-                    enc = lambda: fast.encode(model.encoder, scaled)  # noqa: E731
+                low = fast.matmul_dtype(pr)
+                if low is not None:
+                    enc = lambda: fast.encode(model.encoder, scaled, low=low)  # noqa: E731
                     z, _ = enc()
                     field = fast.guided_field(
-                        model.field, model.field.condition(z, moment=moment), 2.0
+                        model.field, model.field.condition(z, moment=moment), 2.0, low=low
                     )
                     ode = lambda: fast.integrate(field, R0, x0, steps, "rkmk4")  # noqa: E731
                 else:
@@ -251,7 +253,7 @@ def scenario(
             b = model.sample(P @ R.T + x, 100, initial=T @ T0, precision=pr)
             motions.append(_pose_errors(b, T @ a))
         out["motions"] = motions
-        if pr == "bf16":
+        if pr != "full":
             ref = model.sample(P, 100, initial=T0, precision="full")
             out["vs_full_same_prior"] = _pose_errors(a, ref)
     elif name == "reference_100":
@@ -330,7 +332,7 @@ def main() -> None:
         ("matmul_float32", "full", 5, False),
         ("matmul_bfloat16", "full", 5, False),
     ]
-    for pr in PRECISIONS:
+    for pr in ("full", "bf16"):
         plan += [
             ("first_call", pr, 1, False),
             ("sample_100", pr, reps, False),
@@ -342,6 +344,8 @@ def main() -> None:
             ("train_4x1000", pr, 3, False),
             ("equivariance", pr, 1, False),
         ]
+    # fast32 pays with compiled kernels (below); eager, only its training step is of use
+    plan += [("train_4x1000", "fast32", 3, False), ("equivariance", "fast32", 1, False)]
     if args.compile:
         for pr in PRECISIONS:
             plan += [
@@ -383,12 +387,14 @@ def main() -> None:
         tag = f"{name} [{pr}]{' (compiled)' if compiled else ''}"
         print(f"# {tag}: {json.dumps(res)}", file=sys.stderr)
     for kind in ("eager", "compiled"):
-        full, bf = results[kind]["full"], results[kind]["bf16"]
-        results[kind]["bf16_speedup"] = {
-            n: full[n]["seconds"] / bf[n]["seconds"]
-            for n in full
-            if "seconds" in full[n] and "seconds" in bf.get(n, {})
-        }
+        full = results[kind]["full"]
+        for pr in PRECISIONS[1:]:
+            other = results[kind][pr]
+            results[kind][f"{pr}_speedup"] = {
+                n: full[n]["seconds"] / other[n]["seconds"]
+                for n in full
+                if "seconds" in full[n] and "seconds" in other.get(n, {})
+            }
     text = json.dumps(results, indent=2)
     print(text)
     if args.out:

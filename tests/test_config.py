@@ -71,6 +71,15 @@ def test_bad_values_are_one_line_errors(item: str, message: str) -> None:
     assert "\n" not in str(info.value)
 
 
+def test_reduced_and_fast_precisions_need_float32_and_fast32_needs_equigraspflow() -> None:
+    assert load_config(TINY, ["train.precision=fast32"])["train"]["precision"] == "fast32"
+    for pr in ("bf16", "fast32"):
+        with pytest.raises(ValueError, match=rf"^train.precision={pr} needs train.dtype=float32"):
+            load_config(TINY, [f"train.precision={pr}", "train.dtype=float64"])
+    with pytest.raises(ValueError, match=r"^train.precision=fast32 is EquiGraspFlow's fast path"):
+        load_config(TINY.parent / "graspnet_so3.yaml", ["train.precision=fast32"])
+
+
 def test_yaml_reads_1e_minus_4_as_text_and_the_error_says_so(tmp_path: Path) -> None:
     cfg = tmp_path / "c.yaml"
     cfg.write_text("train:\n  lr: 1e-4\n")
@@ -224,7 +233,7 @@ _ALLOWED = {
     "train.checkpoint_every": "an integer >= 1",
     "train.device": "auto, cpu, cuda, cuda:N or mps",
     "train.dtype": "one of float32, float64",
-    "train.precision": "one of full, bf16",
+    "train.precision": "one of full, bf16, fast32",
     "train.compile": "true or false",
     "train.tensorboard": "true or false",
     "train.threads": "null or an integer >= 1",

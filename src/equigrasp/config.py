@@ -155,8 +155,10 @@ class TrainConfig:
         checkpoint_every: steps between checkpoints.
         device: ``auto``, ``cpu``, ``cuda``, ``cuda:N`` or ``mps``.
         dtype: ``float32`` or ``float64``.
-        precision: ``full`` (``dtype`` throughout) or ``bf16`` (bfloat16 matmuls,
-            float32 elsewhere; every model type has this path; validation runs at ``full``).
+        precision: ``full`` (``dtype`` throughout), ``bf16`` (bfloat16 matmuls, float32
+            elsewhere; every model type has this path) or ``fast32`` (EquiGraspFlow's fast
+            path in float32, for CPUs without native bfloat16; best with ``compile``);
+            validation runs at ``full``.
         compile: ``torch.compile`` the VN encoders' per-edge kernels
             (:func:`equigrasp.core.fast.compile_encoder`, for the rest of the process;
             needs a C++ compiler, the first steps pay a one-off compilation).
@@ -178,7 +180,7 @@ class TrainConfig:
     checkpoint_every: int = setting(500, ge=1)
     device: str = setting("auto", check=_check_device_name)
     dtype: str = setting("float32", choices=("float32", "float64"))
-    precision: str = setting("full", choices=("full", "bf16"))
+    precision: str = setting("full", choices=("full", "bf16", "fast32"))
     compile: bool = False
     tensorboard: bool = True
     threads: int | None = setting(None, ge=1)
@@ -371,11 +373,19 @@ def _check_equigraspflow(m: dict[str, Any]) -> None:
 
 
 def _check_relations(cfg: dict[str, Any], todo: set[str]) -> None:
-    """What no single key's declaration says: bf16 needs float32."""
+    """What no single key's declaration says: bf16 and fast32 need float32, and fast32 is
+    EquiGraspFlow's own path."""
     if "train" in todo:
         t = cfg["train"]
-        if t["precision"] == "bf16" and t["dtype"] != "float32":
-            raise ValueError(f"train.precision=bf16 needs train.dtype=float32, got {t['dtype']!r}")
+        pr = t["precision"]
+        if pr != "full" and t["dtype"] != "float32":
+            raise ValueError(f"train.precision={pr} needs train.dtype=float32, got {t['dtype']!r}")
+        kind = cfg.get("model", {}).get("type", "equigraspflow")
+        if pr == "fast32" and kind != "equigraspflow":
+            raise ValueError(
+                f"train.precision=fast32 is EquiGraspFlow's fast path; model.type={kind} "
+                "has full and bf16"
+            )
 
 
 def validate(cfg: dict[str, Any], sections: Sequence[str] | None = None) -> dict[str, Any]:

@@ -340,6 +340,8 @@ def test_bad_precision_is_a_one_line_error() -> None:
         m.loss(pts, [_grasps(4, 0, pts[0].mean(0))], precision="fp8")
     with pytest.raises(ValueError, match="precision must be one of"):
         m.sample(pts, 2, precision="half")
+    with pytest.raises(ValueError, match="precision must be one of"):  # EquiGraspFlow's own
+        m.sample(pts, 2, precision="fast32")
     m64 = _model(dtype=torch.float64)
     with pytest.raises(ValueError, match="precision='bf16' needs a float32 model"):
         m64.sample(pts.double(), 2, precision="bf16")

@@ -304,6 +304,8 @@ def test_bad_precision_is_a_one_line_error() -> None:
         m.loss(pts, T, precision="half")
     with pytest.raises(ValueError, match="precision must be one of"):
         m.sample(pts, 2, precision="fp8")
+    with pytest.raises(ValueError, match="precision must be one of"):  # EquiGraspFlow's own
+        m.loss(pts, T, precision="fast32")
     with pytest.raises(ValueError, match="precision='bf16' needs a float32 model"):
         _small().sample(_cloud(), 2, precision="bf16")
 

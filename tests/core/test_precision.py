@@ -267,6 +267,60 @@ def test_bf16_loss_close_to_float32() -> None:
     assert float((a - b).norm() / a.norm()) < 0.1
 
 
+# ------------------------------------------------------------- fast32: the same in float32
+def test_fast32_is_float32_up_to_rounding() -> None:
+    """``fast32`` (the fast path, float32 matmuls) against the float32 reference, same prior
+    samples and batches: measured code 1.3e-6 relative, grasps 6e-5 mm median (2e-3 mm max),
+    loss 1.2e-7 and gradients 1e-6 relative, where bf16 is 4e-4 and 1e-2."""
+    m = _shipped() or _moment_model(torch.float32)
+    P = cloud(1024, 9, dtype=torch.float32)
+    with torch.no_grad():
+        a = m.sample(P, 100, generator=torch.Generator().manual_seed(0))
+        b = m.sample(P, 100, generator=torch.Generator().manual_seed(0), precision="fast32")
+        za, zb = m.encode(P), m.encode(P, precision="fast32")
+    assert float((za - zb).norm() / za.norm()) < 2e-5
+    dt, dr = _pose_errors(a, b)
+    assert float(dt.max()) < 0.05 and float(dr.max()) < 0.02
+    m.train()
+    P2 = cloud(256, 10, batch=2, dtype=torch.float32)
+    g = torch.Generator().manual_seed(5)
+    grasps = [
+        to_homogeneous(random_rotations(100, generator=g), P2[i, :100] + 0.01) for i in range(2)
+    ]
+    out = {}
+    for prec in ("full", "fast32"):
+        m.zero_grad()
+        loss = m.loss(P2, grasps, generator=torch.Generator().manual_seed(6), precision=prec)
+        loss.backward()
+        out[prec] = (float(loss.detach()), torch.cat([p.grad.flatten() for p in m.parameters()]))
+    (l0, g0), (l1, g1) = out["full"], out["fast32"]
+    assert abs(l1 - l0) < 1e-5 * l0
+    assert float((g1 - g0).norm() / g0.norm()) < 1e-4
+    m.eval()
+
+
+def test_fast32_equivariance_as_float32() -> None:
+    """``sample(T P, T T0)`` against ``T sample(P, T0)`` on the fast32 path (same graph): the
+    float32 reference's error, not bf16's (measured 2e-4 mm median)."""
+    m = _shipped() or _moment_model(torch.float32)
+    P = cloud(1024, 5, dtype=torch.float32)
+    g = torch.Generator().manual_seed(0)
+    T0 = to_homogeneous(random_rotations(40, generator=g), P.mean(0) + 0.05 * torch.randn(40, 3))
+    with torch.no_grad():
+        _, graphs = m.encode(P[None], return_graphs=True)
+        a = m.sample(P, 40, initial=T0, graphs=graphs, precision="fast32")
+        R, x = rigid(200, torch.float32)
+        b = m.sample(
+            transform_points(R, x, P),
+            40,
+            initial=transform_poses(R, x, T0),
+            graphs=graphs,
+            precision="fast32",
+        )
+    dt, dr = _pose_errors(b, transform_poses(R, x, a))
+    assert float(dt.median()) < 0.1 and float(dr.median()) < 0.05
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(
     shutil.which(os.environ.get("CXX", "g++")) is None, reason="torch.compile needs a C++ compiler"
@@ -329,6 +383,8 @@ def test_bad_precision_is_a_value_error() -> None:
         m.sample(P, 2, precision="fp16")
     with pytest.raises(ValueError, match="float32 model"):
         model(SMALL).sample(cloud(64, 3), 2, precision="bf16")
+    with pytest.raises(ValueError, match="precision='fast32' needs a float32 model"):
+        model(SMALL).sample(cloud(64, 3), 2, precision="fast32")
     G = [to_homogeneous(random_rotations(2), torch.zeros(2, 3))]
     with pytest.raises(ValueError, match="precision"):
         m.loss(P[None], G, precision="bfloat16")

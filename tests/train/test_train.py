@@ -245,3 +245,28 @@ def test_compile_without_a_compiler_is_one_line_before_any_work(
     with pytest.raises(ValueError, match=r"train\.compile=true needs a C\+\+ compiler"):
         train(tiny_config("train.compile=true", "train.steps=1"), out, progress=False)
     assert not out.exists() and fast._EDGE_KERNELS["compiled"] is False
+
+
+def test_fast32_trains_on_the_fast_path_as_float32(tmp_path: Path, monkeypatch) -> None:
+    """``train.precision=fast32`` runs the loss through the fast path's field (counted) and
+    logs the float32 run's losses up to float32 rounding (same data and draws)."""
+    import torch
+
+    from equigrasp.core import fast
+
+    calls = []
+    field_forward = fast.field_forward
+
+    def counted(*args, **kwargs):
+        calls.append(kwargs.get("low"))
+        return field_forward(*args, **kwargs)
+
+    monkeypatch.setattr(fast, "field_forward", counted)
+    for precision in ("full", "fast32"):
+        cfg = tiny_config("train.steps=2", "val.every=0", f"train.precision={precision}")
+        train(cfg, tmp_path / precision, progress=False)
+    assert calls and set(calls) == {torch.float32}
+    a = [float(loss) for _, loss in _losses(tmp_path / "full")]
+    b = [float(loss) for _, loss in _losses(tmp_path / "fast32")]
+    assert len(a) == len(b) == 2
+    assert a == pytest.approx(b, rel=1e-4)

@@ -59,10 +59,11 @@ WEIGHTS_NAME = "model.safetensors"
 ENCODER_PREFIXES = ("encoder.", "latent.")
 #: :meth:`GraspNetVAE.sample` keywords of other models' samplers, accepted and unused.
 IGNORED_SAMPLE_KEYWORDS = frozenset({"steps", "guidance", "solver", "graphs"})
-#: ``precision`` values (:data:`equigrasp.core.fast.PRECISIONS`): ``full`` (the parameters'
+#: ``precision`` values (:data:`equigrasp.core.fast.PRECISIONS` but ``fast32``, which is
+#: EquiGraspFlow's own kernels): ``full`` (the parameters'
 #: dtype throughout, the reference) or ``bf16`` (the PointNet++ backbones under bfloat16
 #: autocast; the heads, the latent, the loss and all geometry in float32).
-PRECISIONS = fast.PRECISIONS
+PRECISIONS = ("full", "bf16")
 
 
 def _positive_ints(name: str, value: Any, length: int | None = None) -> tuple[int, ...]:
@@ -181,7 +182,8 @@ def quaternion_to_matrix(q: Tensor) -> Tensor:
 def _backbone_precision(precision: str, ref: Tensor) -> contextlib.AbstractContextManager[Any]:
     """The context the backbones run in for ``precision`` (one-line error on a bad value,
     :func:`equigrasp.core.fast.check_precision`)."""
-    if fast.check_precision(precision, ref.dtype, device=ref.device) == "full":
+    checked = fast.check_precision(precision, ref.dtype, device=ref.device, allowed=PRECISIONS)
+    if checked == "full":
         return contextlib.nullcontext()
     return torch.autocast(ref.device.type, dtype=torch.bfloat16)
 

@@ -391,11 +391,12 @@ class FourierTime(nn.Module):
         return out
 
 
-#: ``precision`` values (:data:`equigrasp.core.fast.PRECISIONS`): ``full`` (the parameters'
+#: ``precision`` values (:data:`equigrasp.core.fast.PRECISIONS` but ``fast32``, which is
+#: EquiGraspFlow's own kernels): ``full`` (the parameters'
 #: dtype throughout, the reference) or ``bf16`` (the point-feature MLP, 8 x 512 on every
 #: gripper point, under bfloat16 autocast; the encoder, the frame, the score's Lie-group
 #: bookkeeping and the losses stay float32).
-PRECISIONS = fast.PRECISIONS
+PRECISIONS = ("full", "bf16")
 
 
 @dataclass
@@ -684,7 +685,10 @@ class SE3DiF(nn.Module):
         """
         cfg = self.config
         p, _ = self._points(points)
-        bf16 = fast.check_precision(precision, self._ref.dtype, device=self._ref.device) == "bf16"
+        checked = fast.check_precision(
+            precision, self._ref.dtype, device=self._ref.device, allowed=PRECISIONS
+        )
+        bf16 = checked == "bf16"
         B = p.shape[0]
         dtype, device = p.dtype, p.device
         if isinstance(grasps, Tensor | np.ndarray):
@@ -814,7 +818,10 @@ class SE3DiF(nn.Module):
         del steps, guidance, solver
         cfg = self.config
         p, batched = self._points(points)
-        bf16 = fast.check_precision(precision, self._ref.dtype, device=self._ref.device) == "bf16"
+        checked = fast.check_precision(
+            precision, self._ref.dtype, device=self._ref.device, allowed=PRECISIONS
+        )
+        bf16 = checked == "bf16"
         B = p.shape[0]
         if isinstance(num_grasps, bool) or not isinstance(num_grasps, int | np.integer):
             raise ValueError(f"num_grasps must be an integer, got {num_grasps!r}")

@@ -56,6 +56,9 @@ MAX_FILTER_POINTS = 16384
 __all__ = ["add_parser"]
 
 EXPERIMENTS = ("average", "consistency", "partial", "timing")
+#: ``--precision`` and ``MODEL@PRECISION`` values: those every model type samples with
+#: (``fast32`` pays only with compiled kernels, a training option).
+SAMPLING_PRECISIONS = ("full", "bf16")
 #: The most grasps ``--grasps`` / ``--sim-grasps`` may ask for per object-rotation.
 MAX_GRASPS = 100_000
 
@@ -308,7 +311,6 @@ def _compare_plan(args: argparse.Namespace) -> list[dict[str, Any]]:
     options, each model's folder, type and data section, and that all models are tested on
     the same objects. Returns one entry per model (label, model, folder, type, ...)."""
     from equigrasp.baselines import saved_model_type
-    from equigrasp.core.fast import PRECISIONS
     from equigrasp.evaluate.compare import (
         augmentation_of,
         model_digest,
@@ -326,7 +328,7 @@ def _compare_plan(args: argparse.Namespace) -> list[dict[str, Any]]:
     plan = []
     for label, spec in pairs:
         try:
-            name, own = split_precision(spec, PRECISIONS)
+            name, own = split_precision(spec, SAMPLING_PRECISIONS)
         except ValueError as exc:
             raise ValueError(f"--compare {label}={spec}: {exc}") from None
         precision = own or getattr(args, "precision", "full")
@@ -754,7 +756,7 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument(
         "--precision",
         default="full",
-        choices=("full", "bf16"),
+        choices=SAMPLING_PRECISIONS,
         help="sampling precision of every model: full (--dtype throughout, the reference) or "
         "bf16 (each model's bfloat16 fast path; needs --dtype float32)",
     )

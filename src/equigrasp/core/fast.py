@@ -56,13 +56,18 @@ __all__ = [
     "guided_field",
     "integrate",
     "knn",
+    "matmul_dtype",
     "native_bf16",
     "so3_exp",
 ]
 
 #: ``full``: the parameters' own dtype (float32 or float64; the reference);
-#: ``bf16``: this module (float32 models only).
-PRECISIONS = ("full", "bf16")
+#: ``bf16``: this module with bfloat16 matmuls (float32 models only);
+#: ``fast32``: this module with every matmul in float32 (float32 models only): the fused,
+#: chunked kernels without bfloat16's rounding, for CPUs that emulate bfloat16 (with
+#: :func:`compile_encoder` a training step measured 1.5x faster than ``full`` on an AVX2
+#: CPU, docs/speed.md).
+PRECISIONS = ("full", "bf16", "fast32")
 
 #: Per-edge elements per chunk of points in the fast encoder, per thread (1 MB of float32:
 #: the gathered edge features of a thread's share of a chunk stay in its core's 2 MB L2
@@ -88,6 +93,14 @@ def _chunk_elements(chunk_elements: int | None) -> int:
 
 
 BF16 = torch.bfloat16
+
+#: The matmul dtype of each fast-path precision (``full`` has none: it is the reference path).
+MATMUL_DTYPES = {"bf16": BF16, "fast32": torch.float32}
+
+
+def matmul_dtype(precision: str) -> torch.dtype | None:
+    """The fast path's matmul dtype for a checked ``precision``; ``None`` for ``full``."""
+    return MATMUL_DTYPES.get(precision)
 
 
 #: CPU feature flags (``/proc/cpuinfo``) that mean native bfloat16 matrix products: x86's
@@ -124,15 +137,16 @@ def check_precision(
     dtype: torch.dtype,
     name: str = "precision",
     device: torch.device | None = None,
+    allowed: Sequence[str] = PRECISIONS,
 ) -> str:
-    """Validate ``precision`` for a model whose parameters have ``dtype`` (on ``device``,
-    default the CPU); returns it. ``bf16`` on a CPU without native bfloat16 matmuls
-    (:func:`native_bf16` is ``False``) warns once per process: it runs, but can be slower
-    than float32 there."""
-    if precision not in PRECISIONS:
-        raise ValueError(f"{name} must be one of {PRECISIONS}, got {precision!r}")
-    if precision == "bf16" and dtype != torch.float32:
-        raise ValueError(f"{name}='bf16' needs a float32 model, this one is {dtype}")
+    """Validate ``precision`` (one of ``allowed``) for a model whose parameters have
+    ``dtype`` (on ``device``, default the CPU); returns it. ``bf16`` on a CPU without native
+    bfloat16 matmuls (:func:`native_bf16` is ``False``) warns once per process: it runs, but
+    can be slower than float32 there."""
+    if precision not in allowed:
+        raise ValueError(f"{name} must be one of {tuple(allowed)}, got {precision!r}")
+    if precision != "full" and dtype != torch.float32:
+        raise ValueError(f"{name}={precision!r} needs a float32 model, this one is {dtype}")
     on_cpu = device is None or torch.device(device).type == "cpu"
     if precision == "bf16" and on_cpu and not _WARNED_SLOW_BF16[0] and native_bf16() is False:
         _WARNED_SLOW_BF16[0] = True

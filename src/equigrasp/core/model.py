@@ -155,8 +155,9 @@ class EquiGraspFlow(nn.Module):
             moments=config.moment_channels,
         )
         #: Precision of :meth:`sample` and :meth:`loss` when they are not given one:
-        #: ``"full"`` (the parameters' dtype, the reference) or ``"bf16"`` (bfloat16 matmuls,
-        #: float32 elsewhere; :mod:`equigrasp.core.fast`). Not saved with the model.
+        #: ``"full"`` (the parameters' dtype, the reference), ``"bf16"`` (bfloat16 matmuls,
+        #: float32 elsewhere) or ``"fast32"`` (the same fast path in float32;
+        #: :mod:`equigrasp.core.fast`). Not saved with the model.
         self.precision = "full"
 
     # ------------------------------------------------------------------ helpers
@@ -216,14 +217,14 @@ class EquiGraspFlow(nn.Module):
 
         ``z(R P + x) = z(P) R^T``. ``graphs`` (one ``(B, N, k)`` index tensor per EdgeConv
         block) reuses a kNN graph; ``return_graphs=True`` also returns the graphs used;
-        ``precision``: ``"full"`` or ``"bf16"`` (the encoder of :meth:`sample`'s fast
-        path); default :attr:`precision`.
+        ``precision``: ``"full"``, ``"bf16"`` or ``"fast32"`` (the encoder of
+        :meth:`sample`'s fast path); default :attr:`precision`.
         """
-        bf16 = self._precision(precision) == "bf16"
+        low = fast.matmul_dtype(self._precision(precision))
         p, _ = self._points(points)
         scaled, _ = self._normalise(p)
-        if bf16:
-            z, used = fast.encode(self.encoder, scaled, graphs)
+        if low is not None:
+            z, used = fast.encode(self.encoder, scaled, graphs, low=low)
         else:
             z, used = self._encode_scaled(scaled, graphs)
         z = z.transpose(-1, -2)
@@ -246,10 +247,11 @@ class EquiGraspFlow(nn.Module):
                 ``(B, G, 4, 4)`` tensor, with ``mask (B, G)`` marking the valid ones.
             generator: RNG for the null-condition drop, the times and the prior samples.
             return_parts: also return the rotation and translation terms.
-            precision: ``"full"`` or ``"bf16"`` (encoder and field on the bfloat16 fast
-                path, the same random draws); default :attr:`precision`.
+            precision: ``"full"``, ``"bf16"`` or ``"fast32"`` (encoder and field on the
+                fast path with bfloat16 or float32 matmuls, the same random draws); default
+                :attr:`precision`.
         """
-        bf16 = self._precision(precision) == "bf16"
+        low = fast.matmul_dtype(self._precision(precision))
         p, _ = self._points(points)
         B = p.shape[0]
         dtype, device = p.dtype, p.device
@@ -297,8 +299,8 @@ class EquiGraspFlow(nn.Module):
         )
         z = p.new_zeros(B, 3, self.config.z_channels)
         if bool(keep.any()):
-            if bf16:
-                z_keep, _ = fast.encode(self.encoder, scaled[keep])
+            if low is not None:
+                z_keep, _ = fast.encode(self.encoder, scaled[keep], low=low)
             else:
                 z_keep, _ = self._encode_scaled(scaled[keep])
             z = z.index_put((keep.nonzero().squeeze(1),), z_keep)
@@ -313,8 +315,8 @@ class EquiGraspFlow(nn.Module):
         Rt, xt = geodesic_path(R0, x0, R1, x1, t)
         w_star, v_star = flow_matching_targets(R0, x0, R1, x1)
         pose = torch.cat((Rt, xt.unsqueeze(-1)), -1)
-        if bf16:
-            w, v = fast.field_forward(self.field, t, pose, cond)
+        if low is not None:
+            w, v = fast.field_forward(self.field, t, pose, cond, low=low)
         else:
             w, v = self.field(t, pose, cond)
         rot = ((w - w_star) ** 2).sum(-1).mean()
@@ -352,8 +354,9 @@ class EquiGraspFlow(nn.Module):
             graphs: optional kNN graphs to reuse (see :meth:`encode`).
             precision: ``"full"`` (the parameters' dtype: the reference) or ``"bf16"``
                 (float32 models: bfloat16 matmuls in the field and the encoder's last layer,
-                float32 kNN, nonlinearities and Lie-group updates; see
-                :mod:`equigrasp.core.fast`); default :attr:`precision`.
+                float32 kNN, nonlinearities and Lie-group updates) or ``"fast32"`` (the same
+                path with float32 matmuls; see :mod:`equigrasp.core.fast`); default
+                :attr:`precision`.
             code: the tensor ``encode(points, precision=...)`` returns for these same
                 points at this precision, ``(B, C_z, 3)`` (or ``(C_z, 3)``): skips the
                 encoder (``graphs`` then has no use and is refused), for several draws from
@@ -364,7 +367,7 @@ class EquiGraspFlow(nn.Module):
         Returns:
             ``(B, n, 4, 4)`` grasp poses (``(n, 4, 4)`` for an unbatched cloud), metres.
         """
-        bf16 = self._precision(precision) == "bf16"
+        low = fast.matmul_dtype(self._precision(precision))
         p, batched = self._points(points)
         B = p.shape[0]
         if isinstance(num_grasps, bool) or not isinstance(num_grasps, int | np.integer):
@@ -401,13 +404,12 @@ class EquiGraspFlow(nn.Module):
             if tuple(z.shape) != want:
                 raise ValueError(f"code must have shape {want} (encode()), got {tuple(z.shape)}")
             z = z.transpose(-1, -2)
-        if bf16:
+        if low is not None:
             if z is None:
-                z, _ = fast.encode(self.encoder, scaled, graphs)
+                z, _ = fast.encode(self.encoder, scaled, graphs, low=low)
             cond = self.field.condition(z, moment=moment)
-            R, x = fast.integrate(
-                fast.guided_field(self.field, cond, float(guidance)), R0, x0, steps, solver
-            )
+            field = fast.guided_field(self.field, cond, float(guidance), low=low)
+            R, x = fast.integrate(field, R0, x0, steps, solver)
         else:
             if z is None:
                 z, _ = self._encode_scaled(scaled, graphs)

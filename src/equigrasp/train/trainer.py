@@ -285,7 +285,7 @@ class Trainer:
         """Zero and accumulate this rank's gradients of the global mean loss, all-reduced."""
         self.model.train()
         self.optimizer.zero_grad(set_to_none=True)
-        # every model type has a bf16 path; validation stays at full precision (the reference)
+        # every model type has a bf16 path (config checks fast32's); validation runs at full
         extra = {"precision": self.cfg["train"].get("precision", "full")}
         sums: torch.Tensor | None = None
         stats = self.running_stats
