@@ -15,13 +15,16 @@ numbers from different machines can be compared.
 Usage::
 
     python benchmarks/bench_core.py [--quick] [--threads N] [--compile] [--reference]
-                                    [--random] [--out FILE]
+                                    [--random] [--precisions full,fast32] [--out FILE]
 
 ``--reference`` also times the plain per-edge reference of ``tests/core/reference.py``
 (slow: minutes) for the speed-up ratio; ``--compile`` adds timings with the per-edge
 kernels compiled by ``torch.compile`` (:func:`equigrasp.core.fast.compile_encoder`) and, for
 the fast paths, the field too (:func:`equigrasp.core.fast.compile_field`), at all three
 precisions; each compiled scenario's ``first_call`` includes its compilation (minutes).
+``--precisions`` limits the run to some of them (``full`` always runs: the speed-ups are
+against it); without ``bf16`` the bfloat16 matmul is not timed either (on a CPU that
+emulates bfloat16 it alone can take minutes).
 """
 
 from __future__ import annotations
@@ -311,6 +314,11 @@ def main() -> None:
     ap.add_argument("--compile", action="store_true", help="also time torch.compile")
     ap.add_argument("--reference", action="store_true", help="also time the plain reference")
     ap.add_argument("--random", action="store_true", help="random weights, not the shipped model")
+    ap.add_argument(
+        "--precisions",
+        default=",".join(PRECISIONS),
+        help=f"comma-separated, of {','.join(PRECISIONS)} (default all; full always runs)",
+    )
     ap.add_argument("--out", type=Path, help="also write the JSON here")
     ap.add_argument("--scenario", help=argparse.SUPPRESS)
     ap.add_argument("--precision", default="full", help=argparse.SUPPRESS)
@@ -327,12 +335,17 @@ def main() -> None:
         res = scenario(args.scenario, args.precision, args.repeats, args.compiled, args.random)
         print(json.dumps(res))
         return
+    chosen = {p.strip() for p in args.precisions.split(",") if p.strip()}
+    if not chosen <= set(PRECISIONS):
+        raise ValueError(f"--precisions must name some of {PRECISIONS}, got {args.precisions!r}")
+    precisions = [p for p in PRECISIONS if p == "full" or p in chosen]
     reps = 3 if args.quick else 5
-    plan: list[tuple[str, str, int, bool]] = [
-        ("matmul_float32", "full", 5, False),
-        ("matmul_bfloat16", "full", 5, False),
-    ]
+    plan: list[tuple[str, str, int, bool]] = [("matmul_float32", "full", 5, False)]
+    if "bf16" in precisions:
+        plan.append(("matmul_bfloat16", "full", 5, False))
     for pr in ("full", "bf16"):
+        if pr not in precisions:
+            continue
         plan += [
             ("first_call", pr, 1, False),
             ("sample_100", pr, reps, False),
@@ -345,9 +358,10 @@ def main() -> None:
             ("equivariance", pr, 1, False),
         ]
     # fast32 pays with compiled kernels (below); eager, only its training step is of use
-    plan += [("train_4x1000", "fast32", 3, False), ("equivariance", "fast32", 1, False)]
+    if "fast32" in precisions:
+        plan += [("train_4x1000", "fast32", 3, False), ("equivariance", "fast32", 1, False)]
     if args.compile:
-        for pr in PRECISIONS:
+        for pr in precisions:
             plan += [
                 ("first_call", pr, 1, True),
                 ("sample_100", pr, reps, True),
@@ -365,8 +379,8 @@ def main() -> None:
             "python": platform.python_version(),
         },
         "flop_estimates": flops(),
-        "eager": {pr: {} for pr in PRECISIONS},
-        "compiled": {pr: {} for pr in PRECISIONS},
+        "eager": {pr: {} for pr in precisions},
+        "compiled": {pr: {} for pr in precisions},
     }
     env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
     for name, pr, repeats, compiled in plan:
@@ -388,7 +402,7 @@ def main() -> None:
         print(f"# {tag}: {json.dumps(res)}", file=sys.stderr)
     for kind in ("eager", "compiled"):
         full = results[kind]["full"]
-        for pr in PRECISIONS[1:]:
+        for pr in precisions[1:]:
             other = results[kind][pr]
             results[kind][f"{pr}_speedup"] = {
                 n: full[n]["seconds"] / other[n]["seconds"]

@@ -65,8 +65,8 @@ __all__ = [
 #: ``bf16``: this module with bfloat16 matmuls (float32 models only);
 #: ``fast32``: this module with every matmul in float32 (float32 models only): the fused,
 #: chunked kernels without bfloat16's rounding, for CPUs that emulate bfloat16 (with
-#: :func:`compile_encoder` a training step measured 1.5x faster than ``full`` on an AVX2
-#: CPU, docs/speed.md).
+#: :func:`compile_encoder` a training step measured 1.4-2.0x faster than ``full`` on an
+#: AVX2 CPU, docs/speed.md).
 PRECISIONS = ("full", "bf16", "fast32")
 
 #: Per-edge elements per chunk of points in the fast encoder, per thread (1 MB of float32:
@@ -153,7 +153,7 @@ def check_precision(
         warnings.warn(
             f"{name}='bf16' on a CPU without native bfloat16 matmuls (no AMX-BF16 or "
             "AVX512-BF16 in /proc/cpuinfo): they are emulated, and the bf16 path can be "
-            "slower than float32 here (docs/speed.md)",
+            "slower than float32 here; 'fast32' is the same path in float32 (docs/speed.md)",
             RuntimeWarning,
             stacklevel=3,
         )
