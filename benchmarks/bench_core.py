@@ -5,8 +5,9 @@ Prints one JSON object. Every scenario runs in a fresh subprocess so that its pe
 work (model loaded, inputs built). Times are medians over repeats after one warm-up call;
 the first call (model load + first sample) is reported on its own. Each scenario runs at
 both precisions, ``full`` (float32, the reference) and ``bf16`` (the bfloat16 fast path of
-:mod:`equigrasp.core.fast`), and the training step also at ``fast32`` (that fast path with
-float32 matmuls), with the shipped default model (``--random`` for random
+:mod:`equigrasp.core.fast`), and the training step and equivariance (and with ``--compile``
+every compiled scenario) also at ``fast32`` (that fast path with float32 matmuls), with the
+shipped default model (``--random`` for random
 weights); ``predict_100`` is ``GraspGenerator.predict`` with all its defaults (12 steps,
 the collision filter and its refill draws) on a procedural mug. The machine's float32 and
 bfloat16 matmul speeds (a 4096x2048 @ 2048x2048 product) are measured in the same run, so
@@ -336,8 +337,8 @@ def main() -> None:
         print(json.dumps(res))
         return
     chosen = {p.strip() for p in args.precisions.split(",") if p.strip()}
-    if not chosen <= set(PRECISIONS):
-        raise ValueError(f"--precisions must name some of {PRECISIONS}, got {args.precisions!r}")
+    if not chosen or not chosen <= set(PRECISIONS):
+        ap.error(f"--precisions must name some of {', '.join(PRECISIONS)}, got {args.precisions!r}")
     precisions = [p for p in PRECISIONS if p == "full" or p in chosen]
     reps = 3 if args.quick else 5
     plan: list[tuple[str, str, int, bool]] = [("matmul_float32", "full", 5, False)]

@@ -278,6 +278,10 @@ def test_fast32_is_float32_up_to_rounding() -> None:
         a = m.sample(P, 100, generator=torch.Generator().manual_seed(0))
         b = m.sample(P, 100, generator=torch.Generator().manual_seed(0), precision="fast32")
         za, zb = m.encode(P), m.encode(P, precision="fast32")
+        scaled, _ = m._normalise(P[None])
+        z_fast, _ = fast.encode(m.encoder, scaled, low=torch.float32)
+    assert torch.equal(zb, z_fast.transpose(-1, -2))  # the fast path, not the reference
+    assert not torch.equal(za, zb)
     assert float((za - zb).norm() / za.norm()) < 2e-5
     dt, dr = _pose_errors(a, b)
     assert float(dt.max()) < 0.05 and float(dr.max()) < 0.02
@@ -301,24 +305,28 @@ def test_fast32_is_float32_up_to_rounding() -> None:
 
 def test_fast32_equivariance_as_float32() -> None:
     """``sample(T P, T T0)`` against ``T sample(P, T0)`` on the fast32 path (same graph): the
-    float32 reference's error, not bf16's (measured 2e-4 mm median)."""
+    float32 reference's error, not bf16's (0.16-0.56 mm median)."""
     m = _shipped() or _moment_model(torch.float32)
     P = cloud(1024, 5, dtype=torch.float32)
     g = torch.Generator().manual_seed(0)
     T0 = to_homogeneous(random_rotations(40, generator=g), P.mean(0) + 0.05 * torch.randn(40, 3))
+    R, x = rigid(200, torch.float32)
+    errors = {}
     with torch.no_grad():
         _, graphs = m.encode(P[None], return_graphs=True)
-        a = m.sample(P, 40, initial=T0, graphs=graphs, precision="fast32")
-        R, x = rigid(200, torch.float32)
-        b = m.sample(
-            transform_points(R, x, P),
-            40,
-            initial=transform_poses(R, x, T0),
-            graphs=graphs,
-            precision="fast32",
-        )
-    dt, dr = _pose_errors(b, transform_poses(R, x, a))
-    assert float(dt.median()) < 0.1 and float(dr.median()) < 0.05
+        for prec in ("full", "fast32"):
+            a = m.sample(P, 40, initial=T0, graphs=graphs, precision=prec)
+            b = m.sample(
+                transform_points(R, x, P),
+                40,
+                initial=transform_poses(R, x, T0),
+                graphs=graphs,
+                precision=prec,
+            )
+            dt, dr = _pose_errors(b, transform_poses(R, x, a))
+            errors[prec] = float(dt.median()), float(dr.median())
+    (t0, r0), (t1, r1) = errors["full"], errors["fast32"]
+    assert t1 < 2.0 * t0 + 0.005 and r1 < 2.0 * r0 + 0.002, errors
 
 
 @pytest.mark.slow
@@ -419,6 +427,16 @@ def test_bf16_without_native_matmuls_warns_once(
         m.sample(P, 2)
     slow = [w for w in caught if "native bfloat16" in str(w.message)]
     assert len(slow) == (1 if native is False else 0)
+    assert all("'fast32' is the same path in float32" in str(w.message) for w in slow)
+    # a model without fast32 (the baselines) is pointed to full; fast32 itself never warns
+    monkeypatch.setattr(fast, "_WARNED_SLOW_BF16", [False])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        fast.check_precision("fast32", torch.float32)
+        fast.check_precision("bf16", torch.float32, allowed=("full", "bf16"))
+    slow = [str(w.message) for w in caught if "native bfloat16" in str(w.message)]
+    assert len(slow) == (1 if native is False else 0)
+    assert all("use 'full'" in w and "fast32" not in w for w in slow)
     # full precision never warns, and a CUDA model is not a CPU's concern
     monkeypatch.setattr(fast, "_WARNED_SLOW_BF16", [False])
     with warnings.catch_warnings(record=True) as caught:

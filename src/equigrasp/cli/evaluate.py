@@ -57,7 +57,8 @@ __all__ = ["add_parser"]
 
 EXPERIMENTS = ("average", "consistency", "partial", "timing")
 #: ``--precision`` and ``MODEL@PRECISION`` values: those every model type samples with
-#: (``fast32`` pays only with compiled kernels, a training option).
+#: (``fast32`` is EquiGraspFlow's alone, and pays only with compiled kernels, which
+#: evaluation does not use).
 SAMPLING_PRECISIONS = ("full", "bf16")
 #: The most grasps ``--grasps`` / ``--sim-grasps`` may ask for per object-rotation.
 MAX_GRASPS = 100_000

@@ -1,4 +1,5 @@
-"""The bfloat16 fast path (``precision="bf16"``) of the encoder, the velocity field and the ODE.
+"""The fast path (``precision="bf16"`` or ``"fast32"``) of the encoder, the velocity field and
+the ODE.
 
 The same function as the float32 model, computed with bfloat16 matrix products where they
 carry the work and float32 everywhere that rounding would be amplified. On CPUs with AMX or
@@ -27,6 +28,11 @@ Everything here is differentiable (training with ``precision="bf16"`` uses the s
 functions); the per-edge work of the encoder goes through the chunked, recomputing
 :class:`~equigrasp.core.vn._DecomposedEdge` in float32 (with a backward in fewer passes),
 and the VN-LeakyReLUs of the field have a fused backward (:class:`_VNLeakyReLU`).
+
+``precision="fast32"`` runs these same functions with ``low=torch.float32``: every matmul
+in float32, the float32 function up to rounding. On CPUs that emulate bfloat16 it keeps what
+the path gains besides bfloat16, the fused and (with :func:`compile_encoder`) compiled
+kernels.
 """
 
 from __future__ import annotations
@@ -100,7 +106,7 @@ MATMUL_DTYPES = {"bf16": BF16, "fast32": torch.float32}
 
 def matmul_dtype(precision: str) -> torch.dtype | None:
     """The fast path's matmul dtype for a checked ``precision``; ``None`` for ``full``."""
-    return MATMUL_DTYPES.get(precision)
+    return None if precision == "full" else MATMUL_DTYPES[precision]
 
 
 #: CPU feature flags (``/proc/cpuinfo``) that mean native bfloat16 matrix products: x86's
@@ -150,10 +156,11 @@ def check_precision(
     on_cpu = device is None or torch.device(device).type == "cpu"
     if precision == "bf16" and on_cpu and not _WARNED_SLOW_BF16[0] and native_bf16() is False:
         _WARNED_SLOW_BF16[0] = True
+        hint = "'fast32' is the same path in float32" if "fast32" in allowed else "use 'full'"
         warnings.warn(
             f"{name}='bf16' on a CPU without native bfloat16 matmuls (no AMX-BF16 or "
             "AVX512-BF16 in /proc/cpuinfo): they are emulated, and the bf16 path can be "
-            "slower than float32 here; 'fast32' is the same path in float32 (docs/speed.md)",
+            f"slower than float32 here; {hint} (docs/speed.md)",
             RuntimeWarning,
             stacklevel=3,
         )

@@ -352,7 +352,7 @@ class EquiGraspFlow(nn.Module):
                 caller's frame, e.g. fixed samples rotated with the object.
             generator: RNG for the prior samples.
             graphs: optional kNN graphs to reuse (see :meth:`encode`).
-            precision: ``"full"`` (the parameters' dtype: the reference) or ``"bf16"``
+            precision: ``"full"`` (the parameters' dtype: the reference), ``"bf16"``
                 (float32 models: bfloat16 matmuls in the field and the encoder's last layer,
                 float32 kNN, nonlinearities and Lie-group updates) or ``"fast32"`` (the same
                 path with float32 matmuls; see :mod:`equigrasp.core.fast`); default

@@ -21,11 +21,13 @@ def _fmt(x: Any, digits: int = 4) -> str:
 
 def _sampler(settings: dict[str, Any]) -> str:
     """``guidance g, n solver steps`` (EquiGraspFlow's ODE options), or ``the model's own
-    sampler`` (a baseline: the options are ``None``); ``, bf16`` for the bfloat16 path."""
-    bf16 = ", bf16" if settings.get("precision", "full") != "full" else ""
+    sampler`` (a baseline: the options are ``None``); then ``, bf16`` (any precision but
+    ``full``, by its name)."""
+    precision = settings.get("precision", "full")
+    tag = f", {precision}" if precision != "full" else ""
     if settings.get("steps") is None:
-        return "the model's own sampler" + bf16
-    return f"guidance {settings['guidance']}, {settings['steps']} {settings['solver']} steps{bf16}"
+        return "the model's own sampler" + tag
+    return f"guidance {settings['guidance']}, {settings['steps']} {settings['solver']} steps{tag}"
 
 
 def _cats(per_category: dict[str, Any]) -> list[str]:
