@@ -245,24 +245,30 @@ def test_bf16_equivariance_bounded() -> None:
             assert float(dt.median()) < 2.0 and float(dr.median()) < 0.5
 
 
-def test_bf16_loss_close_to_float32() -> None:
-    m = _moment_model(torch.float32)
+def _loss_and_grads(
+    m: EquiGraspFlow, precisions: tuple[str, ...]
+) -> dict[str, tuple[float, torch.Tensor]]:
+    """The loss and its flattened gradient at each precision, same clouds, grasps and draws."""
     m.train()
     P = cloud(256, 10, batch=2, dtype=torch.float32)
     g = torch.Generator().manual_seed(5)
     grasps = [
         to_homogeneous(random_rotations(100, generator=g), P[i, :100] + 0.01) for i in range(2)
     ]
-    grads = {}
-    losses = {}
-    for prec in ("full", "bf16"):
+    out = {}
+    for prec in precisions:
         m.zero_grad()
         loss = m.loss(P, grasps, generator=torch.Generator().manual_seed(6), precision=prec)
         loss.backward()
-        losses[prec] = float(loss.detach())
-        grads[prec] = torch.cat([p.grad.flatten() for p in m.parameters()])
-    assert abs(losses["bf16"] - losses["full"]) < 0.01 * losses["full"]
-    a, b = grads["full"], grads["bf16"]
+        out[prec] = (float(loss.detach()), torch.cat([p.grad.flatten() for p in m.parameters()]))
+    m.eval()
+    return out
+
+
+def test_bf16_loss_close_to_float32() -> None:
+    out = _loss_and_grads(_moment_model(torch.float32), ("full", "bf16"))
+    (l0, a), (l1, b) = out["full"], out["bf16"]
+    assert abs(l1 - l0) < 0.01 * l0
     assert float(torch.nn.functional.cosine_similarity(a, b, dim=0)) > 0.995
     assert float((a - b).norm() / a.norm()) < 0.1
 
@@ -285,22 +291,10 @@ def test_fast32_is_float32_up_to_rounding() -> None:
     assert float((za - zb).norm() / za.norm()) < 2e-5
     dt, dr = _pose_errors(a, b)
     assert float(dt.max()) < 0.05 and float(dr.max()) < 0.02
-    m.train()
-    P2 = cloud(256, 10, batch=2, dtype=torch.float32)
-    g = torch.Generator().manual_seed(5)
-    grasps = [
-        to_homogeneous(random_rotations(100, generator=g), P2[i, :100] + 0.01) for i in range(2)
-    ]
-    out = {}
-    for prec in ("full", "fast32"):
-        m.zero_grad()
-        loss = m.loss(P2, grasps, generator=torch.Generator().manual_seed(6), precision=prec)
-        loss.backward()
-        out[prec] = (float(loss.detach()), torch.cat([p.grad.flatten() for p in m.parameters()]))
+    out = _loss_and_grads(m, ("full", "fast32"))
     (l0, g0), (l1, g1) = out["full"], out["fast32"]
     assert abs(l1 - l0) < 1e-5 * l0
     assert float((g1 - g0).norm() / g0.norm()) < 1e-4
-    m.eval()
 
 
 def test_fast32_equivariance_as_float32() -> None:
