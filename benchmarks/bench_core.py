@@ -24,8 +24,9 @@ kernels compiled by ``torch.compile`` (:func:`equigrasp.core.fast.compile_encode
 the fast paths, the field too (:func:`equigrasp.core.fast.compile_field`), at all three
 precisions; each compiled scenario's ``first_call`` includes its compilation (minutes).
 ``--precisions`` limits the run to some of them (``full`` always runs: the speed-ups are
-against it); without ``bf16`` the bfloat16 matmul is not timed either (on a CPU that
-emulates bfloat16 it alone can take minutes).
+against it); without ``bf16`` the bfloat16 matmul is not timed either. The default is all
+three, or ``full,fast32`` on a CPU without native bfloat16 matmuls (there the bfloat16
+matmul alone can take many minutes; ``--precisions full,bf16,fast32`` forces them).
 """
 
 from __future__ import annotations
@@ -317,8 +318,8 @@ def main() -> None:
     ap.add_argument("--random", action="store_true", help="random weights, not the shipped model")
     ap.add_argument(
         "--precisions",
-        default=",".join(PRECISIONS),
-        help=f"comma-separated, of {','.join(PRECISIONS)} (default all; full always runs)",
+        help=f"comma-separated, of {','.join(PRECISIONS)} (default all, or full,fast32 on a "
+        "CPU without native bfloat16; full always runs)",
     )
     ap.add_argument("--out", type=Path, help="also write the JSON here")
     ap.add_argument("--scenario", help=argparse.SUPPRESS)
@@ -336,6 +337,15 @@ def main() -> None:
         res = scenario(args.scenario, args.precision, args.repeats, args.compiled, args.random)
         print(json.dumps(res))
         return
+    if args.precisions is None:
+        args.precisions = ",".join(PRECISIONS)
+        if _native_bf16() is False:
+            args.precisions = "full,fast32"
+            print(
+                "# no native bfloat16 matmuls on this CPU: skipping bf16 "
+                "(--precisions full,bf16,fast32 to time it anyway)",
+                file=sys.stderr,
+            )
     chosen = {p.strip() for p in args.precisions.split(",") if p.strip()}
     if not chosen or not chosen <= set(PRECISIONS):
         ap.error(f"--precisions must name some of {', '.join(PRECISIONS)}, got {args.precisions!r}")
@@ -379,6 +389,7 @@ def main() -> None:
             "platform": platform.platform(),
             "python": platform.python_version(),
         },
+        "precisions": precisions,
         "flop_estimates": flops(),
         "eager": {pr: {} for pr in precisions},
         "compiled": {pr: {} for pr in precisions},
