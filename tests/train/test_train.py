@@ -265,6 +265,8 @@ def test_fast32_trains_on_the_fast_path_as_float32(tmp_path: Path, monkeypatch) 
     for precision in ("full", "fast32"):
         cfg = tiny_config("train.steps=2", "val.every=0", f"train.precision={precision}")
         train(cfg, tmp_path / precision, progress=False)
+        if precision == "full":
+            assert not calls  # the reference path
     assert calls and set(calls) == {torch.float32}
     a = [float(loss) for _, loss in _losses(tmp_path / "full")]
     b = [float(loss) for _, loss in _losses(tmp_path / "fast32")]
