@@ -43,6 +43,7 @@ def _worker(rank: int, port: int, out: str) -> None:
             row = trainer.compute_gradients(step)
             np.save(Path(out) / f"grad{step}_rank{rank}.npy", _flat_grad(trainer))
             np.save(Path(out) / f"loss{step}_rank{rank}.npy", np.array(row["loss"]))
+        dist.barrier()  # neither rank tears down gloo (rank 0 hosts the store) mid-exchange
     finally:
         dist.destroy_process_group()
 

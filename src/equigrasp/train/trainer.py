@@ -639,6 +639,8 @@ def train(
         if resume:
             trainer.resume()
         result = trainer.run(on_step=on_step)
+        if joined:
+            dist.barrier()  # no rank tears down gloo (rank 0 hosts the store) mid-exchange
     finally:
         if joined:
             dist.destroy_process_group()
