@@ -93,3 +93,71 @@ def test_gripper_mesh_is_the_three_boxes():
         np.testing.assert_allclose(got, want, atol=1e-15)
         volume = sum(float(np.prod(np.subtract(b.hi, b.lo))) for b in boxes)
         assert mesh.volume == pytest.approx(volume, rel=1e-12)
+
+
+def _random_poses(rng: np.random.Generator, n: int, spread: float) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    T = np.tile(np.eye(4), (n, 1, 1))
+    T[:, :3, :3] = Rotation.random(n, random_state=rng).as_matrix()
+    T[:, :3, 3] = spread * rng.standard_normal((n, 3))
+    return T
+
+
+def _sphere_view(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` points of the half of a 0.1 m sphere at the origin seen from (0, 0, 0.8)."""
+    cam = np.array([0.0, 0.0, 0.8])
+    d = rng.standard_normal((8 * n, 3))
+    p = 0.1 * d / np.linalg.norm(d, axis=1, keepdims=True)
+    seen = p[np.einsum("ij,ij->i", p, cam - p) > 0][:n]  # the part facing the camera
+    return seen, cam
+
+
+@pytest.mark.parametrize(("n", "mean_err", "max_err"), [(512, 0.06, 0.35), (3000, 0.03, 0.12)])
+def test_hidden_hand_share_against_the_exact_sphere(n: int, mean_err: float, max_err: float):
+    """Each grid cell of the hand is behind a seen sphere exactly when the camera ray to it
+    enters the sphere more than the slack before the cell: the shares agree with that up to
+    the cells near the outline, which the search disc widens (more at 512 points, the
+    partial model's count, than at 3000)."""
+    rng = np.random.default_rng(0)
+    seen, cam = _sphere_view(rng, n)
+    grasps = _random_poses(rng, 300, 0.08)
+    got = gr.hidden_hand_share(seen, cam, grasps)
+    cells = np.einsum("gij,pj->gpi", grasps[:, :3, :3], gr._box_grid()) + grasps[:, None, :3, 3]
+    ray = cells - cam
+    dist = np.linalg.norm(ray, axis=-1)
+    u = ray / dist[..., None]
+    b = np.einsum("gpi,i->gp", u, cam)
+    disc = b**2 - (cam @ cam - 0.1**2)
+    enter = np.where(disc > 0, -b - np.sqrt(np.maximum(disc, 0.0)), np.inf)
+    want = (enter < dist - gr.HIDDEN_SLACK).mean(1)
+    assert 0.05 < want.mean() < 0.6 and want.max() > 0.3  # the test sees hidden and clear cells
+    err = got - want
+    assert np.abs(err).mean() < mean_err and abs(err.mean()) < mean_err
+    assert np.abs(err).max() < max_err
+
+
+def test_hidden_hand_share_moves_with_the_scene_and_checks_input():
+    rng = np.random.default_rng(1)
+    seen, cam = _sphere_view(rng, 2000)
+    grasps = _random_poses(rng, 20, 0.08)
+    T = _random_poses(rng, 1, 0.5)[0]
+    R, t = T[:3, :3], T[:3, 3]
+    moved = gr.hidden_hand_share(seen @ R.T + t, R @ cam + t, T @ grasps)
+    cell = 1.0 / len(gr._box_grid())  # a cell on a ray's edge may flip by rounding
+    np.testing.assert_allclose(moved, gr.hidden_hand_share(seen, cam, grasps), atol=cell + 1e-12)
+    assert gr.hidden_hand_share(seen, cam, np.zeros((0, 4, 4))).shape == (0,)
+    far = np.eye(4)[None].copy()
+    far[0, :3, 3] = (0.0, 0.0, 0.6)  # between the camera and the sphere: seen empty
+    assert gr.hidden_hand_share(seen, cam, far)[0] == 0.0
+    with pytest.raises(ValueError, match="camera must be 3 finite"):
+        gr.hidden_hand_share(seen, [0.0, np.nan, 1.0], grasps)
+    d = rng.standard_normal((500, 3))
+    with pytest.raises(ValueError, match="surround"):  # a whole sphere round the camera
+        gr.hidden_hand_share(d / np.linalg.norm(d, axis=1, keepdims=True), np.zeros(3), grasps)
+    with pytest.raises(ValueError, match="points must be"):
+        gr.hidden_hand_share(seen[:1], cam, grasps)
+    with pytest.raises(ValueError, match="points: not all finite"):
+        gr.hidden_hand_share(np.r_[seen, [[np.nan, 0.0, 0.0]]], cam, grasps)
+    with pytest.raises(ValueError, match="median spacing is 0"):
+        gr.hidden_hand_share(np.repeat(seen[:10], 5, axis=0), cam, grasps)

@@ -10,7 +10,8 @@ the Panda hand's (the real collision mesh is only used by the tests to check the
 
 The same geometry is offered as
 
-- :func:`collision_boxes`: oriented boxes for fast numpy checks (:func:`points_in_gripper`);
+- :func:`collision_boxes`: oriented boxes for fast numpy checks (:func:`points_in_gripper`,
+  and :func:`hidden_hand_share` for one camera's view);
 - :func:`control_points`: 6-DOF GraspNet's control points (loss / distance metric);
 - :func:`gripper_marker`: a small trimesh marker for pictures;
 - :func:`gripper_mesh`: the box hand as a mesh (used to compare with the real collision mesh);
@@ -37,6 +38,7 @@ __all__ = [
     "control_points",
     "gripper_marker",
     "gripper_mesh",
+    "hidden_hand_share",
     "points_in_gripper",
 ]
 
@@ -156,6 +158,104 @@ def points_in_gripper(
             inside |= (np.abs(sub - c) <= h).all(axis=-1)
         out[s : s + chunk] = np.bincount(c_i[inside], minlength=C)
     return out
+
+
+#: Grid points per axis in each collision box for :func:`hidden_hand_share`.
+HIDDEN_GRID = 5
+#: How far behind the seen surface (m, along the camera ray) a point counts as hidden.
+HIDDEN_SLACK = 0.005
+#: The image disc (in median spacings of the seen points) searched for a seen point in
+#: front. A randomly sampled cloud leaves holes wider than its median spacing: for points
+#: spread evenly in the image, a disc of 1.5 spacings holds none about a fifth of the
+#: time, one of 3 spacings about once in 500.
+HIDDEN_RADIUS = 3.0
+
+
+def _box_grid(per_axis: int = HIDDEN_GRID) -> np.ndarray:
+    """``per_axis**3`` cell centres in each open collision box, palm then fingers:
+    ``(3 per_axis**3, 3)`` in the gripper frame (each box holds a third of them)."""
+    cells = (np.arange(per_axis) + 0.5) / per_axis
+    out = []
+    for b in collision_boxes():
+        lo, hi = np.asarray(b.lo), np.asarray(b.hi)
+        axes = [lo[k] + cells * (hi[k] - lo[k]) for k in range(3)]
+        out.append(np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3))
+    return np.concatenate(out)
+
+
+def hidden_hand_share(
+    points: np.ndarray,
+    camera: np.ndarray,
+    grasps: np.ndarray,
+    slack: float = HIDDEN_SLACK,
+) -> np.ndarray:
+    """The share of each open hand that lies behind the surface a camera saw.
+
+    ``points`` are what one camera at ``camera`` saw of the object. A point of space lies
+    *behind the seen surface* when a seen point on (about) the same camera ray (within
+    ``HIDDEN_RADIUS`` median point spacings of it in the image) is nearer the camera by more
+    than ``slack``: there the object may go on unseen. Space in front of the seen surface,
+    or on rays that miss the object, the camera saw empty (the disc widens the seen
+    outline by about ``HIDDEN_RADIUS`` spacings: about 1 cm for 512 points of a mug). The
+    hand is a grid of ``HIDDEN_GRID**3`` cells in each of its three collision boxes (palm
+    and open fingers, so each box weighs a third), moved by each grasp.
+
+    Args:
+        points: ``(N, 3)`` the seen points (metres), at least 2.
+        camera: ``(3,)`` the camera's position in the same frame (the origin for a cloud
+            in camera coordinates).
+        grasps: ``(G, 4, 4)`` gripper poses in the same frame.
+        slack: depth tolerance (m).
+
+    Returns:
+        ``(G,)`` float64 shares in [0, 1].
+    """
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points, dtype=np.float64)
+    cam = np.asarray(camera, dtype=np.float64).reshape(-1)
+    T = np.asarray(grasps, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 2:
+        raise ValueError(f"points must be (N, 3) with N >= 2, got {pts.shape}")
+    if not np.isfinite(pts).all():
+        raise ValueError("points: not all finite")
+    if cam.shape != (3,) or not np.isfinite(cam).all():
+        raise ValueError(f"camera must be 3 finite numbers, got {camera!r}")
+    if T.ndim != 3 or T.shape[1:] != (4, 4):
+        raise ValueError(f"grasps must be (G, 4, 4), got {T.shape}")
+    rel = pts - cam
+    depth = np.linalg.norm(rel, axis=1)
+    if depth.min() <= 0.0:
+        raise ValueError("camera: a seen point lies at the camera position")
+    axis = (rel / depth[:, None]).mean(0)
+    if np.linalg.norm(axis) < 0.1:
+        raise ValueError("camera: the points surround it; it did not see them from outside")
+    axis /= np.linalg.norm(axis)
+    e1 = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(axis, e1)
+    z = rel @ axis
+    if z.min() <= 0.0:
+        raise ValueError("camera: some points lie behind it (more than 90 degrees off its axis)")
+    uv = np.stack([rel @ e1, rel @ e2], 1) / z[:, None]
+    tree = cKDTree(uv)
+    spacing = float(np.median(tree.query(uv, k=2)[0][:, 1]))
+    if spacing <= 0.0:
+        raise ValueError("points: most of them repeat others (the median spacing is 0)")
+    radius = HIDDEN_RADIUS * spacing
+
+    grid = _box_grid()
+    q = (np.einsum("gij,pj->gpi", T[:, :3, :3], grid) + T[:, None, :3, 3]).reshape(-1, 3) - cam
+    qz = q @ axis
+    ahead = qz > 1e-9  # cells behind the camera's image plane are not behind the surface
+    quv = np.stack([q @ e1, q @ e2], 1)[ahead] / qz[ahead, None]
+    k = min(16, len(pts))
+    dist, idx = tree.query(quv, k=k, distance_upper_bound=radius)
+    dist, idx = dist.reshape(len(quv), k), idx.reshape(len(quv), k)
+    near = np.where(np.isfinite(dist), depth[np.minimum(idx, len(pts) - 1)], np.inf).min(1)
+    hidden = np.zeros(len(q), dtype=bool)
+    hidden[ahead] = near < np.linalg.norm(q[ahead], axis=1) - float(slack)
+    return hidden.reshape(len(T), len(grid)).mean(1)
 
 
 def control_points(symmetric: bool = False) -> np.ndarray:

@@ -120,12 +120,16 @@ def test_partial_items_see_only_the_visible_surface(records: list[GraspRecord]) 
         lo, hi = rec.mesh.bounds
         cam = rec.mesh.centroid + max(0.8, float(np.linalg.norm(hi - lo))) * (R.T @ view)
         assert visible_mask(rec.mesh, canon, cam).mean() > 0.98  # grazing rays aside
+        # ds.camera is that camera in the item's frame
+        np.testing.assert_allclose(ds.camera(idx), pose[:3, :3] @ cam + pose[:3, 3], atol=1e-12)
         # and every point lies on a face turned towards that camera
         _, _, face = trimesh.proximity.closest_point(rec.mesh, canon)
         facing = np.einsum("ij,ij->i", rec.mesh.face_normals[face], cam - canon)
         assert (facing > 0).all()
     train = GraspDataset(records, "train", cloud="partial", augmentation="so3")
     assert train[0]["points"].shape == (512, 3)
+    with pytest.raises(ValueError, match="camera is for partial-cloud val/test items"):
+        train.camera(0)
 
 
 def test_extra_points_come_from_the_same_view(records: list[GraspRecord]) -> None:

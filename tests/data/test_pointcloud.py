@@ -15,6 +15,7 @@ from equigrasp.data.pointcloud import (
     PointCloudWarning,
     cloud_spread,
     load_point_cloud,
+    partial_camera,
     prepare_cloud,
     sample_partial,
     sample_surface,
@@ -374,3 +375,16 @@ def test_partial_clouds_of_many_live_meshes_do_not_crash_embree():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, (out.returncode, out.stderr[-500:])
     assert out.stdout.strip() == "ok 1400"
+
+
+def test_partial_camera_is_where_sample_partial_looks_from() -> None:
+    """Every rendered point sees the camera; the camera backs off to the bounding box's
+    diagonal for an object larger than the distance."""
+    box = trimesh.creation.box((0.1, 0.2, 0.3))
+    view = np.array([0.0, 0.6, 0.8])
+    cam = partial_camera(box, view)
+    np.testing.assert_allclose(cam, 0.8 * view)
+    pts = sample_partial(box, view, 300, 0)
+    assert visible_mask(box, pts, cam).all()
+    big = trimesh.creation.box((1.0, 1.0, 1.0))
+    np.testing.assert_allclose(partial_camera(big, view, 0.8, np.ones(3)), 1 + np.sqrt(3) * view)

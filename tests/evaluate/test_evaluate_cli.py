@@ -410,6 +410,15 @@ def test_seeds_errors(model_dir: Path, capsys) -> None:
         (["--collision-filter", "--filter-points", "16385"], "in \\[0, 16384\\]"),
         (["--collision-filter", "--seeds", "0,1"], "--seeds does not combine --collision-filter"),
         (
+            ["--experiment", "partial", "--hidden-limit", "0.1"],
+            "--hidden-limit needs --collision-filter",
+        ),
+        (["--collision-filter", "--hidden-limit", "0.1"], "--hidden-limit needs a camera"),
+        (
+            ["--experiment", "partial", "--collision-filter", "--hidden-limit", "2"],
+            "--hidden-limit must be a share in \\[0, 1\\]",
+        ),
+        (
             ["--experiment", "timing", "--collision-filter"],
             "--collision-filter is for the average and partial experiments",
         ),
@@ -470,8 +479,8 @@ def test_collision_filter_keeps_grasps_whose_hand_holds_no_cloud_point(
     clouds: list[np.ndarray] = []
     real = experiments._draw
 
-    def spy(model, points, settings, index, extra=None):
-        gen, info = real(model, points, settings, index, extra)
+    def spy(model, points, settings, index, extra=None, camera=None):
+        gen, info = real(model, points, settings, index, extra, camera)
         clouds.append(points.double().numpy())
         draws.append(gen)
         return gen, info
@@ -562,8 +571,8 @@ def test_filter_points_add_a_denser_view_to_the_filtered_cloud(
     made: dict[int, np.ndarray] = {}
     real, real_extra = experiments._draw, GraspDataset.extra_points
 
-    def spy(model, points, settings, index, extra=None):
-        gen, info = real(model, points, settings, index, extra)
+    def spy(model, points, settings, index, extra=None, camera=None):
+        gen, info = real(model, points, settings, index, extra, camera)
         assert extra is None or extra is made[index], "not the item's own extra points"
         seen.append((points.double().numpy(), extra, gen))
         return gen, info
@@ -604,8 +613,70 @@ def test_filter_points_add_a_denser_view_to_the_filtered_cloud(
     assert "the cloud given to the model and 3000 more points of the same view" in md
 
 
+def test_hidden_limit_drops_hands_behind_the_seen_surface_of_each_view(
+    model_dir: Path, tmp_path: Path, monkeypatch
+) -> None:
+    """With --hidden-limit the partial experiment's filter also drops grasps with more than
+    that share of the hand behind the surface seen from each item's own camera: every kept
+    grasp of a full set is within it, and the limit drops grasps the plain filter keeps."""
+    from equigrasp.data.dataset import GraspDataset
+    from equigrasp.evaluate import experiments
+    from equigrasp.gripper import hidden_hand_share, points_in_gripper
+
+    seen: list[tuple[np.ndarray, np.ndarray, np.ndarray, dict]] = []
+    cams: dict[int, np.ndarray] = {}
+    real, real_camera = experiments._draw, GraspDataset.camera
+
+    def spy(model, points, settings, index, extra=None, camera=None):
+        gen, info = real(model, points, settings, index, extra, camera)
+        assert camera is None or camera is cams[index], "not the item's own camera"
+        seen.append((points.double().numpy(), camera, gen, info))
+        return gen, info
+
+    def spy_camera(self, index):
+        cams[index] = real_camera(self, index)
+        return cams[index]
+
+    monkeypatch.setattr(experiments, "_draw", spy)
+    monkeypatch.setattr(GraspDataset, "camera", spy_camera)
+    opts = ["--no-sim", "--grasps", "12", "--collision-filter", "--experiment", "partial"]
+    opts += ["--filter-draws", "2"]
+    plain = _run(model_dir, tmp_path / "plain", *opts)
+    assert not cams and all(c is None for _, c, _, _ in seen)
+    assert plain["settings"]["hidden_limit"] is None
+    seen.clear()
+    res = _run(model_dir, tmp_path / "hidden", *opts, "--hidden-limit", "0.005")
+    assert res["settings"]["hidden_limit"] == 0.005
+    for (cloud, cam, gen, _), row in zip(seen, res["rows"], strict=True):
+        ok = (hidden_hand_share(cloud, cam, gen) <= 0.005) & (
+            points_in_gripper(cloud, gen, margin=0.003) == 0
+        )
+        n_ok = len(gen) - int(row["filter_short"])
+        assert ok[:n_ok].all() and not ok[n_ok:].any()
+    # the limit drops grasps that the plain filter passes
+    assert res["summary"]["mean"]["filter_pass"] < plain["summary"]["mean"]["filter_pass"]
+    md = next((tmp_path / "hidden").glob("*.md")).read_text()
+    assert "at most 0.5% of the hand behind the seen surface" in md
+
+
 def test_the_filter_points_cap_is_what_predict_checks() -> None:
     from equigrasp.cli.evaluate import MAX_FILTER_POINTS
     from equigrasp.data.pointcloud import PRESAMPLE_POINTS
 
     assert MAX_FILTER_POINTS == PRESAMPLE_POINTS
+
+
+def test_run_average_refuses_a_hidden_limit_outside_the_partial_filter() -> None:
+    """The Python API checks what the CLI checks, before any work: the limit needs the
+    collision filter and partial clouds (their cameras)."""
+    import torch
+
+    from equigrasp.evaluate.experiments import EvalSettings, run_average
+
+    model = torch.nn.Linear(1, 1)  # never used: the check comes first
+    for settings, cloud in (
+        (EvalSettings(hidden_limit=0.1), "partial"),
+        (EvalSettings(hidden_limit=0.1, collision_filter=True), "full"),
+    ):
+        with pytest.raises(ValueError, match="hidden_limit is part of the collision filter"):
+            run_average(model, [], settings, cloud=cloud)

@@ -218,11 +218,17 @@ def _check_args(args: argparse.Namespace) -> None:
             f"--filter-points must be an integer in [0, {MAX_FILTER_POINTS}] (the most points "
             f"`predict` checks), got {extra}"
         )
+    hidden = getattr(args, "hidden_limit", None)
+    if hidden is not None and not (math.isfinite(hidden) and 0.0 <= hidden <= 1.0):
+        raise ValueError(f"--hidden-limit must be a share in [0, 1], got {hidden}")
+    if hidden is not None and args.experiment != "partial":
+        raise ValueError("--hidden-limit needs a camera: it is for --experiment partial")
     if not getattr(args, "collision_filter", False):
         for option, given in (
             ("--collision-margin", margin),
             ("--filter-draws", draws),
             ("--filter-points", extra),
+            ("--hidden-limit", hidden),
         ):
             if given is not None:
                 raise ValueError(f"{option} needs --collision-filter")
@@ -291,6 +297,7 @@ def _check_compare_args(args: argparse.Namespace) -> None:
         ("--collision-margin", getattr(args, "collision_margin", None) is not None),
         ("--filter-draws", getattr(args, "filter_draws", None) is not None),
         ("--filter-points", getattr(args, "filter_points", None) is not None),
+        ("--hidden-limit", getattr(args, "hidden_limit", None) is not None),
     ):
         if given:
             raise ValueError(f"{option} is for one model (--model), not for --compare")
@@ -551,6 +558,7 @@ def _run(args: argparse.Namespace) -> int:
         collision_margin=_collision_margin(args),
         filter_draws=int(getattr(args, "filter_draws", None) or 4),
         filter_points=int(getattr(args, "filter_points", None) or 0),
+        hidden_limit=getattr(args, "hidden_limit", None),
     )
     progress = not args.no_progress
     num_points = d.get("num_points")
@@ -789,6 +797,15 @@ def add_parser(subparsers: Any) -> None:
         help="--collision-filter: the filter also sees this many more points of the same "
         "view (partial: a denser render from the same camera, as a depth capture has; full: "
         f"more surface samples); default 0, the model's cloud only; at most {MAX_FILTER_POINTS}",
+    )
+    p.add_argument(
+        "--hidden-limit",
+        type=float,
+        default=None,
+        help="--collision-filter, partial experiment: also drop grasps with more than this "
+        "share (0-1) of the open hand behind the surface the view's camera saw; default none "
+        "(on v4's partial val views it removes most unseen-surface collisions but does not "
+        "raise success: docs/notes/partial_failures.md)",
     )
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--no-progress", action="store_true")

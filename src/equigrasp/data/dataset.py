@@ -43,7 +43,7 @@ import torch
 from torch.utils.data import Dataset
 
 from equigrasp.data.acronym import SPLITS, GraspRecord
-from equigrasp.data.pointcloud import sample_partial, sample_surface
+from equigrasp.data.pointcloud import partial_camera, sample_partial, sample_surface
 from equigrasp.data.rotations import (
     fibonacci_sphere,
     random_rotations,
@@ -244,6 +244,18 @@ class GraspDataset(Dataset):
         c = self.centers[obj]
         pts = self._fixed_cloud(obj, rot_i, view_i, int(n), 13)
         return (pts - c) @ self.rotations[rot_i].T + c
+
+    def camera(self, index: int) -> np.ndarray:
+        """The camera position ``(3,)`` float64 of partial-cloud val/test item ``index``, in
+        the item's frame: where :func:`~equigrasp.data.pointcloud.sample_partial` rendered
+        the view from (:func:`~equigrasp.data.pointcloud.partial_camera`; the object turns
+        about its centre, the camera stays)."""
+        if self.train or self.cloud != "partial":
+            raise ValueError("camera is for partial-cloud val/test items")
+        index = int(index)
+        obj, _, view_i = self.locate(index + len(self) if index < 0 else index)
+        mesh, view = self.records[obj].mesh, self.views[view_i]
+        return partial_camera(mesh, view, self.partial_distance, self.centers[obj])
 
     def _fixed_cloud(self, obj: int, rot_i: int, view_i: int, n: int, salt: int) -> np.ndarray:
         """Canonical-frame cloud ``(n, 3)`` of a val/test item, seeded by the item and

@@ -32,6 +32,7 @@ __all__ = [
     "check_points",
     "cloud_spread",
     "load_point_cloud",
+    "partial_camera",
     "prepare_cloud",
     "sample_partial",
     "sample_surface",
@@ -105,6 +106,21 @@ def _fresh_ray(mesh: trimesh.Trimesh) -> Any:
     return RayMeshIntersector(mesh)
 
 
+def partial_camera(
+    mesh: trimesh.Trimesh,
+    view_dir: np.ndarray,
+    distance: float = 0.8,
+    center: np.ndarray | None = None,
+) -> np.ndarray:
+    """Where :func:`sample_partial` puts its camera: ``(3,)`` float64, ``center +
+    max(distance, D) * view_dir`` (``view_dir`` a unit vector, ``center`` by default the
+    centre of the mesh's bounding box, ``D`` the bounding box's diagonal)."""
+    lo, hi = mesh.bounds
+    c = (lo + hi) / 2.0 if center is None else np.asarray(center, dtype=np.float64)
+    diagonal = float(np.linalg.norm(hi - lo))
+    return c + max(float(distance), diagonal) * np.asarray(view_dir, dtype=np.float64)
+
+
 def sample_partial(
     mesh: trimesh.Trimesh,
     view_dir: np.ndarray,
@@ -133,12 +149,9 @@ def sample_partial(
     n = _check_count(n, "sample_partial")
     view = _unit(view_dir, "sample_partial: view_dir")
     gen = as_generator(rng)
-    lo, hi = mesh.bounds
-    c = (lo + hi) / 2.0 if center is None else np.asarray(center, dtype=np.float64)
-    radius = float(np.linalg.norm(hi - lo)) / 2.0
     if not np.isfinite(distance) or distance <= 0:
         raise ValueError(f"sample_partial: distance must be positive, got {distance}")
-    cam = c + max(float(distance), 2.0 * radius) * view
+    cam = partial_camera(mesh, view, distance, center)
     min_visible = n if min_visible is None else int(min_visible)
     batch = 8 * n if batch is None else int(batch)
     max_candidates = 64 * n if max_candidates is None else int(max_candidates)

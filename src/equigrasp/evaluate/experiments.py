@@ -92,6 +92,10 @@ class EvalSettings:
             (:meth:`~equigrasp.data.dataset.GraspDataset.extra_points`: for partial clouds a
             denser render from the same camera, as a depth capture holds thousands of points
             where the model takes 512); 0 = the model's cloud only.
+        hidden_limit: with ``collision_filter`` on partial clouds, also drop grasps with
+            more than this share of the open hand behind the surface the camera saw
+            (:func:`~equigrasp.gripper.hidden_hand_share`, from the view's camera
+            position); ``None`` = no such test.
     """
 
     grasps: int = 100
@@ -108,6 +112,7 @@ class EvalSettings:
     collision_margin: float = 0.0
     filter_draws: int = 4
     filter_points: int = 0
+    hidden_limit: float | None = None
 
     def sim_config(self) -> Any:
         """The simulator's :class:`~equigrasp.sim.mujoco_sim.SimConfig` for these settings."""
@@ -245,13 +250,15 @@ def _draw(
     settings: EvalSettings,
     index: int,
     extra: np.ndarray | None = None,
+    camera: np.ndarray | None = None,
 ) -> tuple[np.ndarray, dict[str, float] | None]:
     """``settings.grasps`` generated grasps ``(n, 4, 4)`` (float64) for ``points (N, 3)``,
     through the collision filter when ``settings.collision_filter`` (see
-    :class:`EvalSettings`; it checks ``points`` and ``extra (M, 3)`` if given), with
+    :class:`EvalSettings`; it checks ``points`` and ``extra (M, 3)`` if given, and with
+    ``settings.hidden_limit`` the hand's hidden share from ``camera (3,)``), with
     ``{"filter_pass": % of drawn grasps passing, "filter_draws": draws made, "filter_short":
     grasps filled in from failing ones}``; else ``None``."""
-    from equigrasp.gripper import points_in_gripper
+    from equigrasp.gripper import hidden_hand_share, points_in_gripper
 
     ref = next(model.parameters())
 
@@ -276,7 +283,15 @@ def _draw(
     for d in range(max(1, int(settings.filter_draws))):
         gen = sample((11,) if d == 0 else (11, d))  # the first draw is the unfiltered one
         drawn.append(gen)
-        hits.append(points_in_gripper(cloud, gen, margin=float(settings.collision_margin)))
+        hit = points_in_gripper(cloud, gen, margin=float(settings.collision_margin))
+        if settings.hidden_limit is not None:
+            if camera is None:
+                raise ValueError("hidden_limit needs the camera position of a partial view")
+            # fill-ins rank a hand hidden past the limit (possibly blocked) before one that
+            # holds seen points (blocked), and these by their count
+            hidden = hidden_hand_share(cloud, camera, gen) > float(settings.hidden_limit)
+            hit = 2 * hit + hidden
+        hits.append(hit)
         passed += int((hits[-1] == 0).sum())
         if passed >= n:
             break
@@ -323,6 +338,8 @@ def run_average(
 
     from equigrasp.data.dataset import GraspDataset
 
+    if settings.hidden_limit is not None and not (settings.collision_filter and cloud == "partial"):
+        raise ValueError("hidden_limit is part of the collision filter on partial clouds")
     ref = next(model.parameters())
     ds = GraspDataset(
         list(records),
@@ -347,7 +364,8 @@ def run_average(
                 if settings.collision_filter and settings.filter_points > 0
                 else None
             )
-            gen, info = _draw(model, item["points"], settings, i, extra)
+            camera = ds.camera(i) if settings.hidden_limit is not None else None
+            gen, info = _draw(model, item["points"], settings, i, extra, camera)
         row = {
             "name": item["name"],
             "category": item["category"],

@@ -102,9 +102,15 @@ def _filter_note(res: dict[str, Any]) -> str:
         if extra
         else "the cloud given to the model"
     )
+    limit = s.get("hidden_limit")
+    hidden = (
+        f", at most {100 * float(limit):g}% of the hand behind the seen surface"
+        if limit is not None
+        else ""
+    )
     return (
         f" Collision filter on {seen} (hand boxes grown by "
-        f"{1000 * float(s['collision_margin']):g} mm, up to {s['filter_draws']} draws): "
+        f"{1000 * float(s['collision_margin']):g} mm{hidden}, up to {s['filter_draws']} draws): "
         f"{_fmt(passed / drawn if drawn else None, 1)}% of all drawn grasps passed"
         + (f"; {short} grasps filled in from failing ones." if short else ".")
         + refs
