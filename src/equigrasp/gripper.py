@@ -196,9 +196,9 @@ def hidden_hand_share(
     ``HIDDEN_RADIUS`` median point spacings of it in the image) is nearer the camera by more
     than ``slack``: there the object may go on unseen. Space in front of the seen surface,
     or on rays that miss the object, the camera saw empty (the disc widens the seen
-    outline by about ``HIDDEN_RADIUS`` spacings: about 1 cm for 512 points of a mug). The
-    hand is a grid of ``HIDDEN_GRID**3`` cells in each of its three collision boxes (palm
-    and open fingers, so each box weighs a third), moved by each grasp.
+    outline by up to ``HIDDEN_RADIUS`` median spacings). The hand is a grid of
+    ``HIDDEN_GRID**3`` cells in each of its three collision boxes (palm and open fingers,
+    so each box weighs a third), moved by each grasp.
 
     Args:
         points: ``(N, 3)`` the seen points (metres), at least 2.
