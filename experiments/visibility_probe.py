@@ -21,6 +21,7 @@ import argparse
 
 import numpy as np
 import torch
+from scipy.stats import mannwhitneyu
 
 from equigrasp.baselines import load_model
 from equigrasp.data.dataset import GraspDataset
@@ -35,14 +36,12 @@ LIMITS = (0.0, 0.05, 0.1, 0.2, 0.3, 0.5)
 
 
 def auc(score: np.ndarray, label: np.ndarray) -> float:
-    """ROC AUC of ``score`` for boolean ``label`` (ties count half)."""
+    """ROC AUC of ``score`` for boolean ``label`` (ties count half): the Mann-Whitney U
+    of the positives over the negatives, normalised."""
     pos, neg = score[label], score[~label]
     if len(pos) == 0 or len(neg) == 0:
         return float("nan")
-    return float(
-        ((pos[:, None] > neg[None]).sum() + 0.5 * (pos[:, None] == neg[None]).sum())
-        / (len(pos) * len(neg))
-    )
+    return float(mannwhitneyu(pos, neg).statistic / (len(pos) * len(neg)))
 
 
 def main() -> None:
@@ -71,14 +70,14 @@ def main() -> None:
             hit = points_in_gripper(canon @ pose[:3, :3].T + pose[:3, 3], gen) > 0
             share = hidden_hand_share(seen, ds.camera(i), gen)
             out.setdefault(item["category"], []).append(np.stack([hit, share], 1))
-    every = []
-    for cat, rows in [*out.items(), ("all", None)]:
-        f = np.concatenate(rows if rows is not None else every)
-        every += [f] if rows is not None else []
+    per_cat = {cat: np.concatenate(rows) for cat, rows in out.items()}
+    every = np.concatenate(list(per_cat.values()))
+    for cat, f in [*per_cat.items(), ("all", every)]:
         lab = f[:, 0] > 0
         print(
             f"{cat}: kept {len(f)}, unseen collisions {int(lab.sum())}, AUC {auc(f[:, 1], lab):.3f}"
         )
+    f, lab = every, every[:, 0] > 0
     for t in LIMITS:
         drop = f[:, 1] > t
         print(
