@@ -20,7 +20,9 @@ features of the cloud in the hand frame are computed:
   nearest cloud points) against the closing axis: 1 is antipodal;
 - ``depth``: the object's extent between the pads along the approach axis (mm);
 - ``lever``: the distance from the point between the pads to the cloud's centroid (mm), a
-  stand-in for the arm of gravity's torque about the grasp.
+  stand-in for the arm of gravity's torque about the grasp;
+- ``sparse``: minus the log of the grasp's density among the object's other generated
+  grasps (``equigrasp.gripper.grasp_density``): large for a grasp few others share.
 
 It prints each feature's AUC for telling failures from successes (0.5: no information;
 above 0.5: larger values fail more) per category, and the success that thresholds on the
@@ -30,6 +32,7 @@ feature would leave, for the grasps each threshold keeps.
 from __future__ import annotations
 
 import argparse
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -40,11 +43,11 @@ from scipy.stats import mannwhitneyu
 from equigrasp.core.model import EquiGraspFlow
 from equigrasp.data.pointcloud import sample_surface
 from equigrasp.data.sources import load_records
-from equigrasp.gripper import GRASP_CENTER_Z, PAD_BOX, points_in_gripper
+from equigrasp.gripper import GRASP_CENTER_Z, PAD_BOX, grasp_density, points_in_gripper
 from equigrasp.pretrained import resolve_model
 from equigrasp.sim.mujoco_sim import SimConfig, as_sim_object, evaluate_grasps
 
-FEATURES = ("hits0", "hits3", "pad", "patch", "offset", "align", "depth", "lever")
+FEATURES = ("hits0", "hits3", "pad", "patch", "offset", "align", "depth", "lever", "sparse")
 
 
 def _normals(points: np.ndarray, k: int = 12) -> np.ndarray:
@@ -90,6 +93,7 @@ def features(points: np.ndarray, poses: np.ndarray) -> dict[str, np.ndarray]:
         out["offset"][g] = 1000.0 * abs(0.5 * (hi + lo))
         out["align"][g] = min(np.abs(n[near_hi, 0]).mean(), np.abs(n[near_lo, 0]).mean())
         out["depth"][g] = 1000.0 * (p[:, 2].max() - p[:, 2].min())
+    out["sparse"] = -np.log(grasp_density(poses) + 1e-12)
     return out
 
 
@@ -150,6 +154,25 @@ def report(data: dict[str, np.ndarray]) -> None:
             print(line)
 
 
+def density_bins(data: dict[str, np.ndarray]) -> None:
+    """Success by how far below its object's median density a grasp is (``sparse`` minus
+    the object's median ``sparse``; ``equigrasp.gripper.relative_density`` is ``exp`` of
+    minus that), over all categories."""
+    rel = np.zeros(len(data["sparse"]))
+    for n in set(data["name"]):
+        m = data["name"] == n
+        rel[m] = data["sparse"][m] - np.median(data["sparse"][m])
+    ok = data["success"].astype(bool)
+    print("\nsuccess by log density below the object's median (all categories):")
+    edges = [-np.inf, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0, 3.0, np.inf]
+    for lo, hi in itertools.pairwise(edges):
+        m = (rel >= lo) & (rel < hi)
+        print(
+            f"  [{lo:5.1f}, {hi:5.1f}) relative density {np.exp(-hi):.3f}-{np.exp(-lo):.3f}: "
+            f"{100 * m.mean():5.1f}% of grasps, success {100 * ok[m].mean():5.1f}%"
+        )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("model", nargs="?", default="full")
@@ -168,6 +191,7 @@ def main() -> None:
     if args.load:
         z = np.load(args.load)
         report({k: z[k] for k in z.files})
+        density_bins({k: z[k] for k in z.files})
         return
     torch.set_num_threads(args.threads)
     model = EquiGraspFlow.from_pretrained(resolve_model(args.model)).eval()
@@ -205,6 +229,7 @@ def main() -> None:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(args.out, **data)
     report(data)
+    density_bins(data)
 
 
 if __name__ == "__main__":

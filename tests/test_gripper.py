@@ -161,3 +161,75 @@ def test_hidden_hand_share_moves_with_the_scene_and_checks_input():
         gr.hidden_hand_share(np.r_[seen, [[np.nan, 0.0, 0.0]]], cam, grasps)
     with pytest.raises(ValueError, match="median spacing is 0"):
         gr.hidden_hand_share(np.repeat(seen[:10], 5, axis=0), cam, grasps)
+
+
+def _plain_density(grasps: np.ndarray, among: np.ndarray, leave_out: bool) -> np.ndarray:
+    """The reference: pair by pair, the flip as a second pose, the angle from scipy."""
+    from scipy.spatial.transform import Rotation
+
+    flip = np.diag([-1.0, -1.0, 1.0])
+    out = []
+    for i, a in enumerate(grasps):
+        ks = []
+        for j, b in enumerate(among):
+            if leave_out and i == j:
+                continue
+            ta = a[:3, 3] + gr.GRASP_CENTER_Z * a[:3, 2]
+            tb = b[:3, 3] + gr.GRASP_CENTER_Z * b[:3, 2]
+            ang = min(
+                Rotation.from_matrix(a[:3, :3].T @ R).magnitude()
+                for R in (b[:3, :3], b[:3, :3] @ flip)
+            )
+            d = np.linalg.norm(ta - tb) / gr.DENSITY_SIGMA_T
+            ks.append(np.exp(-0.5 * d**2 - 0.5 * (np.degrees(ang) / gr.DENSITY_SIGMA_DEG) ** 2))
+        out.append(np.mean(ks))
+    return np.array(out)
+
+
+def test_grasp_density_against_the_pairwise_reference():
+    rng = np.random.default_rng(2)
+    g = _random_poses(rng, 40, 0.01)
+    g[:, :3, :3] = _random_poses(rng, 40, 0.0)[:, :3, :3]
+    g[20:, :3, :3] = g[:20, :3, :3] @ np.diag([-1.0, -1.0, 1.0])  # turned halves of the first
+    g[20:, :3, 3] = g[:20, :3, 3] + rng.normal(0, 0.004, (20, 3))
+    got = gr.grasp_density(g, chunk=7)
+    np.testing.assert_allclose(got, _plain_density(g, g, True), rtol=1e-9, atol=1e-15)
+    assert got.min() > 0.5 / 39  # each grasp has its turned twin near it
+    other = _random_poses(rng, 9, 0.01)
+    np.testing.assert_allclose(
+        gr.grasp_density(other, among=g), _plain_density(other, g, False), rtol=1e-9, atol=1e-15
+    )
+    assert gr.grasp_density(g[:1], among=g[:1])[0] == pytest.approx(1.0)
+
+
+def test_grasp_density_is_unchanged_by_a_rigid_motion_and_checks_input():
+    rng = np.random.default_rng(3)
+    g = _random_poses(rng, 60, 0.02)
+    T = _random_poses(rng, 1, 0.5)[0]
+    np.testing.assert_allclose(gr.grasp_density(T @ g), gr.grasp_density(g), rtol=1e-10)
+    far = g.copy()
+    far[:, :3, 3] *= 100.0  # spread over metres: nothing near anything
+    assert gr.grasp_density(far).max() < 1e-30
+    with pytest.raises(ValueError, match="at least 2 grasps"):
+        gr.grasp_density(g[:1])
+    with pytest.raises(ValueError, match="grasps must be"):
+        gr.grasp_density(g[:, :3])
+    with pytest.raises(ValueError, match="kernel widths"):
+        gr.grasp_density(g, sigma_t=0.0)
+
+
+def test_relative_density_over_the_median_and_its_reference_subset():
+    rng = np.random.default_rng(4)
+    g = _random_poses(rng, 50, 0.01)
+    rel = gr.relative_density(g)
+    np.testing.assert_allclose(rel, gr.grasp_density(g) / np.median(gr.grasp_density(g)))
+    assert np.median(rel) == pytest.approx(1.0)
+    # against the first 20 only: those 20 leave themselves out, the other 30 do not need to
+    sub = gr.relative_density(g, reference=20)
+    want = np.r_[gr.grasp_density(g[:20]), gr.grasp_density(g[20:], among=g[:20])]
+    np.testing.assert_allclose(sub, want / np.median(want))
+    far = g.copy()
+    far[:, :3, 3] *= 100.0  # no neighbours: the median density is 0, nothing is told apart
+    np.testing.assert_array_equal(gr.relative_density(far), np.ones(50))
+    with pytest.raises(ValueError, match="reference must be at least 2"):
+        gr.relative_density(g, reference=1)

@@ -147,6 +147,38 @@ def test_the_filter_keeps_the_first_draw_and_draws_again_to_fill(
         gen.predict(mug, 16, max_draws=0)
 
 
+def test_density_floor_drops_isolated_draws_and_draws_again(
+    gen: GraspGenerator, mug: np.ndarray
+) -> None:
+    """``density_floor=F``: the first draw holds at least ``DENSITY_DRAW`` grasps, a grasp
+    passes only if its density among all drawn is at least F times their median, and the
+    draws go on until enough pass; ``Grasps.density`` says each grasp's density."""
+    from equigrasp.gripper import relative_density
+    from equigrasp.inference import DENSITY_DRAW
+
+    opts = {"seed": 1, "steps": 3}
+    first = gen.predict(mug, DENSITY_DRAW, filter_collisions=False, **opts)  # the first draw
+    rel = relative_density(first.poses)
+    one = gen.predict(mug, 16, filter_collisions=False, density_floor=0.9, max_draws=1, **opts)
+    np.testing.assert_array_equal(one.poses, first.poses[rel >= 0.9][:16])
+    # (predict takes the density before it rounds the float32 rotations to the nearest ones)
+    np.testing.assert_allclose(one.density, rel[rel >= 0.9][:16], rtol=1e-4)
+    assert one.draws == 1 and (rel < 0.9).sum() > 30  # the floor drops grasps
+    # with the collision filter too; the whole draw marked with keep_invalid
+    marked = gen.predict(mug, 16, density_floor=0.9, keep_invalid=True, **opts)
+    hits = points_in_gripper(mug, first.poses, margin=COLLISION_MARGIN)
+    np.testing.assert_array_equal(marked.valid, (hits == 0) & (rel >= 0.9))
+    np.testing.assert_array_equal(marked.poses, first.poses)
+    # drawing again until 60 pass (the first draw holds fewer), the density over all drawn
+    g = gen.predict(mug, 60, density_floor=0.9, **opts)
+    assert len(g) == 60 and g.draws >= 2 and g.valid.all() and (g.density >= 0.9).all()
+    assert (points_in_gripper(mug, g.poses, margin=COLLISION_MARGIN) == 0).all()
+    assert gen.predict(mug, 16, **opts).density is None
+    for bad in (0, 1.5, True, "0.5"):
+        with pytest.raises(ValueError, match="density_floor must be a share in"):
+            gen.predict(mug, 16, density_floor=bad)
+
+
 def test_predict_defaults_to_rkmk4_with_12_steps(gen: GraspGenerator, mug: np.ndarray) -> None:
     """The sampling default chosen in docs/speed.md (Fewer ODE steps): RKMK4 x 12."""
     from equigrasp.inference import FLOW_DEFAULTS

@@ -14,6 +14,8 @@ The same geometry is offered as
   and :func:`hidden_hand_share` for one camera's view);
 - :func:`control_points`: 6-DOF GraspNet's control points (loss / distance metric);
 - :func:`gripper_marker`: a small trimesh marker for pictures;
+- :func:`grasp_density` / :func:`relative_density`: how many of a set's other grasps hold the
+  object about the same way;
 - :func:`gripper_mesh`: the box hand as a mesh (used to compare with the real collision mesh);
 - :mod:`equigrasp.sim.mujoco_sim` builds its MuJoCo bodies from :data:`PALM_BOX` and
   :data:`FINGER_BOX`.
@@ -36,10 +38,12 @@ __all__ = [
     "Box",
     "collision_boxes",
     "control_points",
+    "grasp_density",
     "gripper_marker",
     "gripper_mesh",
     "hidden_hand_share",
     "points_in_gripper",
+    "relative_density",
 ]
 
 
@@ -256,6 +260,101 @@ def hidden_hand_share(
     hidden = np.zeros(len(q), dtype=bool)
     hidden[ahead] = near < np.linalg.norm(q[ahead], axis=1) - float(slack)
     return hidden.reshape(len(T), len(grid)).mean(1)
+
+
+#: Kernel widths of :func:`grasp_density`: the pads' centre (m) and the hand's rotation (deg).
+DENSITY_SIGMA_T = 0.01
+DENSITY_SIGMA_DEG = 15.0
+
+
+def grasp_density(
+    grasps: np.ndarray,
+    among: np.ndarray | None = None,
+    sigma_t: float = DENSITY_SIGMA_T,
+    sigma_deg: float = DENSITY_SIGMA_DEG,
+    chunk: int = 512,
+) -> np.ndarray:
+    """A Gaussian kernel density of each grasp among the grasps of a set.
+
+    The kernel between two grasps is ``exp(-(d / sigma_t)^2 / 2 - (a / sigma_deg)^2 / 2)``
+    with ``d`` the distance between the points between their pads and ``a`` the angle of
+    the rotation from one hand to the other, or to the other turned by 180 degrees about
+    its approach axis (the same grasp of the symmetric hand), whichever is smaller. Both
+    are unchanged by a rigid motion of the whole set, so the density is too.
+
+    Args:
+        grasps: ``(G, 4, 4)`` poses whose density is wanted.
+        among: ``(M, 4, 4)`` the set it is estimated from; ``None``: ``grasps`` itself,
+            each grasp leaving itself out (``G >= 2``). A grasp of ``among`` equal to one of
+            ``grasps`` counts when ``among`` is given.
+        sigma_t, sigma_deg: kernel widths (m, degrees).
+        chunk: rows of the ``(G, M)`` kernel computed at once.
+
+    Returns:
+        ``(G,)`` float64 mean kernel values in [0, 1].
+    """
+    T = np.asarray(grasps, dtype=np.float64)
+    if T.ndim != 3 or T.shape[1:] != (4, 4):
+        raise ValueError(f"grasps must be (G, 4, 4), got {T.shape}")
+    A = T if among is None else np.asarray(among, dtype=np.float64)
+    if A.ndim != 3 or A.shape[1:] != (4, 4):
+        raise ValueError(f"among must be (M, 4, 4), got {A.shape}")
+    leave_out = among is None
+    if len(A) - leave_out < 1:
+        raise ValueError(f"a density needs at least {1 + leave_out} grasps, got {len(A)}")
+    if not (sigma_t > 0 and sigma_deg > 0):
+        raise ValueError(f"kernel widths must be positive, got {sigma_t}, {sigma_deg}")
+
+    def tcp(P: np.ndarray) -> np.ndarray:
+        return P[:, :3, 3] + GRASP_CENTER_Z * P[:, :3, 2]
+
+    ta, tb = tcp(T), tcp(A)
+    Ra, Rb = T[:, :3, :3], A[:, :3, :3]
+    sig_rad = np.radians(sigma_deg)
+    out = np.empty(len(T))
+    for s in range(0, len(T), chunk):
+        d2 = ((ta[s : s + chunk, None] - tb[None]) ** 2).sum(-1)
+        M = np.einsum("aji,bjk->abik", Ra[s : s + chunk], Rb)  # (C, M, 3, 3): Ra^T Rb
+        diag = np.diagonal(M, axis1=2, axis2=3)  # (C, M, 3)
+        # trace of Ra^T Rb, and of Ra^T Rb diag(-1, -1, 1) (turned about the approach axis)
+        tr = np.maximum(diag.sum(-1), diag[..., 2] - diag[..., 0] - diag[..., 1])
+        angle = np.arccos(np.clip(0.5 * (tr - 1.0), -1.0, 1.0))
+        k = np.exp(-0.5 * (d2 / sigma_t**2 + (angle / sig_rad) ** 2))
+        if leave_out:
+            k[np.arange(len(k)), np.arange(s, s + len(k))] = 0.0
+        out[s : s + chunk] = k.sum(1) / (len(A) - leave_out)
+    return out
+
+
+#: :func:`relative_density` estimates densities against at most this many grasps of a set.
+DENSITY_REFERENCE = 2000
+
+
+def relative_density(grasps: np.ndarray, reference: int = DENSITY_REFERENCE) -> np.ndarray:
+    """Each grasp's :func:`grasp_density` among the set (itself left out) over the set's
+    median density: below 1 for the sparser half. The densities are taken against the first
+    ``reference`` grasps of the set (a sampler's draws are in no order of their own), which
+    bounds the cost for large sets.
+
+    Args:
+        grasps: ``(G, 4, 4)`` poses, ``G >= 2``.
+        reference: at most this many grasps to estimate the densities from (>= 2).
+
+    Returns:
+        ``(G,)`` float64; all ones when the median density is 0 (most grasps have no
+        neighbour within several kernel widths: the set tells nothing about its density).
+    """
+    T = np.asarray(grasps, dtype=np.float64)
+    if T.ndim != 3 or T.shape[1:] != (4, 4):
+        raise ValueError(f"grasps must be (G, 4, 4), got {T.shape}")
+    if reference < 2:
+        raise ValueError(f"reference must be at least 2 grasps, got {reference}")
+    m = min(len(T), int(reference))
+    dens = grasp_density(T[:m])
+    if len(T) > m:
+        dens = np.concatenate([dens, grasp_density(T[m:], among=T[:m])])
+    median = float(np.median(dens))
+    return dens / median if median > 0.0 else np.ones(len(T))
 
 
 def control_points(symmetric: bool = False) -> np.ndarray:

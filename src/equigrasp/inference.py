@@ -56,10 +56,12 @@ from equigrasp.gripper import (
     MAX_OPENING,
     collision_boxes,
     points_in_gripper,
+    relative_density,
 )
 
 __all__ = [
     "COLLISION_MARGIN",
+    "DENSITY_DRAW",
     "FAR_TCP_DISTANCE",
     "FLOW_DEFAULTS",
     "MAX_GRASPS",
@@ -74,6 +76,8 @@ __all__ = [
 
 #: Most grasps per call (about 40 s of CPU time for the default model).
 MAX_GRASPS = 10_000
+#: With ``density_floor``, ``predict``'s first draw holds at least this many grasps.
+DENSITY_DRAW = 100
 #: Default distance (m) by which pre-grasp poses are backed off along the approach axis.
 PREGRASP_DISTANCE = 0.10
 #: ``predict``'s collision-filter margin (m), chosen on benchmark v4's val split, on whole
@@ -131,6 +135,9 @@ class Grasps:
         points: ``(n, 3)`` the cloud the model was given.
         requested: grasps asked for.
         draws: the model's draws made to fill ``requested`` through the filters.
+        density: ``(G,)`` each grasp's density among all grasps drawn, over their median
+            (:func:`~equigrasp.gripper.relative_density`), or ``None`` without
+            ``density_floor``.
     """
 
     poses: np.ndarray
@@ -147,6 +154,7 @@ class Grasps:
     points: np.ndarray
     requested: int
     draws: int = 1
+    density: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.poses)
@@ -433,6 +441,7 @@ class GraspGenerator:
         keep_invalid: bool = False,
         pregrasp_distance: float = PREGRASP_DISTANCE,
         allow_out_of_range: bool = False,
+        density_floor: float | None = None,
     ) -> Grasps:
         """Grasps for one cloud ``points (N, 3)`` (numpy or torch, metres).
 
@@ -466,6 +475,11 @@ class GraspGenerator:
             pregrasp_distance: back-off (m) of the pre-grasp poses along -z.
             allow_out_of_range: warn instead of refusing a cloud far outside the training
                 clouds' size.
+            density_floor: also drop grasps whose density among all drawn grasps is below
+                this share (0-1] of their median (:func:`~equigrasp.gripper.relative_density`;
+                ``Grasps.density``): the isolated draws, which fail more often
+                (docs/notes/grasp_density.md). The first draw then holds at least
+                ``DENSITY_DRAW`` grasps, so that the density is estimated from enough of them.
 
         Raises:
             ValueError: bad arguments or a cloud that fails the checks (one line each);
@@ -489,6 +503,15 @@ class GraspGenerator:
 
         filtering = bool(filter_collisions) or table_plane is not None
         draws = _positive_int(max_draws, "max_draws", 100)
+        if density_floor is not None and (
+            isinstance(density_floor, bool)
+            or not isinstance(density_floor, (int, float, np.integer, np.floating))
+            or not 0.0 < density_floor <= 1.0
+        ):
+            raise ValueError(
+                f"density_floor must be a share in (0, 1] or None, got {density_floor!r}"
+            )
+        filtering = filtering or density_floor is not None
         if keep_invalid or not filtering:
             draws = 1
         cloud = self.prepare(points, allow_out_of_range=allow_out_of_range)
@@ -500,7 +523,8 @@ class GraspGenerator:
         drawn: list[np.ndarray] = []
         marks: list[tuple[np.ndarray, np.ndarray | None, np.ndarray | None]] = []
         passed = total = 0
-        size = n
+        density: np.ndarray | None = None
+        size = n if density_floor is None else max(n, DENSITY_DRAW)
         code: dict[str, Any] = {}
         if draws > 1 and isinstance(self.model, EquiGraspFlow):  # one encoder pass for all
             with torch.no_grad():
@@ -526,8 +550,13 @@ class GraspGenerator:
                 valid &= clearance >= 0.0
             drawn.append(poses)
             marks.append((valid, hits, clearance))
-            passed += int(valid.sum())
             total += len(valid)
+            passed += int(valid.sum())
+            if density_floor is not None:  # the density among all drawn so far
+                pool = np.concatenate(drawn)
+                density = relative_density(pool) if len(pool) > 1 else np.ones(len(pool))
+                dense = density >= float(density_floor)
+                passed = int((np.concatenate([m[0] for m in marks]) & dense).sum())
             if passed >= n:
                 break
             # the next draw: the shortfall at the pass rate so far, with a quarter to spare,
@@ -536,11 +565,14 @@ class GraspGenerator:
             size = min(MAX_GRASPS, 4 * n, math.ceil(1.25 * (n - passed) / rate))
         poses = np.concatenate(drawn)
         valid = np.concatenate([m[0] for m in marks])
+        if density is not None:  # of the pool as it is now
+            valid &= density >= float(density_floor)
         hits = None if marks[0][1] is None else np.concatenate([m[1] for m in marks])
         clearance = None if marks[0][2] is None else np.concatenate([m[2] for m in marks])
         if not keep_invalid:
             keep = np.flatnonzero(valid)[:n]
             poses, valid = poses[keep], valid[keep]
+            density = None if density is None else density[keep]
             hits = None if hits is None else hits[keep]
             clearance = None if clearance is None else clearance[keep]
             if filtering and len(keep) < n:
@@ -575,6 +607,7 @@ class GraspGenerator:
             points=cloud.points,
             requested=n,
             draws=len(drawn),
+            density=density,
         )
 
     def _sampler_options(self, **given: Any) -> dict[str, Any]:

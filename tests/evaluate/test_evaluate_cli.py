@@ -422,6 +422,10 @@ def test_seeds_errors(model_dir: Path, capsys) -> None:
             ["--experiment", "timing", "--collision-filter"],
             "--collision-filter is for the average and partial experiments",
         ),
+        (["--density-floor", "0.5"], "--density-floor needs --collision-filter"),
+        (["--collision-filter", "--density-floor", "0"], "--density-floor must be a share in"),
+        (["--collision-filter", "--density-floor", "nan"], "--density-floor must be a share in"),
+        (["--collision-filter", "--density-floor", "1.5"], "--density-floor must be a share in"),
     ],
 )
 def test_evaluate_refuses_bad_options_before_any_work(
@@ -555,6 +559,53 @@ def test_collision_filter_keeps_grasps_whose_hand_holds_no_cloud_point(
     assert "filter_pass" not in plain["summary"]["mean"]
 
 
+def test_density_floor_drops_the_sparse_draws_from_the_filtered_set(
+    model_dir: Path, tmp_path: Path, monkeypatch
+) -> None:
+    """--density-floor F: a grasp passes the filter only if its density among all grasps
+    drawn is at least F times their median; the draws go on until --grasps pass."""
+    from equigrasp.core.model import EquiGraspFlow
+    from equigrasp.evaluate import experiments
+    from equigrasp.gripper import points_in_gripper, relative_density
+
+    drawn: list[np.ndarray] = []
+    kept: list[tuple[np.ndarray, np.ndarray]] = []
+    sample, real = EquiGraspFlow.sample, experiments._draw
+
+    def spy_sample(self, points, n, **kw):
+        out = sample(self, points, n, **kw)
+        drawn.append(out.double().numpy())
+        return out
+
+    def spy_draw(model, points, settings, index, extra=None, camera=None):
+        gen, info = real(model, points, settings, index, extra, camera)
+        kept.append((gen, points.double().numpy()))
+        return gen, info
+
+    monkeypatch.setattr(EquiGraspFlow, "sample", spy_sample)
+    monkeypatch.setattr(experiments, "_draw", spy_draw)
+    opts = ["--no-sim", "--grasps", "8", "--collision-filter", "--filter-draws", "3"]
+    res = _run(model_dir, tmp_path / "f", *opts, "--density-floor", "0.8")
+    assert res["settings"]["density_floor"] == 0.8
+    k = 0
+    some_sparse = False
+    for row, (gen, cloud) in zip(res["rows"], kept, strict=True):
+        pool = np.concatenate(drawn[k : k + int(row["filter_draws"])])
+        k += int(row["filter_draws"])
+        hits = points_in_gripper(cloud, pool, margin=COLLISION_MARGIN)
+        sparse = relative_density(pool) < 0.8
+        passing = pool[(hits == 0) & ~sparse]
+        np.testing.assert_array_equal(gen[: len(passing)], passing[:8])  # in draw order
+        if len(passing) < 8:  # filled in: collision-free sparse ones before colliding ones
+            np.testing.assert_array_equal(gen, pool[np.lexsort((sparse, hits))[:8]])
+        assert row["filter_short"] == max(0, 8 - len(passing))
+        some_sparse |= bool((sparse & (hits == 0)).any())
+    assert some_sparse, "the floor dropped no collision-free grasp: the test checks nothing"
+    assert k > len(kept), "no second draw: the refill is untested"
+    md = next((tmp_path / "f").glob("*.md")).read_text()
+    assert "grown by 3 mm, density at least 0.8 of the drawn grasps' median, up to 3" in md
+
+
 @pytest.mark.parametrize("experiment", ["average", "partial"])
 def test_filter_points_add_a_denser_view_to_the_filtered_cloud(
     model_dir: Path, tmp_path: Path, monkeypatch, experiment: str
@@ -666,9 +717,9 @@ def test_the_filter_points_cap_is_what_predict_checks() -> None:
     assert MAX_FILTER_POINTS == PRESAMPLE_POINTS
 
 
-def test_run_average_refuses_a_hidden_limit_outside_the_partial_filter() -> None:
+def test_run_average_refuses_filter_options_outside_their_filter() -> None:
     """The Python API checks what the CLI checks, before any work: the limit needs the
-    collision filter and partial clouds (their cameras)."""
+    collision filter and partial clouds (their cameras), the density floor the filter."""
     import torch
 
     from equigrasp.evaluate.experiments import EvalSettings, run_average
@@ -680,3 +731,10 @@ def test_run_average_refuses_a_hidden_limit_outside_the_partial_filter() -> None
     ):
         with pytest.raises(ValueError, match="hidden_limit is part of the collision filter"):
             run_average(model, [], settings, cloud=cloud)
+    for settings in (
+        EvalSettings(density_floor=0.5),
+        EvalSettings(density_floor=0.0, collision_filter=True),
+        EvalSettings(density_floor=2.0, collision_filter=True),
+    ):
+        with pytest.raises(ValueError, match="is a share in \\(0, 1\\] of the collision filter"):
+            run_average(model, [], settings)

@@ -106,6 +106,13 @@ def test_sample_filters_mark_collisions_and_the_table(
     np.testing.assert_array_equal(m["grasps"], z["grasps"])  # the same seed, the same grasps
     assert (m["collision_points"] >= z["collision_points"]).all()
     assert (m["collision_points"] > z["collision_points"]).any()
+    # --density-floor reaches predict: the kept grasps are dense enough, and the file says so
+    out = str(tmp_path / "o.npz")
+    assert main([*filled, out, "--density-floor", "0.5"]) == 0
+    o = np.load(out)
+    assert json.loads(str(o["meta"]))["density_floor"] == 0.5
+    assert json.loads(str(d["meta"]))["density_floor"] is None and "density" not in d
+    assert o["grasps"].shape == (16, 4, 4) and o["valid"].all() and (o["density"] >= 0.5).all()
 
 
 def _files(tmp: Path, mug_points: np.ndarray) -> dict[str, Path]:
@@ -142,6 +149,8 @@ def test_sample_errors(cloud_file: Path, mug_points: np.ndarray, tmp_path: Path,
             "--collision-margin has no effect with --no-filter-collisions",
         ),
         ([*base, "--max-draws", "0"], "--max-draws must be in [1, 100], got 0"),
+        ([*base, "--density-floor", "0"], "--density-floor must be a share in (0, 1], got 0.0"),
+        ([*base, "--density-floor", "1.5"], "--density-floor must be a share in (0, 1]"),
         ([*base, "--device", cuda], f"--device='{cuda}' but"),
         ([*base, "--device", "gpu"], "--device"),
         ([*base, "--steps", "0"], "--steps must be in [1, 1000]"),

@@ -223,12 +223,16 @@ def _check_args(args: argparse.Namespace) -> None:
         raise ValueError(f"--hidden-limit must be a share in [0, 1], got {hidden}")
     if hidden is not None and args.experiment != "partial":
         raise ValueError("--hidden-limit needs a camera: it is for --experiment partial")
+    floor = getattr(args, "density_floor", None)
+    if floor is not None and not (math.isfinite(floor) and 0.0 < floor <= 1.0):
+        raise ValueError(f"--density-floor must be a share in (0, 1], got {floor}")
     if not getattr(args, "collision_filter", False):
         for option, given in (
             ("--collision-margin", margin),
             ("--filter-draws", draws),
             ("--filter-points", extra),
             ("--hidden-limit", hidden),
+            ("--density-floor", floor),
         ):
             if given is not None:
                 raise ValueError(f"{option} needs --collision-filter")
@@ -298,6 +302,7 @@ def _check_compare_args(args: argparse.Namespace) -> None:
         ("--filter-draws", getattr(args, "filter_draws", None) is not None),
         ("--filter-points", getattr(args, "filter_points", None) is not None),
         ("--hidden-limit", getattr(args, "hidden_limit", None) is not None),
+        ("--density-floor", getattr(args, "density_floor", None) is not None),
     ):
         if given:
             raise ValueError(f"{option} is for one model (--model), not for --compare")
@@ -559,6 +564,7 @@ def _run(args: argparse.Namespace) -> int:
         filter_draws=int(getattr(args, "filter_draws", None) or 4),
         filter_points=int(getattr(args, "filter_points", None) or 0),
         hidden_limit=getattr(args, "hidden_limit", None),
+        density_floor=getattr(args, "density_floor", None),
     )
     progress = not args.no_progress
     num_points = d.get("num_points")
@@ -806,6 +812,14 @@ def add_parser(subparsers: Any) -> None:
         "share (0-1) of the open hand behind the surface the view's camera saw; default none "
         "(on v4's partial val views it removes most unseen-surface collisions but does not "
         "raise success: docs/notes/partial_failures.md)",
+    )
+    p.add_argument(
+        "--density-floor",
+        type=float,
+        default=None,
+        help="--collision-filter: also drop grasps whose density among all drawn grasps is "
+        "below this share (0-1] of their median (equigrasp.gripper.relative_density: the "
+        "isolated draws, which fail more often); default none",
     )
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--no-progress", action="store_true")

@@ -121,6 +121,9 @@ def _check_args(args: argparse.Namespace) -> None:
             raise ValueError("--collision-margin has no effect with --no-filter-collisions")
     if not 1 <= args.max_draws <= 100:
         raise ValueError(f"--max-draws must be in [1, 100], got {args.max_draws}")
+    floor = args.density_floor
+    if floor is not None and not (math.isfinite(floor) and 0.0 < floor <= 1.0):
+        raise ValueError(f"--density-floor must be a share in (0, 1], got {floor}")
     if args.out and Path(args.out).suffix.lower() not in (".npz", ".json"):
         raise ValueError(f"--out must end in .npz or .json, got {args.out}")
     if args.device is not None:
@@ -198,6 +201,7 @@ def _run(args: argparse.Namespace) -> int:
             max_draws=args.max_draws,
             keep_invalid=args.keep_invalid,
             pregrasp_distance=args.pregrasp,
+            density_floor=args.density_floor,
             allow_out_of_range=args.allow_out_of_range,
         )
     dt = time.perf_counter() - t0
@@ -224,6 +228,7 @@ def _run(args: argparse.Namespace) -> int:
         "pregrasp_offset": args.pregrasp,
         "filter_collisions": bool(args.filter_collisions),
         "collision_margin": margin if args.filter_collisions else None,
+        "density_floor": args.density_floor,
         "draws": res.draws,
         "frame": "input cloud, metres; hand frame: origin at the hand base, +z approach, x closing",
     }
@@ -240,6 +245,8 @@ def _run(args: argparse.Namespace) -> int:
         arrays["collision_points"] = res.collision_points
     if res.table_clearance is not None:
         arrays["table_clearance"] = res.table_clearance
+    if res.density is not None:
+        arrays["density"] = res.density
     if args.out:
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -337,6 +344,13 @@ def add_parser(subparsers: Any) -> None:
         type=int,
         default=4,
         help="draws at most to fill --num through the filters (default 4)",
+    )
+    p.add_argument(
+        "--density-floor",
+        type=float,
+        default=None,
+        help="also drop grasps whose density among all drawn grasps is below this share (0-1] "
+        "of their median: the isolated draws, which fail more often (default none)",
     )
     p.add_argument(
         "--keep-invalid",

@@ -96,6 +96,10 @@ class EvalSettings:
             more than this share of the open hand behind the surface the camera saw
             (:func:`~equigrasp.gripper.hidden_hand_share`, from the view's camera
             position); ``None`` = no such test.
+        density_floor: with ``collision_filter``, also drop grasps whose density among all
+            drawn grasps is below this share of their median
+            (:func:`~equigrasp.gripper.relative_density`): the isolated draws, which fail
+            more often; ``None`` = no such test.
     """
 
     grasps: int = 100
@@ -113,6 +117,7 @@ class EvalSettings:
     filter_draws: int = 4
     filter_points: int = 0
     hidden_limit: float | None = None
+    density_floor: float | None = None
 
     def sim_config(self) -> Any:
         """The simulator's :class:`~equigrasp.sim.mujoco_sim.SimConfig` for these settings."""
@@ -257,8 +262,9 @@ def _draw(
     :class:`EvalSettings`; it checks ``points`` and ``extra (M, 3)`` if given, and with
     ``settings.hidden_limit`` the hand's hidden share from ``camera (3,)``), with
     ``{"filter_pass": % of drawn grasps passing, "filter_draws": draws made, "filter_short":
-    grasps filled in from failing ones}``; else ``None``."""
-    from equigrasp.gripper import hidden_hand_share, points_in_gripper
+    grasps filled in from failing ones}``; else ``None``. With ``settings.density_floor``
+    a grasp passes only if it is also dense enough among all grasps drawn so far."""
+    from equigrasp.gripper import hidden_hand_share, points_in_gripper, relative_density
 
     ref = next(model.parameters())
 
@@ -273,13 +279,12 @@ def _draw(
 
     if not settings.collision_filter:
         return sample((11,)), None
+    n = settings.grasps
     cloud = points.double().cpu().numpy()
     if extra is not None:
         cloud = np.concatenate([cloud, np.asarray(extra, dtype=np.float64)])
-    n = settings.grasps
     drawn: list[np.ndarray] = []
     hits: list[np.ndarray] = []
-    passed = 0
     for d in range(max(1, int(settings.filter_draws))):
         gen = sample((11,) if d == 0 else (11, d))  # the first draw is the unfiltered one
         drawn.append(gen)
@@ -292,11 +297,15 @@ def _draw(
             hidden = hidden_hand_share(cloud, camera, gen) > float(settings.hidden_limit)
             hit = 2 * hit + hidden
         hits.append(hit)
-        passed += int((hits[-1] == 0).sum())
+        G, H = np.concatenate(drawn), np.concatenate(hits)
+        sparse = np.zeros(len(G), dtype=bool)
+        if settings.density_floor is not None and len(G) > 1:  # over all drawn so far
+            sparse = relative_density(G) < float(settings.density_floor)
+        passed = int(((H == 0) & ~sparse).sum())
         if passed >= n:
             break
-    G, H = np.concatenate(drawn), np.concatenate(hits)
-    order = np.argsort(H, kind="stable")  # passing grasps first, in draw order
+    # passing grasps first, in draw order; the rest by their hits, the sparse last of those
+    order = np.lexsort((np.arange(len(G)), sparse, H))
     info = {
         "filter_pass": 100.0 * passed / len(H),
         "filter_draws": float(len(drawn)),
@@ -340,6 +349,11 @@ def run_average(
 
     if settings.hidden_limit is not None and not (settings.collision_filter and cloud == "partial"):
         raise ValueError("hidden_limit is part of the collision filter on partial clouds")
+    floor = settings.density_floor
+    if floor is not None and not (settings.collision_filter and 0.0 < floor <= 1.0):
+        raise ValueError(
+            f"density_floor (got {floor!r}) is a share in (0, 1] of the collision filter"
+        )
     ref = next(model.parameters())
     ds = GraspDataset(
         list(records),

@@ -108,6 +108,9 @@ def _filter_note(res: dict[str, Any]) -> str:
         if limit is not None
         else ""
     )
+    floor = s.get("density_floor")
+    if floor is not None:
+        hidden += f", density at least {float(floor):g} of the drawn grasps' median"
     return (
         f" Collision filter on {seen} (hand boxes grown by "
         f"{1000 * float(s['collision_margin']):g} mm{hidden}, up to {s['filter_draws']} draws): "
