@@ -124,6 +124,6 @@ def test_real_captures_on_standins(tmp_path) -> None:
     assert rows[0]["returned"] == 6 and rows[0]["model_points"] == 512
     # the collision-free count is that of predict's own collision filter on the same draw
     same = partial.predict(good["smoothed_object_pc"], 6, seed=0, filter_collisions=True,
-                           keep_invalid=True)  # fmt: skip
+                           keep_invalid=True, density_floor=None)  # fmt: skip
     assert rows[0]["collision_free"] == int(same.valid.sum()) and (out / rows[0]["png"]).is_file()
     assert "only 1 distinct point" in rows[1]["error"]

@@ -130,7 +130,7 @@ def test_the_filter_keeps_the_first_draw_and_draws_again_to_fill(
     encoded: list[int] = []
     hook = gen.model.encoder.register_forward_hook(lambda *_: encoded.append(1))
     try:
-        g = gen.predict(mug, 16, seed=1, steps=3)
+        g = gen.predict(mug, 16, seed=1, steps=3, density_floor=None)
     finally:
         hook.remove()
     np.testing.assert_array_equal(g.poses[: len(passing)], passing)
@@ -139,9 +139,10 @@ def test_the_filter_keeps_the_first_draw_and_draws_again_to_fill(
     assert (points_in_gripper(mug, g.poses, margin=COLLISION_MARGIN) == 0).all()
     # the later draws are new grasps, and the same seed gives the same ones
     assert not np.isclose(g.poses[len(passing) :, None], passing[None]).all(axis=(2, 3)).any()
-    np.testing.assert_array_equal(gen.predict(mug, 16, seed=1, steps=3).poses, g.poses)
+    again = gen.predict(mug, 16, seed=1, steps=3, density_floor=None)
+    np.testing.assert_array_equal(again.poses, g.poses)
     with pytest.warns(RuntimeWarning, match=f"only {len(passing)} of 16 grasps pass .* 1 draw "):
-        one = gen.predict(mug, 16, seed=1, steps=3, max_draws=1)
+        one = gen.predict(mug, 16, seed=1, steps=3, max_draws=1, density_floor=None)
     np.testing.assert_array_equal(one.poses, passing)
     with pytest.raises(ValueError, match="max_draws must be in"):
         gen.predict(mug, 16, max_draws=0)
@@ -150,30 +151,34 @@ def test_the_filter_keeps_the_first_draw_and_draws_again_to_fill(
 def test_density_floor_drops_isolated_draws_and_draws_again(
     gen: GraspGenerator, mug: np.ndarray
 ) -> None:
-    """``density_floor=F``: the first draw holds at least ``DENSITY_DRAW`` grasps, a grasp
-    passes only if its density among all drawn is at least F times their median, and the
-    draws go on until enough pass; ``Grasps.density`` says each grasp's density."""
+    """The default ``density_floor`` (0.22), part of the collision filter: the first draw
+    holds at least ``DENSITY_DRAW`` grasps, a grasp passes only if its density among all
+    drawn is at least the floor times their median, and the draws go on until enough pass;
+    ``Grasps.density`` says each grasp's density."""
     from equigrasp.gripper import relative_density
-    from equigrasp.inference import DENSITY_DRAW
+    from equigrasp.inference import DENSITY_DRAW, DENSITY_FLOOR
 
     opts = {"seed": 1, "steps": 3}
     first = gen.predict(mug, DENSITY_DRAW, filter_collisions=False, **opts)  # the first draw
+    assert first.density is None  # no filter: the model's own draw
     rel = relative_density(first.poses)
-    one = gen.predict(mug, 16, filter_collisions=False, density_floor=0.9, max_draws=1, **opts)
-    np.testing.assert_array_equal(one.poses, first.poses[rel >= 0.9][:16])
-    # (predict takes the density before it rounds the float32 rotations to the nearest ones)
-    np.testing.assert_allclose(one.density, rel[rel >= 0.9][:16], rtol=1e-4)
-    assert one.draws == 1 and (rel < 0.9).sum() > 30  # the floor drops grasps
-    # with the collision filter too; the whole draw marked with keep_invalid
-    marked = gen.predict(mug, 16, density_floor=0.9, keep_invalid=True, **opts)
     hits = points_in_gripper(mug, first.poses, margin=COLLISION_MARGIN)
-    np.testing.assert_array_equal(marked.valid, (hits == 0) & (rel >= 0.9))
-    np.testing.assert_array_equal(marked.poses, first.poses)
+    for floor in (DENSITY_FLOOR, 0.9):
+        ok = (hits == 0) & (rel >= floor)
+        assert (hits == 0).sum() > ok.sum()  # the floor drops collision-free grasps
+        marked = gen.predict(mug, 16, density_floor=floor, keep_invalid=True, **opts)
+        np.testing.assert_array_equal(marked.poses, first.poses)  # the whole first draw
+        np.testing.assert_array_equal(marked.valid, ok)
+        # (predict takes the density before it rounds the float32 rotations)
+        np.testing.assert_allclose(marked.density, rel, rtol=1e-4)
+        one = gen.predict(mug, 16, density_floor=floor, max_draws=1, **opts)
+        np.testing.assert_array_equal(one.poses, first.poses[ok][:16])
+    assert gen.predict(mug, 16, **opts).density is not None  # on by default
     # drawing again until 60 pass (the first draw holds fewer), the density over all drawn
     g = gen.predict(mug, 60, density_floor=0.9, **opts)
     assert len(g) == 60 and g.draws >= 2 and g.valid.all() and (g.density >= 0.9).all()
     assert (points_in_gripper(mug, g.poses, margin=COLLISION_MARGIN) == 0).all()
-    assert gen.predict(mug, 16, **opts).density is None
+    assert gen.predict(mug, 16, density_floor=None, **opts).density is None
     for bad in (0, 1.5, True, "0.5"):
         with pytest.raises(ValueError, match="density_floor must be a share in"):
             gen.predict(mug, 16, density_floor=bad)
@@ -184,7 +189,7 @@ def test_predict_defaults_to_rkmk4_with_12_steps(gen: GraspGenerator, mug: np.nd
     from equigrasp.inference import FLOW_DEFAULTS
 
     assert FLOW_DEFAULTS == {"guidance": 2.0, "steps": 12, "solver": "rkmk4"}
-    g = gen.predict(mug, 4, seed=1)
+    g = gen.predict(mug, 4, seed=1, density_floor=None)  # one draw of 4 (all pass)
     ref = gen.model.sample(
         torch.as_tensor(mug, dtype=torch.float32),
         4,
@@ -264,7 +269,8 @@ def test_nan_poses_of_a_wide_cloud_are_never_returned(gen: GraspGenerator) -> No
         gen.predict(wide, 8, seed=0)
     with (
         pytest.warns(PointCloudWarning, match="far outside"),
-        pytest.raises(GraspGenerationError, match=r"(non-finite|far-off).* of 8 grasps"),
+        # the density floor's first draw holds 100 (DENSITY_DRAW)
+        pytest.raises(GraspGenerationError, match=r"(non-finite|far-off).* of 100 grasps"),
     ):
         gen.predict(wide, 8, seed=0, allow_out_of_range=True)
 
@@ -459,7 +465,12 @@ def test_opening_collisions_and_table_from_the_gripper_geometry() -> None:
     gen = _generator(poses)
     floor = float(cloud[:, 2].min())
     g = gen.predict(
-        cloud, 4, filter_collisions=True, table_plane=(0, 0, 1, -floor + 0.001), keep_invalid=True
+        cloud,
+        4,
+        filter_collisions=True,
+        table_plane=(0, 0, 1, -floor + 0.001),
+        keep_invalid=True,
+        density_floor=None,
     )
     np.testing.assert_allclose(gen.model.seen.mean(0).numpy(), 0.0, atol=1e-12)
     np.testing.assert_allclose(g.poses[0], np.eye(4), atol=1e-12)
@@ -481,13 +492,13 @@ def test_opening_collisions_and_table_from_the_gripper_geometry() -> None:
     assert g.valid.all() and g.collision_points is None
     np.testing.assert_allclose(g.quaternion[2], [0, 0, np.sin(np.pi / 4), np.cos(np.pi / 4)])
     with pytest.warns(RuntimeWarning, match="only 2 of 4 grasps pass the filters after 1 draw "):
-        kept = gen.predict(cloud, 4, collision_margin=0.0, max_draws=1)
+        kept = gen.predict(cloud, 4, collision_margin=0.0, max_draws=1, density_floor=None)
     assert len(kept) == 2 and kept.valid.all() and kept.requested == 4 and kept.draws == 1
     np.testing.assert_array_equal(kept.poses, g.poses[[0, 2]])
     # the stand-in draws the same four every time: a second draw fills the four; it asks for
     # the shortfall (2) at the pass rate so far (1/2) with a quarter to spare: 5
     gen.model.asked.clear()
-    kept = gen.predict(cloud, 4, collision_margin=0.0)
+    kept = gen.predict(cloud, 4, collision_margin=0.0, density_floor=None)
     assert len(kept) == 4 and kept.draws == 2 and gen.model.asked == [4, 5]
     np.testing.assert_array_equal(kept.poses, g.poses[[0, 2, 0, 2]])
     assert 2 * FINGER_BOX.lo[0] <= MAX_OPENING  # the opening estimate's region fits the hand
@@ -517,7 +528,7 @@ def test_refill_draws_drop_bad_grasps_and_no_pass_gives_none() -> None:
     spread = {"num_points": 0, "spread_range": (0.005, 0.2)}  # the box is small: no warning
     gen = GraspGenerator(_Draws(np.stack([ok, into]), np.stack([far] * 8)), **spread)
     with pytest.warns(RuntimeWarning) as caught:
-        g = gen.predict(cloud, 2, collision_margin=0.0, max_draws=3)
+        g = gen.predict(cloud, 2, collision_margin=0.0, max_draws=3, density_floor=None)
     assert len(g) == 1 and g.draws == 3 and gen.model.asked == [2, 3, 3]
     np.testing.assert_allclose(g.poses[0], np.eye(4), atol=1e-12)
     messages = " ".join(str(w.message) for w in caught)
@@ -525,7 +536,7 @@ def test_refill_draws_drop_bad_grasps_and_no_pass_gives_none() -> None:
     # nothing passes: no grasp, a warning, and draws of at most 4 times the grasps asked
     gen = GraspGenerator(_Draws(np.stack([into] * 40)), **spread)
     with pytest.warns(RuntimeWarning, match="only 0 of 10 grasps pass the filters after 4 draws"):
-        none = gen.predict(cloud, 10, collision_margin=0.0)
+        none = gen.predict(cloud, 10, collision_margin=0.0, density_floor=None)
     assert len(none) == 0 and none.poses.shape == (0, 4, 4) and gen.model.asked == [10, 40, 40, 40]
 
 
@@ -542,7 +553,7 @@ def test_non_finite_and_far_off_poses_are_dropped_or_refused() -> None:
     assert len(g) == 3 and np.isfinite(g.poses).all()
     gen = _generator(np.stack([ok, nan, nan, far, far]))
     with pytest.raises(GraspGenerationError, match=r"2 non-finite and 2 far-off .* of 5 grasps"):
-        gen.predict(cloud, 5)
+        gen.predict(cloud, 5, density_floor=None)
 
 
 def test_grasps_select_like_arrays(gen: GraspGenerator, mug: np.ndarray) -> None:
@@ -688,6 +699,8 @@ def test_collision_filter_keeps_labelled_grasps_and_flags_pushed_ones() -> None:
         centre = prepare_cloud(cloud, 1024).points.mean(0)
         poses[:, :3, 3] -= centre  # the stand-in model works in the centred frame
         gen = GraspGenerator(_FixedPoses(poses), num_points=1024)
-        g = gen.predict(cloud, len(poses), collision_margin=0.0, keep_invalid=True)
+        g = gen.predict(
+            cloud, len(poses), collision_margin=0.0, keep_invalid=True, density_floor=None
+        )
         assert g.valid[:40].all(), cat
         assert (~g.valid[40:]).mean() > 0.9, (cat, g.collision_points[40:])

@@ -108,8 +108,13 @@ def real_captures(
         row: dict[str, Any] = {"name": name, "points_in_capture": len(pts), "grasps": grasps}
         t = time.perf_counter()
         try:
-            res = generator.predict(
-                pts, grasps, seed=seed, filter_collisions=True, keep_invalid=True
+            res = generator.predict(  # one draw, its collisions marked
+                pts,
+                grasps,
+                seed=seed,
+                filter_collisions=True,
+                keep_invalid=True,
+                density_floor=None,
             )
         except ValueError as exc:
             rows.append({**row, "error": str(exc)})

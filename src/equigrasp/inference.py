@@ -62,6 +62,7 @@ from equigrasp.gripper import (
 __all__ = [
     "COLLISION_MARGIN",
     "DENSITY_DRAW",
+    "DENSITY_FLOOR",
     "FAR_TCP_DISTANCE",
     "FLOW_DEFAULTS",
     "MAX_GRASPS",
@@ -76,6 +77,9 @@ __all__ = [
 
 #: Most grasps per call (about 40 s of CPU time for the default model).
 MAX_GRASPS = 10_000
+#: ``predict``'s default ``density_floor``, chosen on benchmark v4's val split
+#: (docs/notes/grasp_density.md).
+DENSITY_FLOOR = 0.22
 #: With ``density_floor``, ``predict``'s first draw holds at least this many grasps.
 DENSITY_DRAW = 100
 #: Default distance (m) by which pre-grasp poses are backed off along the approach axis.
@@ -136,8 +140,8 @@ class Grasps:
         requested: grasps asked for.
         draws: the model's draws made to fill ``requested`` through the filters.
         density: ``(G,)`` each grasp's density among all grasps drawn, over their median
-            (:func:`~equigrasp.gripper.relative_density`), or ``None`` without
-            ``density_floor``.
+            (:func:`~equigrasp.gripper.relative_density`), or ``None`` without the density
+            floor.
     """
 
     poses: np.ndarray
@@ -441,7 +445,7 @@ class GraspGenerator:
         keep_invalid: bool = False,
         pregrasp_distance: float = PREGRASP_DISTANCE,
         allow_out_of_range: bool = False,
-        density_floor: float | None = None,
+        density_floor: float | None = DENSITY_FLOOR,
     ) -> Grasps:
         """Grasps for one cloud ``points (N, 3)`` (numpy or torch, metres).
 
@@ -477,9 +481,12 @@ class GraspGenerator:
                 clouds' size.
             density_floor: also drop grasps whose density among all drawn grasps is below
                 this share (0-1] of their median (:func:`~equigrasp.gripper.relative_density`;
-                ``Grasps.density``): the isolated draws, which fail more often
-                (docs/notes/grasp_density.md). The first draw then holds at least
-                ``DENSITY_DRAW`` grasps, so that the density is estimated from enough of them.
+                ``Grasps.density``): the isolated draws, which slip and drop far more often
+                (default 0.22: on real objects +1.5 points at the same EMD,
+                docs/notes/grasp_density.md; ``None``: off). Part of the collision filter
+                (``filter_collisions=False`` is the model's own draw). The first draw then
+                holds at least ``DENSITY_DRAW`` grasps, so that the density is estimated
+                from enough.
 
         Raises:
             ValueError: bad arguments or a cloud that fails the checks (one line each);
@@ -511,7 +518,7 @@ class GraspGenerator:
             raise ValueError(
                 f"density_floor must be a share in (0, 1] or None, got {density_floor!r}"
             )
-        filtering = filtering or density_floor is not None
+        floor = float(density_floor) if density_floor is not None and filter_collisions else None
         if keep_invalid or not filtering:
             draws = 1
         cloud = self.prepare(points, allow_out_of_range=allow_out_of_range)
@@ -524,7 +531,7 @@ class GraspGenerator:
         marks: list[tuple[np.ndarray, np.ndarray | None, np.ndarray | None]] = []
         passed = total = 0
         density: np.ndarray | None = None
-        size = n if density_floor is None else max(n, DENSITY_DRAW)
+        size = n if floor is None else max(n, DENSITY_DRAW)
         code: dict[str, Any] = {}
         if draws > 1 and isinstance(self.model, EquiGraspFlow):  # one encoder pass for all
             with torch.no_grad():
@@ -552,10 +559,10 @@ class GraspGenerator:
             marks.append((valid, hits, clearance))
             total += len(valid)
             passed += int(valid.sum())
-            if density_floor is not None:  # the density among all drawn so far
+            if floor is not None:  # the density among all drawn so far
                 pool = np.concatenate(drawn)
                 density = relative_density(pool) if len(pool) > 1 else np.ones(len(pool))
-                dense = density >= float(density_floor)
+                dense = density >= floor
                 passed = int((np.concatenate([m[0] for m in marks]) & dense).sum())
             if passed >= n:
                 break
@@ -565,8 +572,8 @@ class GraspGenerator:
             size = min(MAX_GRASPS, 4 * n, math.ceil(1.25 * (n - passed) / rate))
         poses = np.concatenate(drawn)
         valid = np.concatenate([m[0] for m in marks])
-        if density is not None:  # of the pool as it is now
-            valid &= density >= float(density_floor)
+        if density is not None and floor is not None:  # of the pool as it is now
+            valid &= density >= floor
         hits = None if marks[0][1] is None else np.concatenate([m[1] for m in marks])
         clearance = None if marks[0][2] is None else np.concatenate([m[2] for m in marks])
         if not keep_invalid:

@@ -84,6 +84,7 @@ def test_sample_filters_mark_collisions_and_the_table(
     bottom = float(mug_points[:, 2].min())
     plane = f"0,0,1,{-bottom + 0.001}"  # the table 1 mm under the mug
     argv = ["sample", "--points", str(cloud_file), "--num", "16", "--steps", "4"]
+    argv += ["--density-floor", "0"]  # the collision and table filters alone first
     argv += ["--keep-invalid", "--table-plane", plane, "--out", str(tmp_path / "f.npz")]
     assert main(argv) == 0
     z = np.load(tmp_path / "f.npz")
@@ -111,8 +112,13 @@ def test_sample_filters_mark_collisions_and_the_table(
     assert main([*filled, out, "--density-floor", "0.5"]) == 0
     o = np.load(out)
     assert json.loads(str(o["meta"]))["density_floor"] == 0.5
-    assert json.loads(str(d["meta"]))["density_floor"] is None and "density" not in d
+    dflt = str(tmp_path / "dflt.npz")
+    assert main([*[a for a in filled if a not in ("--density-floor", "0")], dflt]) == 0
+    dflt = np.load(dflt)
+    assert json.loads(str(dflt["meta"]))["density_floor"] == 0.22  # the default
+    assert (dflt["density"] >= 0.22).all() and dflt["grasps"].shape == (16, 4, 4)
     assert o["grasps"].shape == (16, 4, 4) and o["valid"].all() and (o["density"] >= 0.5).all()
+    assert json.loads(str(d["meta"]))["density_floor"] is None and "density" not in d  # 0: off
 
 
 def _files(tmp: Path, mug_points: np.ndarray) -> dict[str, Path]:
@@ -149,8 +155,8 @@ def test_sample_errors(cloud_file: Path, mug_points: np.ndarray, tmp_path: Path,
             "--collision-margin has no effect with --no-filter-collisions",
         ),
         ([*base, "--max-draws", "0"], "--max-draws must be in [1, 100], got 0"),
-        ([*base, "--density-floor", "0"], "--density-floor must be a share in (0, 1], got 0.0"),
-        ([*base, "--density-floor", "1.5"], "--density-floor must be a share in (0, 1]"),
+        ([*base, "--density-floor", "-1"], "--density-floor must be a share in [0, 1] (0: off)"),
+        ([*base, "--density-floor", "1.5"], "--density-floor must be a share in [0, 1]"),
         ([*base, "--device", cuda], f"--device='{cuda}' but"),
         ([*base, "--device", "gpu"], "--device"),
         ([*base, "--steps", "0"], "--steps must be in [1, 1000]"),

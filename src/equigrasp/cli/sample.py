@@ -122,8 +122,8 @@ def _check_args(args: argparse.Namespace) -> None:
     if not 1 <= args.max_draws <= 100:
         raise ValueError(f"--max-draws must be in [1, 100], got {args.max_draws}")
     floor = args.density_floor
-    if floor is not None and not (math.isfinite(floor) and 0.0 < floor <= 1.0):
-        raise ValueError(f"--density-floor must be a share in (0, 1], got {floor}")
+    if floor is not None and not (math.isfinite(floor) and 0.0 <= floor <= 1.0):
+        raise ValueError(f"--density-floor must be a share in [0, 1] (0: off), got {floor}")
     if args.out and Path(args.out).suffix.lower() not in (".npz", ".json"):
         raise ValueError(f"--out must end in .npz or .json, got {args.out}")
     if args.device is not None:
@@ -173,7 +173,7 @@ def _read_points(path: Path, key: str | None) -> np.ndarray:
 def _run(args: argparse.Namespace) -> int:
     import torch
 
-    from equigrasp.inference import COLLISION_MARGIN, FLOW_DEFAULTS, GraspGenerator
+    from equigrasp.inference import COLLISION_MARGIN, DENSITY_FLOOR, FLOW_DEFAULTS, GraspGenerator
 
     _check_args(args)
     pts_path = Path(args.points)
@@ -185,6 +185,9 @@ def _run(args: argparse.Namespace) -> int:
         args.model, device=args.device or "cpu", dtype=dtype, num_points=args.points_count
     )
     margin = COLLISION_MARGIN if args.collision_margin is None else args.collision_margin
+    floor = DENSITY_FLOOR if args.density_floor is None else args.density_floor or None
+    if not args.filter_collisions:
+        floor = None  # part of the collision filter
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -201,7 +204,7 @@ def _run(args: argparse.Namespace) -> int:
             max_draws=args.max_draws,
             keep_invalid=args.keep_invalid,
             pregrasp_distance=args.pregrasp,
-            density_floor=args.density_floor,
+            density_floor=floor,
             allow_out_of_range=args.allow_out_of_range,
         )
     dt = time.perf_counter() - t0
@@ -228,7 +231,7 @@ def _run(args: argparse.Namespace) -> int:
         "pregrasp_offset": args.pregrasp,
         "filter_collisions": bool(args.filter_collisions),
         "collision_margin": margin if args.filter_collisions else None,
-        "density_floor": args.density_floor,
+        "density_floor": floor,
         "draws": res.draws,
         "frame": "input cloud, metres; hand frame: origin at the hand base, +z approach, x closing",
     }
@@ -349,8 +352,9 @@ def add_parser(subparsers: Any) -> None:
         "--density-floor",
         type=float,
         default=None,
-        help="also drop grasps whose density among all drawn grasps is below this share (0-1] "
-        "of their median: the isolated draws, which fail more often (default none)",
+        help="with the collision filter, also drop grasps whose density among all drawn "
+        "grasps is below this share of their median: the isolated draws, which fail more "
+        "often (default 0.22; 0: off)",
     )
     p.add_argument(
         "--keep-invalid",
