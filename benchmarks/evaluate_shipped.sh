@@ -67,6 +67,15 @@ wait
 "$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --set data.root=real --references \
   "${FILTER[@]}" --model "$M/full" --label full --out "$OUT/real/filtered" \
   > "$OUT/real/filtered/average.log" 2>&1 &
+# ... also dropping isolated draws (--density-floor 0.22: with the filter, predict's default)
+mkdir -p "$OUT/full/v4_density" "$OUT/real/density"
+"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N" --set data.root=v4 \
+  "${FILTER[@]}" --density-floor 0.22 --model "$M/full" --label full --out "$OUT/full/v4_density" \
+  > "$OUT/full/v4_density/average.log" 2>&1 &
+wait
+"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --set data.root=real \
+  "${FILTER[@]}" --density-floor 0.22 --model "$M/full" --label full --out "$OUT/real/density" \
+  > "$OUT/real/density/average.log" 2>&1 &
 # partial on the same two through the filter on the seen points
 mkdir -p "$OUT/real/partial_filtered" "$OUT/partial/v4_filtered"
 "$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --set data.root=real --experiment partial \
