@@ -54,7 +54,8 @@ wait
 "$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N" --set data.root=v4 \
   --experiment partial --model "$M/partial" --label partial --out "$OUT/partial/v4" > /dev/null 2>&1 &
 wait
-# full through the 3 mm collision filter on its input cloud (predict's default) on v1, v4
+# full through the 3 mm collision filter on its input cloud (predict's, without its density
+# floor) on v1, v4
 # and the real set
 FILTER=(--collision-filter --collision-margin 0.003)
 mkdir -p "$OUT/full/filtered" "$OUT/full/v4_filtered" "$OUT/real/filtered"

@@ -233,3 +233,10 @@ def test_relative_density_over_the_median_and_its_reference_subset():
     np.testing.assert_array_equal(gr.relative_density(far), np.ones(50))
     with pytest.raises(ValueError, match="reference must be at least 2"):
         gr.relative_density(g, reference=1)
+    # a non-finite pose gets 0 and is left out of the others' estimate
+    bad = g.copy()
+    bad[7] = np.nan
+    got = gr.relative_density(bad)
+    assert got[7] == 0.0
+    keep = np.arange(50) != 7
+    np.testing.assert_allclose(got[keep], gr.relative_density(g[keep]))

@@ -167,10 +167,11 @@ def test_density_floor_drops_isolated_draws_and_draws_again(
         ok = (hits == 0) & (rel >= floor)
         assert (hits == 0).sum() > ok.sum()  # the floor drops collision-free grasps
         marked = gen.predict(mug, 16, density_floor=floor, keep_invalid=True, **opts)
-        np.testing.assert_array_equal(marked.poses, first.poses)  # the whole first draw
-        np.testing.assert_array_equal(marked.valid, ok)
+        # the first 16 of the first draw, marked with the density over all 100 of it
+        np.testing.assert_array_equal(marked.poses, first.poses[:16])
+        np.testing.assert_array_equal(marked.valid, ok[:16])
         # (predict takes the density before it rounds the float32 rotations)
-        np.testing.assert_allclose(marked.density, rel, rtol=1e-4)
+        np.testing.assert_allclose(marked.density, rel[:16], rtol=1e-4)
         one = gen.predict(mug, 16, density_floor=floor, max_draws=1, **opts)
         np.testing.assert_array_equal(one.poses, first.poses[ok][:16])
     assert gen.predict(mug, 16, **opts).density is not None  # on by default

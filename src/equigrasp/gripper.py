@@ -314,8 +314,7 @@ def grasp_density(
     out = np.empty(len(T))
     for s in range(0, len(T), chunk):
         d2 = ((ta[s : s + chunk, None] - tb[None]) ** 2).sum(-1)
-        M = np.einsum("aji,bjk->abik", Ra[s : s + chunk], Rb)  # (C, M, 3, 3): Ra^T Rb
-        diag = np.diagonal(M, axis1=2, axis2=3)  # (C, M, 3)
+        diag = np.einsum("aji,bji->abi", Ra[s : s + chunk], Rb)  # (C, M, 3): diag of Ra^T Rb
         # trace of Ra^T Rb, and of Ra^T Rb diag(-1, -1, 1) (turned about the approach axis)
         tr = np.maximum(diag.sum(-1), diag[..., 2] - diag[..., 0] - diag[..., 1])
         angle = np.arccos(np.clip(0.5 * (tr - 1.0), -1.0, 1.0))
@@ -341,20 +340,27 @@ def relative_density(grasps: np.ndarray, reference: int = DENSITY_REFERENCE) -> 
         reference: at most this many grasps to estimate the densities from (>= 2).
 
     Returns:
-        ``(G,)`` float64; all ones when the median density is 0 (most grasps have no
-        neighbour within several kernel widths: the set tells nothing about its density).
+        ``(G,)`` float64: 0 for a non-finite pose (left out of the estimate); all ones when
+        fewer than 2 poses are finite or the median density underflows to 0 (most grasps
+        have no neighbour within tens of kernel widths: the set tells nothing).
     """
     T = np.asarray(grasps, dtype=np.float64)
     if T.ndim != 3 or T.shape[1:] != (4, 4):
         raise ValueError(f"grasps must be (G, 4, 4), got {T.shape}")
     if reference < 2:
         raise ValueError(f"reference must be at least 2 grasps, got {reference}")
-    m = min(len(T), int(reference))
-    dens = grasp_density(T[:m])
-    if len(T) > m:
-        dens = np.concatenate([dens, grasp_density(T[m:], among=T[:m])])
+    finite = np.isfinite(T).all(axis=(1, 2))
+    F = T[finite]
+    if len(F) < 2:
+        return np.where(finite, 1.0, 0.0)
+    m = min(len(F), int(reference))
+    dens = grasp_density(F[:m])
+    if len(F) > m:
+        dens = np.concatenate([dens, grasp_density(F[m:], among=F[:m])])
     median = float(np.median(dens))
-    return dens / median if median > 0.0 else np.ones(len(T))
+    out = np.zeros(len(T))
+    out[finite] = dens / median if median > 0.0 else 1.0
+    return out
 
 
 def control_points(symmetric: bool = False) -> np.ndarray:

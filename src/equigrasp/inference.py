@@ -469,13 +469,15 @@ class GraspGenerator:
             table_plane: ``(a, b, c, d)`` of the table ``a x + b y + c z + d = 0`` with the
                 normal towards the object: drop grasps with a hand-box corner below it.
             max_draws: draws at most, 1 to 100, to fill ``num_grasps`` through the filters.
-                The first draw is the unfiltered one of ``seed`` (``num_grasps`` grasps); a
+                The first draw is the unfiltered one of ``seed`` (``num_grasps`` grasps, or
+                ``DENSITY_DRAW`` if more, with the density floor); a
                 later draw ``d`` samples the shortfall at the pass rate so far, plus a
                 quarter (at most ``4 * num_grasps``), with a seed derived from
                 ``(seed, d)``; its non-finite or far-off grasps are dropped, never refused.
                 An EquiGraspFlow model encodes the cloud once for all draws.
-            keep_invalid: one draw, returned whole, the grasps that fail a filter marked
-                (see ``Grasps.valid``).
+            keep_invalid: one draw, returned whole (its first ``num_grasps`` when the
+                density floor drew more), the grasps that fail a filter marked (see
+                ``Grasps.valid``).
             pregrasp_distance: back-off (m) of the pre-grasp poses along -z.
             allow_out_of_range: warn instead of refusing a cloud far outside the training
                 clouds' size.
@@ -483,7 +485,9 @@ class GraspGenerator:
                 this share (0-1] of their median (:func:`~equigrasp.gripper.relative_density`;
                 ``Grasps.density``): the isolated draws, which slip and drop far more often
                 (default 0.22: on real objects +1.5 points at the same EMD,
-                docs/notes/grasp_density.md; ``None``: off). Part of the collision filter
+                docs/notes/grasp_density.md; ``None``: off). The densities are taken over
+                all draws again after each one, so a grasp of the first draw that passed
+                may fail later, and the other way round. Part of the collision filter
                 (``filter_collisions=False`` is the model's own draw). The first draw then
                 holds at least ``DENSITY_DRAW`` grasps, so that the density is estimated
                 from enough.
@@ -558,12 +562,11 @@ class GraspGenerator:
             drawn.append(poses)
             marks.append((valid, hits, clearance))
             total += len(valid)
-            passed += int(valid.sum())
-            if floor is not None:  # the density among all drawn so far
-                pool = np.concatenate(drawn)
-                density = relative_density(pool) if len(pool) > 1 else np.ones(len(pool))
-                dense = density >= floor
-                passed = int((np.concatenate([m[0] for m in marks]) & dense).sum())
+            if floor is None:
+                passed += int(valid.sum())
+            else:  # the density among all drawn so far, the earlier draws' again too
+                density = relative_density(np.concatenate(drawn))
+                passed = int((np.concatenate([m[0] for m in marks]) & (density >= floor)).sum())
             if passed >= n:
                 break
             # the next draw: the shortfall at the pass rate so far, with a quarter to spare,
@@ -572,16 +575,14 @@ class GraspGenerator:
             size = min(MAX_GRASPS, 4 * n, math.ceil(1.25 * (n - passed) / rate))
         poses = np.concatenate(drawn)
         valid = np.concatenate([m[0] for m in marks])
-        if density is not None and floor is not None:  # of the pool as it is now
-            valid &= density >= floor
+        if density is not None:  # of the pool as it is now
+            valid &= density >= float(density_floor)
         hits = None if marks[0][1] is None else np.concatenate([m[1] for m in marks])
         clearance = None if marks[0][2] is None else np.concatenate([m[2] for m in marks])
-        if not keep_invalid:
+        if keep_invalid:  # the first n of the draw (the density floor's draw holds more)
+            keep = np.arange(min(n, len(poses)))
+        else:
             keep = np.flatnonzero(valid)[:n]
-            poses, valid = poses[keep], valid[keep]
-            density = None if density is None else density[keep]
-            hits = None if hits is None else hits[keep]
-            clearance = None if clearance is None else clearance[keep]
             if filtering and len(keep) < n:
                 warnings.warn(
                     f"{self.name}: only {len(keep)} of {n} grasps pass the filters after "
@@ -590,6 +591,10 @@ class GraspGenerator:
                     RuntimeWarning,
                     stacklevel=2,
                 )
+        poses, valid = poses[keep], valid[keep]
+        density = None if density is None else density[keep]
+        hits = None if hits is None else hits[keep]
+        clearance = None if clearance is None else clearance[keep]
 
         R, quat = _rotations_to_quaternions(poses[:, :3, :3])
         poses[:, :3, :3] = R

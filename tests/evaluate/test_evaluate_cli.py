@@ -603,7 +603,7 @@ def test_density_floor_drops_the_sparse_draws_from_the_filtered_set(
     assert some_sparse, "the floor dropped no collision-free grasp: the test checks nothing"
     assert k > len(kept), "no second draw: the refill is untested"
     md = next((tmp_path / "f").glob("*.md")).read_text()
-    assert "grown by 3 mm, density at least 0.8 of the drawn grasps' median, up to 3" in md
+    assert "up to 3 draws), dropping grasps under 0.8 of the drawn grasps' median density:" in md
 
 
 @pytest.mark.parametrize("experiment", ["average", "partial"])

@@ -113,7 +113,8 @@ def test_sample_filters_mark_collisions_and_the_table(
     o = np.load(out)
     assert json.loads(str(o["meta"]))["density_floor"] == 0.5
     dflt = str(tmp_path / "dflt.npz")
-    assert main([*[a for a in filled if a not in ("--density-floor", "0")], dflt]) == 0
+    i = filled.index("--density-floor")
+    assert main([*filled[:i], *filled[i + 2 :], dflt]) == 0
     dflt = np.load(dflt)
     assert json.loads(str(dflt["meta"]))["density_floor"] == 0.22  # the default
     assert (dflt["density"] >= 0.22).all() and dflt["grasps"].shape == (16, 4, 4)
@@ -157,6 +158,10 @@ def test_sample_errors(cloud_file: Path, mug_points: np.ndarray, tmp_path: Path,
         ([*base, "--max-draws", "0"], "--max-draws must be in [1, 100], got 0"),
         ([*base, "--density-floor", "-1"], "--density-floor must be a share in [0, 1] (0: off)"),
         ([*base, "--density-floor", "1.5"], "--density-floor must be a share in [0, 1]"),
+        (
+            [*base, "--no-filter-collisions", "--density-floor", "0.5"],
+            "--density-floor is part of the collision filter",
+        ),
         ([*base, "--device", cuda], f"--device='{cuda}' but"),
         ([*base, "--device", "gpu"], "--device"),
         ([*base, "--steps", "0"], "--steps must be in [1, 1000]"),

@@ -780,8 +780,9 @@ def add_parser(subparsers: Any) -> None:
         action="store_true",
         help="average/partial, one --model: keep only grasps whose open hand holds no point of "
         "the cloud given to the model (and of --filter-points more points of its view), drawing "
-        "again until --grasps pass (predict's default filter; a set still short after "
-        "--filter-draws is filled with the grasps holding fewest points)",
+        "again until --grasps pass (predict's collision filter, which also drops isolated "
+        "draws: --density-floor 0.22; a set still short after --filter-draws is filled with "
+        "the grasps holding fewest points)",
     )
     p.add_argument(
         "--collision-margin",

@@ -15,16 +15,19 @@ the same checks as ``GraspGenerator.predict`` (equigrasp.inference): an ``(N, 3)
 stored, finite, not degenerate, of an object's size; it is down-sampled to the model's
 training point count (``--points-count``; voxel grid, seed 0) and the grasps are returned in
 the cloud's own frame. Grasps whose open hand (its boxes grown by ``--collision-margin``,
-3 mm) holds a cloud point are dropped, and the model draws again until ``--num`` pass (at
-most ``--max-draws`` draws); ``--no-filter-collisions`` writes the model's own draw,
-``--keep-invalid`` one whole draw with the failing grasps marked ``valid = false``. A
+3 mm) holds a cloud point are dropped, and so are grasps that few of the model's other
+draws share (density under ``--density-floor``, 0.22, of the drawn grasps' median); the
+model draws again until ``--num`` pass (at most ``--max-draws`` draws);
+``--no-filter-collisions`` writes the model's own draw, ``--keep-invalid`` one whole draw
+with the failing grasps marked ``valid = false``. A
 ``.npy`` holding a pickled dict (e.g. a RealSense capture) is only read with ``--key NAME``,
 which is the explicit opt-in to unpickling: pass it only for files you trust.
 
 Outputs: ``.npz`` with ``grasps (n, 4, 4)`` (hand poses: origin at the hand base, +z
 approach, x closing), ``pregrasps (n, 4, 4)`` (moved back by ``--pregrasp`` metres along the
 approach axis), ``tcp (n, 4, 4)`` (the point between the pads), ``position (n, 3)``,
-``quaternion_xyzw (n, 4)``, ``width (n,)`` (estimated opening, m), ``valid (n,)``, ``points``
+``quaternion_xyzw (n, 4)``, ``width (n,)`` (estimated opening, m), ``valid (n,)``,
+``collision_points (n,)`` and ``density (n,)`` (with the filter), ``points``
 (the cloud given to the model) and ``meta`` (a JSON string: the model, its ``model_type``, the
 seed, the ODE options used, ``null`` for a baseline); or ``.json`` with the same as nested
 lists.
@@ -124,6 +127,9 @@ def _check_args(args: argparse.Namespace) -> None:
     floor = args.density_floor
     if floor is not None and not (math.isfinite(floor) and 0.0 <= floor <= 1.0):
         raise ValueError(f"--density-floor must be a share in [0, 1] (0: off), got {floor}")
+    if floor and not args.filter_collisions:
+        raise ValueError("--density-floor is part of the collision filter: it has no effect "
+                         "with --no-filter-collisions")  # fmt: skip
     if args.out and Path(args.out).suffix.lower() not in (".npz", ".json"):
         raise ValueError(f"--out must end in .npz or .json, got {args.out}")
     if args.device is not None:
@@ -187,7 +193,7 @@ def _run(args: argparse.Namespace) -> int:
     margin = COLLISION_MARGIN if args.collision_margin is None else args.collision_margin
     floor = DENSITY_FLOOR if args.density_floor is None else args.density_floor or None
     if not args.filter_collisions:
-        floor = None  # part of the collision filter
+        floor = None  # part of the collision filter (a floor given with it is refused)
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

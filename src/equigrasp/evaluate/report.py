@@ -109,11 +109,15 @@ def _filter_note(res: dict[str, Any]) -> str:
         else ""
     )
     floor = s.get("density_floor")
-    if floor is not None:
-        hidden += f", density at least {float(floor):g} of the drawn grasps' median"
+    dense = (
+        f", dropping grasps under {float(floor):g} of the drawn grasps' median density"
+        if floor is not None
+        else ""
+    )
     return (
         f" Collision filter on {seen} (hand boxes grown by "
-        f"{1000 * float(s['collision_margin']):g} mm{hidden}, up to {s['filter_draws']} draws): "
+        f"{1000 * float(s['collision_margin']):g} mm{hidden}, up to {s['filter_draws']} draws)"
+        f"{dense}: "
         f"{_fmt(passed / drawn if drawn else None, 1)}% of all drawn grasps passed"
         + (f"; {short} grasps filled in from failing ones." if short else ".")
         + refs
