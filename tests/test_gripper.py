@@ -189,7 +189,6 @@ def _plain_density(grasps: np.ndarray, among: np.ndarray, leave_out: bool) -> np
 def test_grasp_density_against_the_pairwise_reference():
     rng = np.random.default_rng(2)
     g = _random_poses(rng, 40, 0.01)
-    g[:, :3, :3] = _random_poses(rng, 40, 0.0)[:, :3, :3]
     g[20:, :3, :3] = g[:20, :3, :3] @ np.diag([-1.0, -1.0, 1.0])  # turned halves of the first
     g[20:, :3, 3] = g[:20, :3, 3] + rng.normal(0, 0.004, (20, 3))
     got = gr.grasp_density(g, chunk=7)

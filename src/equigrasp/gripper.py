@@ -336,7 +336,7 @@ def relative_density(grasps: np.ndarray, reference: int = DENSITY_REFERENCE) -> 
     bounds the cost for large sets.
 
     Args:
-        grasps: ``(G, 4, 4)`` poses, ``G >= 2``.
+        grasps: ``(G, 4, 4)`` poses.
         reference: at most this many grasps to estimate the densities from (>= 2).
 
     Returns:

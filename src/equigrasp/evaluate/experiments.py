@@ -299,7 +299,7 @@ def _draw(
         hits.append(hit)
         G, H = np.concatenate(drawn), np.concatenate(hits)
         sparse = np.zeros(len(G), dtype=bool)
-        if settings.density_floor is not None and len(G) > 1:  # over all drawn so far
+        if settings.density_floor is not None:  # over all drawn so far
             sparse = relative_density(G) < float(settings.density_floor)
         passed = int(((H == 0) & ~sparse).sum())
         if passed >= n:
