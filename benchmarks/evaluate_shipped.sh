@@ -95,6 +95,15 @@ mkdir -p "$OUT/real/partial_filtered_dense" "$OUT/partial/v4_filtered_dense"
   --experiment partial "${FILTER[@]}" --filter-points 4096 --model "$M/partial" --label partial \
   --out "$OUT/partial/v4_filtered_dense" > /dev/null 2>&1 &
 wait
+# partial through the filter and the density floor (predict's default)
+mkdir -p "$OUT/real/partial_density" "$OUT/partial/v4_density"
+"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --set data.root=real --experiment partial \
+  "${FILTER[@]}" --density-floor 0.22 --model "$M/partial" --label partial \
+  --out "$OUT/real/partial_density" > /dev/null 2>&1 &
+"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N" --set data.root=v4 \
+  --experiment partial "${FILTER[@]}" --density-floor 0.22 --model "$M/partial" --label partial \
+  --out "$OUT/partial/v4_density" > /dev/null 2>&1 &
+wait
 # timing alone (nothing else running), 2 threads
 "$PY" -m equigrasp.cli evaluate --model "$M/paper_so3" --experiment timing --threads 2 \
   --no-progress --label "paper_so3" --out "$OUT/paper_so3" > "$OUT/paper_so3/timing.log" 2>&1
