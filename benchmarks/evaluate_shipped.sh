@@ -77,33 +77,24 @@ wait
 "$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --set data.root=real \
   "${FILTER[@]}" --density-floor 0.22 --model "$M/full" --label full --out "$OUT/real/density" \
   > "$OUT/real/density/average.log" 2>&1 &
-# partial on the same two through the filter on the seen points
-mkdir -p "$OUT/real/partial_filtered" "$OUT/partial/v4_filtered"
-"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --set data.root=real --experiment partial \
-  "${FILTER[@]}" --model "$M/partial" --label partial --out "$OUT/real/partial_filtered" > /dev/null 2>&1 &
 wait
-"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N" --set data.root=v4 \
-  --experiment partial "${FILTER[@]}" --model "$M/partial" --label partial \
-  --out "$OUT/partial/v4_filtered" > /dev/null 2>&1 &
-wait
-# and with 4096 more points of each view in the filter (denser than the model's 512)
-mkdir -p "$OUT/real/partial_filtered_dense" "$OUT/partial/v4_filtered_dense"
-"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --set data.root=real --experiment partial \
-  "${FILTER[@]}" --filter-points 4096 --model "$M/partial" --label partial \
-  --out "$OUT/real/partial_filtered_dense" > /dev/null 2>&1 &
-"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N" --set data.root=v4 \
-  --experiment partial "${FILTER[@]}" --filter-points 4096 --model "$M/partial" --label partial \
-  --out "$OUT/partial/v4_filtered_dense" > /dev/null 2>&1 &
-wait
-# partial through the filter and the density floor (predict's default)
-mkdir -p "$OUT/real/partial_density" "$OUT/partial/v4_density"
-"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --set data.root=real --experiment partial \
-  "${FILTER[@]}" --density-floor 0.22 --model "$M/partial" --label partial \
-  --out "$OUT/real/partial_density" > /dev/null 2>&1 &
-"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N" --set data.root=v4 \
-  --experiment partial "${FILTER[@]}" --density-floor 0.22 --model "$M/partial" --label partial \
-  --out "$OUT/partial/v4_density" > /dev/null 2>&1 &
-wait
+# partial on the real set and v4 through the filter on the seen points: partial_filter SUFFIX
+# [ARGS...] writes OUT/real/partial_SUFFIX and OUT/partial/v4_SUFFIX, both at once
+partial_filter() {
+  local suffix=$1
+  shift
+  mkdir -p "$OUT/real/partial_$suffix" "$OUT/partial/v4_$suffix"
+  "$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --set data.root=real --experiment partial \
+    "${FILTER[@]}" "$@" --model "$M/partial" --label partial --out "$OUT/real/partial_$suffix" \
+    > /dev/null 2>&1 &
+  "$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N" --set data.root=v4 \
+    --experiment partial "${FILTER[@]}" "$@" --model "$M/partial" --label partial \
+    --out "$OUT/partial/v4_$suffix" > /dev/null 2>&1 &
+  wait
+}
+partial_filter filtered
+partial_filter filtered_dense --filter-points 4096  # 4096 more points of each view in the filter
+partial_filter density --density-floor 0.22         # and the density floor (predict's default)
 # timing alone (nothing else running), 2 threads
 "$PY" -m equigrasp.cli evaluate --model "$M/paper_so3" --experiment timing --threads 2 \
   --no-progress --label "paper_so3" --out "$OUT/paper_so3" > "$OUT/paper_so3/timing.log" 2>&1
