@@ -575,7 +575,7 @@ class GraspGenerator:
             size = min(MAX_GRASPS, 4 * n, math.ceil(1.25 * (n - passed) / rate))
         poses = np.concatenate(drawn)
         valid = np.concatenate([m[0] for m in marks])
-        if density is not None and floor is not None:  # of the pool as it is now
+        if density is not None:  # the floor's, over the pool as it is now
             valid &= density >= floor
         hits = None if marks[0][1] is None else np.concatenate([m[1] for m in marks])
         clearance = None if marks[0][2] is None else np.concatenate([m[2] for m in marks])
