@@ -11,9 +11,11 @@ from scipy import stats
 
 from equigrasp.data.objects import make_object
 from equigrasp.data.pointcloud import (
+    MESH_SURFACE_POINTS,
     PRESAMPLE_POINTS,
     PointCloudWarning,
     cloud_spread,
+    is_mesh_file,
     load_point_cloud,
     partial_camera,
     prepare_cloud,
@@ -193,8 +195,14 @@ def test_point_cloud_file_errors(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match=r"nan.xyz.*NaN"):
         load_point_cloud(tmp_path / "nan.xyz")
     (tmp_path / "cloud.obj").write_text("v 0 0 0\n")
-    with pytest.raises(ValueError, match=r"cloud.obj.*unknown point cloud extension"):
+    with pytest.raises(ValueError, match=r"cloud.obj.*no mesh faces"):
         load_point_cloud(tmp_path / "cloud.obj")
+    (tmp_path / "flat.obj").write_text("v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n")
+    with pytest.raises(ValueError, match=r"flat.obj.*no surface area"):
+        load_point_cloud(tmp_path / "flat.obj")
+    (tmp_path / "cloud.dae").write_text("")
+    with pytest.raises(ValueError, match=r"cloud.dae.*unknown point cloud extension.*\.stl"):
+        load_point_cloud(tmp_path / "cloud.dae")
     np.save(tmp_path / "empty.npy", np.zeros((0, 3)))
     with pytest.raises(ValueError, match=r"empty.npy.*no points"):
         load_point_cloud(tmp_path / "empty.npy")
@@ -208,6 +216,36 @@ def test_point_cloud_file_errors(tmp_path: Path) -> None:
     (tmp_path / "bad.pcd").write_text("VERSION 0.7\nFIELDS a b c\n")
     with pytest.raises(ValueError, match=r"bad.pcd"):
         load_point_cloud(tmp_path / "bad.pcd")
+
+
+@pytest.mark.parametrize("ext", [".stl", ".obj", ".off", ".glb", ".ply"])
+def test_mesh_files_give_surface_samples_not_vertices(tmp_path: Path, ext: str) -> None:
+    """A mesh file (a .ply with faces too) is sampled on its surface, area-uniformly and
+    reproducibly from the seed: a laptop's 19 vertices become a cloud of its whole
+    surface, as the models are trained on."""
+    mesh = make_object("laptop", 0).mesh
+    path = tmp_path / f"laptop{ext}"
+    mesh.export(path)
+    assert is_mesh_file(path)
+    pts = load_point_cloud(path, surface_points=3000, seed=4)
+    assert pts.shape == (3000, 3) and pts.dtype == np.float64
+    _, dist, _ = trimesh.proximity.closest_point(mesh, pts)
+    assert dist.max() < 1e-6
+    # the same points as sample_surface, which is tested for area uniformity above
+    np.testing.assert_array_equal(pts, load_point_cloud(path, surface_points=3000, seed=4))
+    assert not np.array_equal(pts, load_point_cloud(path, surface_points=3000, seed=5))
+    np.testing.assert_allclose(pts, sample_surface(mesh, 3000, rng=4), atol=1e-6)
+    assert len(load_point_cloud(path)) == MESH_SURFACE_POINTS
+
+
+def test_a_ply_without_faces_is_a_point_cloud(tmp_path: Path) -> None:
+    pts = np.random.default_rng(3).normal(size=(40, 3))
+    path = save_point_cloud(tmp_path / "cloud.ply", pts)
+    assert not is_mesh_file(path)
+    np.testing.assert_array_equal(load_point_cloud(path), pts)
+    trimesh.PointCloud(pts).export(tmp_path / "trimesh_cloud.ply")
+    assert not is_mesh_file(tmp_path / "trimesh_cloud.ply")
+    np.testing.assert_allclose(load_point_cloud(tmp_path / "trimesh_cloud.ply"), pts)
 
 
 def test_arrays_are_read_as_stored(tmp_path: Path) -> None:

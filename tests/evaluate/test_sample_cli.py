@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import trimesh
 from scipy.spatial.transform import Rotation
 
 from equigrasp.cli import main
@@ -76,6 +77,27 @@ def test_sample_writes_npz_json_html_png(cloud_file: Path, tmp_path: Path) -> No
     assert main([*args, "--out", str(tmp_path / "g.json")]) == 0
     data = json.loads((tmp_path / "g.json").read_text())
     np.testing.assert_allclose(np.array(data["grasps"]), g, atol=1e-12)  # same seed, same grasps
+
+
+def test_sample_reads_a_mesh_file_by_its_surface(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A laptop mesh has 19 vertices, too few to grasp from; its STL is sampled on the
+    surface, and the grasps sit on the laptop."""
+    torch.set_num_threads(1)
+    mesh = make_object("laptop", 0).mesh
+    mesh.export(tmp_path / "laptop.stl")
+    argv = ["sample", "--points", str(tmp_path / "laptop.stl"), "--num", "8", "--steps", "4"]
+    assert main([*argv, "--out", str(tmp_path / "g.npz")]) == 0
+    assert "(1024 sampled on the mesh surface)" in capsys.readouterr().out
+    z = np.load(tmp_path / "g.npz")
+    meta = json.loads(str(z["meta"]))
+    assert meta["input_mesh"] is True and meta["input_points"] == 1024
+    pts = z["points"]  # the model's cloud: surface samples as drawn, not voxel centroids
+    assert pts.shape == (1024, 3)
+    assert np.abs(trimesh.proximity.closest_point(mesh, pts)[1]).max() < 1e-6
+    tcp = z["tcp"][:, :3, 3]
+    assert np.abs(trimesh.proximity.closest_point(mesh, tcp)[1]).max() < 0.05
 
 
 def test_sample_filters_mark_collisions_and_the_table(

@@ -10,7 +10,10 @@ another shipped model (``partial`` for one camera's view) or a model folder: Equ
 or a baseline's trained with ``equigrasp train`` (``model.type`` graspnet or se3dif), which
 writes the same files. ``--guidance``, ``--steps`` and ``--solver`` are EquiGraspFlow's ODE
 options (defaults 2.0, 12, rkmk4); a baseline samples with its own sampler and refuses them.
-The cloud (``.ply``, ``.pcd``, ``.xyz``/``.txt``, ``.npy``, ``.npz``; metres) goes through
+The cloud (``.ply``, ``.pcd``, ``.xyz``/``.txt``, ``.npy``, ``.npz``; metres), or a mesh
+(``.stl``, ``.obj``, ``.off``, ``.glb``, ``.gltf``, a ``.ply`` with faces: the model's
+point count drawn uniformly by area on its surface, seed 0, as in training; never its
+vertices), goes through
 the same checks as ``GraspGenerator.predict`` (equigrasp.inference): an ``(N, 3)`` array as
 stored, finite, not degenerate, of an object's size; it is down-sampled to the model's
 training point count (``--points-count``; voxel grid, seed 0) and the grasps are returned in
@@ -161,12 +164,14 @@ def _check_sampler_args(args: argparse.Namespace) -> None:
         )
 
 
-def _read_points(path: Path, key: str | None) -> np.ndarray:
+def _read_points(path: Path, key: str | None, surface_points: int) -> np.ndarray:
     from equigrasp.data.pointcloud import load_point_cloud
 
     allow_pickle = key is not None and path.suffix.lower() == ".npy"
     try:
-        return load_point_cloud(path, key=key, allow_pickle=allow_pickle)
+        return load_point_cloud(
+            path, key=key, allow_pickle=allow_pickle, surface_points=surface_points
+        )
     except ValueError as exc:
         if "pickled object" in str(exc) and key is None and path.suffix.lower() == ".npy":
             raise ValueError(
@@ -179,11 +184,13 @@ def _read_points(path: Path, key: str | None) -> np.ndarray:
 def _run(args: argparse.Namespace) -> int:
     import torch
 
+    from equigrasp.data.pointcloud import MESH_SURFACE_POINTS, is_mesh_file
     from equigrasp.inference import COLLISION_MARGIN, DENSITY_FLOOR, FLOW_DEFAULTS, GraspGenerator
 
     _check_args(args)
     pts_path = Path(args.points)
-    raw = _read_points(pts_path, args.key)
+    raw = _read_points(pts_path, args.key, args.points_count or MESH_SURFACE_POINTS)
+    mesh = is_mesh_file(pts_path)
     if args.threads:
         torch.set_num_threads(args.threads)
     dtype = torch.float64 if args.dtype == "float64" else torch.float32
@@ -218,8 +225,9 @@ def _run(args: argparse.Namespace) -> int:
         print(f"equigrasp: warning: {w.message}", file=sys.stderr)
     pts = res.points
     filtered = args.filter_collisions or args.table_plane is not None
+    source = f"{len(raw)} sampled on the mesh surface" if mesh else f"input {len(raw)}"
     print(
-        f"{len(res)} grasps from {len(pts)} points (input {len(raw)}) in {dt * 1e3:.0f} ms; "
+        f"{len(res)} grasps from {len(pts)} points ({source}) in {dt * 1e3:.0f} ms; "
         f"cloud centre {np.round(pts.mean(0), 4).tolist()} m"
         + (f"; {int(res.valid.sum())} pass the filters" if filtered else "")
         + (f" ({res.draws} draws)" if res.draws > 1 else "")
@@ -232,6 +240,7 @@ def _run(args: argparse.Namespace) -> int:
         "model_type": gen.baseline or "equigraspflow",
         "points_file": str(pts_path),
         "input_points": len(raw),
+        "input_mesh": mesh,
         **flow,
         "seed": args.seed,
         "pregrasp_offset": args.pregrasp,
@@ -295,7 +304,9 @@ def add_parser(subparsers: Any) -> None:
         + ", ".join(PRETRAINED + BASELINES)
         + f" (default {DEFAULT_MODEL_NAME})",
     )
-    p.add_argument("--points", required=True, help="point cloud file (metres)")
+    p.add_argument(
+        "--points", required=True, help="point cloud file, or a mesh file to sample (metres)"
+    )
     p.add_argument(
         "--key",
         default=None,

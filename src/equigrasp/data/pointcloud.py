@@ -24,6 +24,8 @@ from equigrasp.data.rotations import as_generator
 __all__ = [
     "MAX_ABS_COORDINATE",
     "MAX_MODEL_POINTS",
+    "MESH_EXTENSIONS",
+    "MESH_SURFACE_POINTS",
     "MIN_DISTINCT_POINTS",
     "POINT_CLOUD_EXTENSIONS",
     "PRESAMPLE_POINTS",
@@ -31,6 +33,7 @@ __all__ = [
     "PreparedCloud",
     "check_points",
     "cloud_spread",
+    "is_mesh_file",
     "load_point_cloud",
     "partial_camera",
     "prepare_cloud",
@@ -43,6 +46,13 @@ __all__ = [
 
 #: File extensions understood by :func:`load_point_cloud` / :func:`save_point_cloud`.
 POINT_CLOUD_EXTENSIONS: tuple[str, ...] = (".ply", ".pcd", ".xyz", ".txt", ".npy", ".npz")
+#: Mesh files, which :func:`load_point_cloud` samples on their surface (so is a ``.ply``
+#: that has faces).
+MESH_EXTENSIONS: tuple[str, ...] = (".stl", ".obj", ".off", ".glb", ".gltf")
+#: Points :func:`load_point_cloud` draws on a mesh's surface by default: the full-cloud
+#: models' input count, so that the cloud is used as drawn (no down-sampling), as in
+#: training and evaluation.
+MESH_SURFACE_POINTS = 1024
 
 _RAY_OFFSET = 1e-4  # metres: rays to the camera start this far off the surface
 
@@ -628,12 +638,64 @@ def _array_from_npy(path: Path, key: str | None, allow_pickle: bool) -> np.ndarr
     return np.asarray(arr)
 
 
-def load_point_cloud(
-    path: str | Path, *, key: str | None = None, allow_pickle: bool = False
-) -> np.ndarray:
-    """Read a point cloud file into ``(N, 3)`` float64.
+_PLY_HEADER_BYTES = 1 << 16  # a PLY header longer than this is not read for its faces
 
-    Formats: ``.ply`` (ascii/binary, via trimesh; vertices of a mesh are used too),
+
+def _ply_has_faces(path: Path) -> bool:
+    """Whether the PLY header of ``path`` declares a ``face`` element with elements."""
+    with open(path, "rb") as f:
+        head = f.read(_PLY_HEADER_BYTES)
+    end = head.find(b"end_header")
+    text = head[: end if end >= 0 else len(head)].decode("ascii", errors="replace")
+    m = re.search(r"^element\s+face\s+(\d+)", text, flags=re.MULTILINE)
+    return bool(m and int(m.group(1)) > 0)
+
+
+def is_mesh_file(path: str | Path) -> bool:
+    """Whether :func:`load_point_cloud` reads ``path`` as a mesh (and samples its surface):
+    a :data:`MESH_EXTENSIONS` file, or a ``.ply`` whose header declares faces."""
+    p = Path(path)
+    ext = p.suffix.lower()
+    if ext in MESH_EXTENSIONS:
+        return True
+    return ext == ".ply" and p.is_file() and _ply_has_faces(p)
+
+
+def _mesh_surface(p: Path, surface_points: int, seed: int) -> np.ndarray:
+    """``surface_points`` area-uniform samples ``(n, 3)`` of the mesh in file ``p``."""
+    try:
+        loaded = trimesh.load(p, force="mesh", process=False)
+    except Exception as exc:  # trimesh raises many types for broken files
+        raise ValueError(f"{p}: not a readable mesh file ({exc})") from exc
+    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
+        raise ValueError(f"{p}: the file holds no mesh faces")
+    if not np.isfinite(loaded.vertices).all():
+        raise ValueError(f"{p}: the mesh has NaN or infinite vertex coordinates")
+    area = float(loaded.area)
+    if not np.isfinite(area) or area <= 0.0:
+        raise ValueError(f"{p}: the mesh has no surface area ({len(loaded.faces)} faces)")
+    return sample_surface(loaded, _check_count(surface_points, str(p)), rng=seed)
+
+
+def load_point_cloud(
+    path: str | Path,
+    *,
+    key: str | None = None,
+    allow_pickle: bool = False,
+    surface_points: int = MESH_SURFACE_POINTS,
+    seed: int = 0,
+) -> np.ndarray:
+    """Read a point cloud file, or a mesh file's surface, into ``(N, 3)`` float64.
+
+    A mesh (:data:`MESH_EXTENSIONS`: ``.stl``, ``.obj``, ``.off``, ``.glb``, ``.gltf``, or a
+    ``.ply`` with faces) gives ``surface_points`` points drawn uniformly by area on its
+    surface (:func:`sample_surface`, ``seed``): the cloud the models are trained and
+    evaluated on (at the default 1024, :func:`prepare_cloud` uses it as drawn; its voxel
+    down-sampling of a denser sample would put centroids inside thin parts, up to 4.5 mm
+    off a laptop's surface). A mesh's vertices are not used: they sit where the mesh is
+    detailed, and a box-like part has only its corners (a procedural laptop has 19).
+
+    Point formats: ``.ply`` (ascii/binary, via trimesh),
     ``.pcd`` (ascii/binary, fields ``x y z``; other fields are ignored), ``.xyz`` / ``.txt``
     (whitespace- or comma-separated rows, ``#`` comments; the first three columns are x y z,
     further ones, e.g. colours, are ignored), ``.npy`` (an ``(N, 3)`` array; a pickled dict
@@ -651,12 +713,15 @@ def load_point_cloud(
     if not p.is_file():
         raise FileNotFoundError(f"point cloud file not found: {p}")
     ext = p.suffix.lower()
-    if ext not in POINT_CLOUD_EXTENSIONS:
+    if ext not in POINT_CLOUD_EXTENSIONS + MESH_EXTENSIONS:
         raise ValueError(
-            f"{p}: unknown point cloud extension {ext!r}; expected one of {POINT_CLOUD_EXTENSIONS}"
+            f"{p}: unknown point cloud extension {ext!r}; expected one of "
+            f"{POINT_CLOUD_EXTENSIONS} or a mesh {MESH_EXTENSIONS}"
         )
     if p.stat().st_size == 0:
         raise ValueError(f"{p}: the file is empty")
+    if is_mesh_file(p):
+        return _mesh_surface(p, surface_points, seed)
     if ext == ".ply":
         try:
             loaded = trimesh.load(p, process=False)
