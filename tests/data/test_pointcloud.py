@@ -246,6 +246,41 @@ def test_a_ply_without_faces_is_a_point_cloud(tmp_path: Path) -> None:
     trimesh.PointCloud(pts).export(tmp_path / "trimesh_cloud.ply")
     assert not is_mesh_file(tmp_path / "trimesh_cloud.ply")
     np.testing.assert_allclose(load_point_cloud(tmp_path / "trimesh_cloud.ply"), pts)
+    # a point cloud that declares an empty face element (as MeshLab writes them)
+    rows = "\n".join(" ".join(repr(float(v)) for v in r) for r in pts)
+    head = "ply\nformat ascii 1.0\nelement vertex 40\nproperty double x\nproperty double y\n"
+    head += "property double z\nelement face 0\nproperty list uchar int vertex_indices\n"
+    (tmp_path / "face0.ply").write_text(head + "end_header\n" + rows + "\n")
+    assert not is_mesh_file(tmp_path / "face0.ply")
+    np.testing.assert_allclose(load_point_cloud(tmp_path / "face0.ply"), pts)
+
+
+def test_mesh_file_edge_cases(tmp_path: Path) -> None:
+    box = trimesh.creation.box((0.1, 0.2, 0.3))
+    # a header line indented, CRLF line ends: still a mesh
+    text = box.export(file_type="ply", encoding="ascii")
+    text = text.decode() if isinstance(text, bytes) else text
+    lines = text.replace("element face", "  element face").splitlines()
+    (tmp_path / "indent.ply").write_bytes("\r\n".join(lines).encode() + b"\r\n")
+    assert is_mesh_file(tmp_path / "indent.ply")
+    assert load_point_cloud(tmp_path / "indent.ply").shape == (MESH_SURFACE_POINTS, 3)
+    # a truncated binary STL: said so, not an unrelated ASCII-parser message
+    data = box.export(file_type="stl")
+    (tmp_path / "cut.stl").write_bytes(data[:-30])
+    with pytest.raises(ValueError, match=r"cut.stl: not a valid binary STL: .*truncated"):
+        load_point_cloud(tmp_path / "cut.stl")
+    (tmp_path / "box.stl").write_bytes(data)
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match=r"box.stl: the sampling seed must be"):
+            load_point_cloud(tmp_path / "box.stl", seed=bad)
+    with pytest.raises(ValueError, match=r"box.stl: the number of points"):
+        load_point_cloud(tmp_path / "box.stl", surface_points=0)
+    # two meshes in one scene file: both surfaces are sampled
+    other = trimesh.creation.box((0.1, 0.1, 0.1))
+    other.apply_translation([1.0, 0.0, 0.0])
+    trimesh.Scene([box, other]).export(tmp_path / "two.glb")
+    pts = load_point_cloud(tmp_path / "two.glb", surface_points=2000)
+    assert (pts[:, 0] > 0.9).any() and (pts[:, 0] < 0.1).any()
 
 
 def test_arrays_are_read_as_stored(tmp_path: Path) -> None:

@@ -98,6 +98,19 @@ def test_sample_reads_a_mesh_file_by_its_surface(
     assert np.abs(trimesh.proximity.closest_point(mesh, pts)[1]).max() < 1e-6
     tcp = z["tcp"][:, :3, 3]
     assert np.abs(trimesh.proximity.closest_point(mesh, tcp)[1]).max() < 0.05
+    # a model of another point count gets its own count drawn, still on the surface
+    out = str(tmp_path / "p.npz")
+    assert main(["sample", "--model", "partial", *argv[1:], "--out", out]) == 0
+    assert "(512 sampled on the mesh surface)" in capsys.readouterr().out
+    pts = np.load(out)["points"]
+    assert pts.shape == (512, 3)
+    assert np.abs(trimesh.proximity.closest_point(mesh, pts)[1]).max() < 1e-6
+    # a mesh in millimetres: the error names the file and that it was a mesh
+    mesh.copy().apply_scale(1000.0).export(tmp_path / "mm.stl")
+    assert main(["sample", "--points", str(tmp_path / "mm.stl")]) == 2
+    err = capsys.readouterr().err
+    assert "mm.stl (a mesh, sampled on its surface): spread" in err
+    assert "looks like millimetres" in err and err.count("\n") == 1
 
 
 def test_sample_filters_mark_collisions_and_the_table(

@@ -12,8 +12,8 @@ writes the same files. ``--guidance``, ``--steps`` and ``--solver`` are EquiGras
 options (defaults 2.0, 12, rkmk4); a baseline samples with its own sampler and refuses them.
 The cloud (``.ply``, ``.pcd``, ``.xyz``/``.txt``, ``.npy``, ``.npz``; metres), or a mesh
 (``.stl``, ``.obj``, ``.off``, ``.glb``, ``.gltf``, a ``.ply`` with faces: the model's
-point count drawn uniformly by area on its surface, seed 0, as in training; never its
-vertices), goes through
+point count drawn uniformly by area on its surface, seed 0, as ``equigrasp evaluate``
+gives the full-cloud models; never its vertices), goes through
 the same checks as ``GraspGenerator.predict`` (equigrasp.inference): an ``(N, 3)`` array as
 stored, finite, not degenerate, of an object's size; it is down-sampled to the model's
 training point count (``--points-count``; voxel grid, seed 0) and the grasps are returned in
@@ -189,18 +189,28 @@ def _run(args: argparse.Namespace) -> int:
 
     _check_args(args)
     pts_path = Path(args.points)
-    raw = _read_points(pts_path, args.key, args.points_count or MESH_SURFACE_POINTS)
     mesh = is_mesh_file(pts_path)
+    raw = _read_points(pts_path, args.key, args.points_count or MESH_SURFACE_POINTS)
     if args.threads:
         torch.set_num_threads(args.threads)
     dtype = torch.float64 if args.dtype == "float64" else torch.float32
     gen = GraspGenerator.from_pretrained(
         args.model, device=args.device or "cpu", dtype=dtype, num_points=args.points_count
     )
+    if mesh and gen.num_points not in (0, len(raw)):  # the model's own count, as drawn
+        raw = _read_points(pts_path, args.key, gen.num_points)
     margin = COLLISION_MARGIN if args.collision_margin is None else args.collision_margin
     floor = DENSITY_FLOOR if args.density_floor is None else args.density_floor or None
     if not args.filter_collisions:
         floor = None  # part of the collision filter (a floor given with it is refused)
+    # the cloud's checks name the file (and say when it was a mesh's surface)
+    what = f"{pts_path} (a mesh, sampled on its surface)" if mesh else str(pts_path)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # predict warns below
+            gen.prepare(raw, allow_out_of_range=args.allow_out_of_range)
+    except ValueError as exc:
+        raise ValueError(f"{what}: {str(exc).removeprefix('points: ')}") from exc
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

@@ -647,7 +647,7 @@ def _ply_has_faces(path: Path) -> bool:
         head = f.read(_PLY_HEADER_BYTES)
     end = head.find(b"end_header")
     text = head[: end if end >= 0 else len(head)].decode("ascii", errors="replace")
-    m = re.search(r"^element\s+face\s+(\d+)", text, flags=re.MULTILINE)
+    m = re.search(r"^\s*element\s+face\s+(\d+)", text, flags=re.MULTILINE)
     return bool(m and int(m.group(1)) > 0)
 
 
@@ -661,12 +661,35 @@ def is_mesh_file(path: str | Path) -> bool:
     return ext == ".ply" and p.is_file() and _ply_has_faces(p)
 
 
+def _check_stl_size(p: Path) -> None:
+    """A binary STL's size must match its triangle count (a truncated download does not;
+    trimesh would then try to read it as ASCII and fail with an unrelated message)."""
+    size = p.stat().st_size
+    with open(p, "rb") as f:
+        head = f.read(84)
+    if head[:5].lower() == b"solid" or size < 84:
+        return  # ASCII (or too short for a binary header: trimesh's own error)
+    count = int.from_bytes(head[80:84], "little")
+    if size != 84 + 50 * count:
+        raise ValueError(
+            f"{p}: not a valid binary STL: {size} bytes, where its {count} triangles need "
+            f"{84 + 50 * count} (a truncated or damaged file?)"
+        )
+
+
 def _mesh_surface(p: Path, surface_points: int, seed: int) -> np.ndarray:
     """``surface_points`` area-uniform samples ``(n, 3)`` of the mesh in file ``p``."""
+    n = _check_count(surface_points, str(p))
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"{p}: the sampling seed must be a non-negative integer, got {seed!r}")
+    if p.suffix.lower() == ".stl":
+        _check_stl_size(p)
     try:
         loaded = trimesh.load(p, force="mesh", process=False)
     except Exception as exc:  # trimesh raises many types for broken files
-        raise ValueError(f"{p}: not a readable mesh file ({exc})") from exc
+        raise ValueError(
+            f"{p}: not a readable mesh file ({type(exc).__name__}: {exc})".replace("\n", " ")
+        ) from exc
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
         raise ValueError(f"{p}: the file holds no mesh faces")
     if not np.isfinite(loaded.vertices).all():
@@ -674,7 +697,7 @@ def _mesh_surface(p: Path, surface_points: int, seed: int) -> np.ndarray:
     area = float(loaded.area)
     if not np.isfinite(area) or area <= 0.0:
         raise ValueError(f"{p}: the mesh has no surface area ({len(loaded.faces)} faces)")
-    return sample_surface(loaded, _check_count(surface_points, str(p)), rng=seed)
+    return sample_surface(loaded, n, rng=int(seed))
 
 
 def load_point_cloud(
@@ -689,11 +712,12 @@ def load_point_cloud(
 
     A mesh (:data:`MESH_EXTENSIONS`: ``.stl``, ``.obj``, ``.off``, ``.glb``, ``.gltf``, or a
     ``.ply`` with faces) gives ``surface_points`` points drawn uniformly by area on its
-    surface (:func:`sample_surface`, ``seed``): the cloud the models are trained and
-    evaluated on (at the default 1024, :func:`prepare_cloud` uses it as drawn; its voxel
-    down-sampling of a denser sample would put centroids inside thin parts, up to 4.5 mm
-    off a laptop's surface). A mesh's vertices are not used: they sit where the mesh is
-    detailed, and a box-like part has only its corners (a procedural laptop has 19).
+    surface (:func:`sample_surface`, ``seed``): the cloud the full-cloud models are trained
+    and evaluated on (1024 points, their input count, which :func:`prepare_cloud` uses as
+    drawn; its voxel down-sampling of a denser sample would put centroids inside thin
+    parts, up to 4.5 mm off a laptop's surface). A mesh's vertices are not used: they sit
+    where the mesh is detailed, and a box-like part has only its corners (a procedural
+    laptop has 19).
 
     Point formats: ``.ply`` (ascii/binary, via trimesh),
     ``.pcd`` (ascii/binary, fields ``x y z``; other fields are ignored), ``.xyz`` / ``.txt``
