@@ -39,11 +39,13 @@ lists.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
 import time
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -181,6 +183,18 @@ def _read_points(path: Path, key: str | None, surface_points: int) -> np.ndarray
         raise
 
 
+@contextlib.contextmanager
+def _naming_cloud_errors(what: str) -> Iterator[None]:
+    """Re-raise ``predict``'s cloud errors (``"points: ..."``) with ``what`` in front."""
+    try:
+        yield
+    except ValueError as exc:
+        msg = str(exc)
+        if not msg.startswith("points: "):
+            raise
+        raise ValueError(f"{what}: {msg.removeprefix('points: ')}") from exc
+
+
 def _run(args: argparse.Namespace) -> int:
     import torch
 
@@ -190,29 +204,24 @@ def _run(args: argparse.Namespace) -> int:
     _check_args(args)
     pts_path = Path(args.points)
     mesh = is_mesh_file(pts_path)
-    raw = _read_points(pts_path, args.key, args.points_count or MESH_SURFACE_POINTS)
+    if not mesh:  # a mesh is drawn at the model's own point count, once the model is known
+        raw = _read_points(pts_path, args.key, MESH_SURFACE_POINTS)
     if args.threads:
         torch.set_num_threads(args.threads)
     dtype = torch.float64 if args.dtype == "float64" else torch.float32
     gen = GraspGenerator.from_pretrained(
         args.model, device=args.device or "cpu", dtype=dtype, num_points=args.points_count
     )
-    if mesh and gen.num_points not in (0, len(raw)):  # the model's own count, as drawn
-        raw = _read_points(pts_path, args.key, gen.num_points)
+    if mesh:
+        raw = _read_points(pts_path, args.key, gen.num_points or MESH_SURFACE_POINTS)
     margin = COLLISION_MARGIN if args.collision_margin is None else args.collision_margin
     floor = DENSITY_FLOOR if args.density_floor is None else args.density_floor or None
     if not args.filter_collisions:
         floor = None  # part of the collision filter (a floor given with it is refused)
-    # the cloud's checks name the file (and say when it was a mesh's surface)
+    # predict's cloud checks ("points: ...") name the file, and say when it was a mesh's
     what = f"{pts_path} (a mesh, sampled on its surface)" if mesh else str(pts_path)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # predict warns below
-            gen.prepare(raw, allow_out_of_range=args.allow_out_of_range)
-    except ValueError as exc:
-        raise ValueError(f"{what}: {str(exc).removeprefix('points: ')}") from exc
     t0 = time.perf_counter()
-    with warnings.catch_warnings(record=True) as caught:
+    with warnings.catch_warnings(record=True) as caught, _naming_cloud_errors(what):
         warnings.simplefilter("always")
         res = gen.predict(
             raw,
