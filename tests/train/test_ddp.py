@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import os
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -13,19 +12,12 @@ from typing import Any
 import numpy as np
 import pytest
 import torch
-import torch.distributed as dist
 import torch.multiprocessing as mp
 
 from equigrasp.train.trainer import Trainer, train
-from tests.train.helpers import ROOT, TINY, tiny_config
+from tests.train.helpers import ROOT, TINY, free_port, gloo_pair, tiny_config
 
 OVERRIDES = ("train.dtype=float64", "train.batch_clouds=3", "val.objects=0", "val.every=0")
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _flat_grad(trainer: Trainer) -> np.ndarray:
@@ -33,23 +25,17 @@ def _flat_grad(trainer: Trainer) -> np.ndarray:
 
 
 def _worker(rank: int, port: int, out: str) -> None:
-    os.environ.update(GLOO_SOCKET_IFNAME="lo", OMP_NUM_THREADS="1")
-    torch.set_num_threads(1)
-    dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=2)
-    try:
+    with gloo_pair(rank, port):
         trainer = Trainer(tiny_config(*OVERRIDES), out, progress=False)
         assert trainer.slots == ([0, 2] if rank == 0 else [1])
         for step in (0, 1):
             row = trainer.compute_gradients(step)
             np.save(Path(out) / f"grad{step}_rank{rank}.npy", _flat_grad(trainer))
             np.save(Path(out) / f"loss{step}_rank{rank}.npy", np.array(row["loss"]))
-        dist.barrier()  # neither rank tears down gloo (rank 0 hosts the store) mid-exchange
-    finally:
-        dist.destroy_process_group()
 
 
 def test_two_processes_average_to_the_single_process_gradient(tmp_path: Path) -> None:
-    mp.spawn(_worker, args=(_free_port(), str(tmp_path)), nprocs=2, join=True)
+    mp.spawn(_worker, args=(free_port(), str(tmp_path)), nprocs=2, join=True)
     single = Trainer(tiny_config(*OVERRIDES), tmp_path, progress=False)
     for step in (0, 1):
         row = single.compute_gradients(step)
@@ -83,7 +69,7 @@ def test_torchrun_cli_matches_single_process(tmp_path: Path) -> None:
         "--master_addr",
         "127.0.0.1",
         "--master_port",
-        str(_free_port()),
+        str(free_port()),
         "-m",
         "equigrasp.cli",
         "train",

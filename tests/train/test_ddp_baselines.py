@@ -4,28 +4,20 @@ and a rank without batch slots learns the model's loss-part names from rank 0.""
 from __future__ import annotations
 
 import json
-import os
-import socket
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-import torch.distributed as dist
 import torch.multiprocessing as mp
 
 from equigrasp.train.trainer import Trainer
 from tests.baselines.tiny import tiny_baseline_config
+from tests.train.helpers import free_port, gloo_pair
 
 # one cloud per step: rank 1 has no slot (zero gradient, parts from rank 0)
 OVERRIDES = ("train.dtype=float64", "train.batch_clouds=1", "val.objects=0", "val.every=0")
 PARTS = ["reconstruction", "confidence", "kl", "control_point_l1"]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _flat_grad(trainer: Trainer) -> np.ndarray:
@@ -33,22 +25,17 @@ def _flat_grad(trainer: Trainer) -> np.ndarray:
 
 
 def _worker(rank: int, port: int, out: str) -> None:
-    os.environ.update(GLOO_SOCKET_IFNAME="lo", OMP_NUM_THREADS="1")
-    torch.set_num_threads(1)
-    dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=2)
-    try:
+    with gloo_pair(rank, port):
         trainer = Trainer(tiny_baseline_config("graspnet", *OVERRIDES), out, progress=False)
         assert trainer.slots == ([0] if rank == 0 else [])
         for step in (0, 1):
             row = trainer.compute_gradients(step)
             np.save(Path(out) / f"grad{step}_rank{rank}.npy", _flat_grad(trainer))
             (Path(out) / f"row{step}_rank{rank}.json").write_text(json.dumps(row))
-    finally:
-        dist.destroy_process_group()
 
 
 def test_two_processes_give_the_single_process_gradient(tmp_path: Path) -> None:
-    mp.spawn(_worker, args=(_free_port(), str(tmp_path)), nprocs=2, join=True)
+    mp.spawn(_worker, args=(free_port(), str(tmp_path)), nprocs=2, join=True)
     single = Trainer(tiny_baseline_config("graspnet", *OVERRIDES), tmp_path, progress=False)
     for step in (0, 1):
         row = single.compute_gradients(step)

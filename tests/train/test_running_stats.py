@@ -4,14 +4,11 @@ give every rank the single-process buffers (GraspNet, the model with BatchNorm).
 from __future__ import annotations
 
 import copy
-import os
-import socket
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-import torch.distributed as dist
 import torch.multiprocessing as mp
 
 from equigrasp.baselines import build_model
@@ -20,6 +17,7 @@ from equigrasp.core.lie import random_rotations, to_homogeneous
 from equigrasp.train.running_stats import RunningStats, batchnorm_layers
 from equigrasp.train.trainer import Trainer
 from tests.baselines.tiny import MODELS, tiny_baseline_config
+from tests.train.helpers import free_port, gloo_pair
 
 D = torch.float64
 
@@ -100,29 +98,18 @@ def test_momentum_none_is_refused() -> None:
 OVERRIDES = ("train.dtype=float64", "train.batch_clouds=3", "val.objects=0", "val.every=0")
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _worker(rank: int, port: int, out: str) -> None:
-    os.environ.update(GLOO_SOCKET_IFNAME="lo", OMP_NUM_THREADS="1")
-    torch.set_num_threads(1)
-    dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=2)
-    try:
+    with gloo_pair(rank, port):
         trainer = Trainer(tiny_baseline_config("graspnet", *OVERRIDES), out, progress=False)
         assert trainer.slots == ([0, 2] if rank == 0 else [1])
         for step in (0, 1):
             trainer.compute_gradients(step)
         np.savez(Path(out) / f"buffers_rank{rank}.npz", **_buffers(trainer.model))
-    finally:
-        dist.destroy_process_group()
 
 
 @pytest.mark.slow
 def test_two_processes_hold_the_single_process_running_statistics(tmp_path: Path) -> None:
-    mp.spawn(_worker, args=(_free_port(), str(tmp_path)), nprocs=2, join=True)
+    mp.spawn(_worker, args=(free_port(), str(tmp_path)), nprocs=2, join=True)
     single = Trainer(tiny_baseline_config("graspnet", *OVERRIDES), tmp_path, progress=False)
     assert single.running_stats is None  # one process: the buffers are exact as they are
     for step in (0, 1):
