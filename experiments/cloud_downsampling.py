@@ -13,18 +13,26 @@ each, simulated in the object's canonical pose:
 - ``voxel``: 16384 area-uniform samples given to ``predict``, which voxel-down-samples them
   to 1024 and runs its collision filter on all 16384 (a dense scan, as a user has one);
 - ``voxel_only``: those same 1024 voxel centroids given as the cloud (the filter sees them
-  alone), which separates the down-sampling from the denser filter.
+  alone), which separates the down-sampling from the denser filter;
+- ``voxel_point``: as ``voxel``, but each cell keeps the input point nearest its centroid
+  (``voxel_downsample(..., keep="point")``), so that every model point is on the surface.
+
+Rows of several ``--out`` files (e.g. one per ``--variants`` subset, same seeds) are merged
+per object and seed by ``--summarize``.
 
 Usage::
 
     python experiments/cloud_downsampling.py --root real --seeds 0,1,2
     python experiments/cloud_downsampling.py --root v4 --split test --objects 5 --out a.json
-    python experiments/cloud_downsampling.py --summarize a.json b.json   # rows of several runs
+    python experiments/cloud_downsampling.py --root v4 --split test --objects 5 \
+        --variants voxel_point --out c.json
+    python experiments/cloud_downsampling.py --summarize a.json b.json c.json
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import warnings
 from pathlib import Path
@@ -33,12 +41,13 @@ import numpy as np
 import torch
 import trimesh
 
+from equigrasp.data import pointcloud
 from equigrasp.data.pointcloud import sample_surface, voxel_downsample
 from equigrasp.data.sources import load_records
 from equigrasp.inference import GraspGenerator
 from equigrasp.sim.mujoco_sim import SimConfig, as_sim_object, evaluate_grasps
 
-VARIANTS = ("drawn", "voxel", "voxel_only")
+VARIANTS = ("drawn", "voxel", "voxel_only", "voxel_point")
 
 
 def _sim_object(record: object) -> object:
@@ -47,24 +56,32 @@ def _sim_object(record: object) -> object:
 
 
 def summarize(rows: list[dict]) -> None:
-    """Print per-object means over seeds, the paired differences and the failure counts."""
+    """Print per-object means over seeds, the paired differences and the failure counts.
+
+    Rows of the same object and seed are merged; the variants are those every row has.
+    """
+    merged: dict[tuple[str, int], dict] = {}
+    for r in rows:
+        merged.setdefault((str(r["name"]), int(r["seed"])), {}).update(r)
+    rows = list(merged.values())
+    variants = tuple(v for v in VARIANTS if all(v in r for r in rows))
     names = sorted({str(r["name"]) for r in rows})
     print("\nper object (mean over seeds):")
     per_obj = {
-        n: {v: float(np.mean([r[v] for r in rows if r["name"] == n])) for v in VARIANTS}
+        n: {v: float(np.mean([r[v] for r in rows if r["name"] == n])) for v in variants}
         for n in names
     }
     for n in names:
-        print(f"  {n}: " + ", ".join(f"{v} {per_obj[n][v]:.1f}" for v in VARIANTS))
-    for v in VARIANTS:
+        print(f"  {n}: " + ", ".join(f"{v} {per_obj[n][v]:.1f}" for v in variants))
+    for v in variants:
         mean = np.mean([per_obj[n][v] for n in names])
         line = f"{v}: mean over objects {mean:.2f}%"
-        if v != "drawn":
+        if v != "drawn" and "drawn" in variants:
             d = np.array([per_obj[n][v] - per_obj[n]["drawn"] for n in names])
             se = d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else float("nan")
             line += f"; paired against drawn {d.mean():+.2f} +- {se:.2f}"
         print(line)
-    for v in VARIANTS:
+    for v in variants:
         total: dict[str, int] = {}
         for r in rows:
             for k, n in r[f"{v}_failures"].items():
@@ -80,6 +97,7 @@ def main() -> None:
     ap.add_argument("--split", default="test", choices=("train", "val", "test"))
     ap.add_argument("--objects", type=int, default=0, help="per category (0: all)")
     ap.add_argument("--seeds", default="0,1,2", help="cloud and draw seeds")
+    ap.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated subset")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--out", default=None, help="JSON file for the per-row results")
     ap.add_argument("--summarize", nargs="+", default=None, help="only summarize --out files")
@@ -99,6 +117,8 @@ def main() -> None:
                 keep.append(r)
         records = keep
     seeds = [int(s) for s in args.seeds.split(",")]
+    variants = [v for v in VARIANTS if v in args.variants.split(",")]
+    by_point = functools.partial(voxel_downsample, keep="point")
     rows = []
     for r in records:
         obj = _sim_object(r)
@@ -108,29 +128,30 @@ def main() -> None:
                 "drawn": sample_surface(r.mesh, 1024, rng=seed),
                 "voxel": dense,
                 "voxel_only": voxel_downsample(dense, 1024, rng=0),
+                "voxel_point": dense,
             }
             row: dict[str, object] = {"name": r.name, "category": r.category, "seed": seed}
-            for v in VARIANTS:
+            for v in variants:
+                # predict's down-sampling, with point representatives for voxel_point
+                pointcloud.voxel_downsample = by_point if v == "voxel_point" else voxel_downsample
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
                     g = gen.predict(clouds[v], 100, seed=seed)
+                pointcloud.voxel_downsample = voxel_downsample
                 res = evaluate_grasps(obj, g.poses, SimConfig())
                 row[v] = 100.0 * float(res.success.mean())
                 row[f"{v}_failures"] = {k: int(n) for k, n in res.counts().items() if n}
-                if v != "voxel":
+                if v in ("drawn", "voxel_only"):
                     _, off, _ = trimesh.proximity.closest_point(r.mesh, clouds[v])
                     row[f"{v}_off_mm"] = [1000 * float(np.median(off)), 1000 * float(off.max())]
             rows.append(row)
             print(
-                f"{r.name} seed {seed}: "
-                + ", ".join(f"{v} {row[v]:.0f}%" for v in VARIANTS)
-                + f"; voxel centroids off the surface: median {row['voxel_only_off_mm'][0]:.2f}"
-                f" mm, max {row['voxel_only_off_mm'][1]:.2f} mm",
+                f"{r.name} seed {seed}: " + ", ".join(f"{v} {row[v]:.0f}%" for v in variants),
                 flush=True,
             )
-    summarize(rows)
     if args.out:
         Path(args.out).write_text(json.dumps(rows, indent=1))
+    summarize(rows)
 
 
 if __name__ == "__main__":

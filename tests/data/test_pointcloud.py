@@ -9,6 +9,7 @@ import pytest
 import trimesh
 from scipy import stats
 
+from equigrasp.data import pointcloud as pc
 from equigrasp.data.objects import make_object
 from equigrasp.data.pointcloud import (
     MESH_SURFACE_POINTS,
@@ -126,6 +127,30 @@ def test_voxel_downsample() -> None:
         voxel_downsample(np.full((10, 3), np.nan), 4)
     with pytest.raises(ValueError, match=r"\(N, 3\)"):
         voxel_downsample(np.zeros((10, 2)), 4)
+
+
+def test_voxel_downsample_keep_point_stays_on_a_thin_part() -> None:
+    # a 2 mm slab's two faces: cells of ~1 cm span both, so centroids fall between them
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(-0.1, 0.1, (20000, 2))
+    z = np.where(rng.random(20000) < 0.5, -0.001, 0.001)
+    slab = np.column_stack([xy, z])
+    cents = voxel_downsample(slab, 256)
+    assert np.mean(np.abs(cents[:, 2]) < 0.0009) > 0.5
+    pts = voxel_downsample(slab, 256, keep="point")
+    assert pts.shape == (256, 3) and len(np.unique(pts, axis=0)) == 256
+    np.testing.assert_array_equal(np.abs(pts[:, 2]), 0.001)  # input points, on a face
+    assert {tuple(p) for p in pts} <= {tuple(p) for p in slab}
+    # each is its cell's input point nearest the cell's centroid: a brute-force reference
+    size = 0.2 / 15  # any grid: the representatives of a given grid, checked point by point
+    inverse, counts = pc._voxel_groups(slab, size)
+    reps = pc._voxel_representatives(slab, inverse, counts)
+    for v in rng.choice(len(counts), 20, replace=False):
+        cell = slab[inverse == v]
+        want = cell[np.argmin(np.linalg.norm(cell - cell.mean(axis=0), axis=1))]
+        np.testing.assert_array_equal(reps[v], want)
+    with pytest.raises(ValueError, match=r"keep must be"):
+        voxel_downsample(slab, 256, keep="median")
 
 
 # the fixture is a NumPy 1.x pickle (it names numpy.core); loading it must not warn

@@ -204,11 +204,16 @@ def sample_partial(
 # ------------------------------------------------------------------------ down-sampling
 
 
-def _voxel_centroids(points: np.ndarray, size: float) -> np.ndarray:
+def _voxel_groups(points: np.ndarray, size: float) -> tuple[np.ndarray, np.ndarray]:
+    """Each point's occupied-voxel index ``(N,)`` (cells of edge ``size``) and the counts."""
     keys = np.floor((points - points.min(axis=0)) / size).astype(np.int64)
     dims = keys.max(axis=0) + 1
     flat = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
     _, inverse, counts = np.unique(flat, return_inverse=True, return_counts=True)
+    return inverse.reshape(-1), counts
+
+
+def _voxel_centroids(points: np.ndarray, inverse: np.ndarray, counts: np.ndarray) -> np.ndarray:
     sums = np.stack(
         [np.bincount(inverse, weights=points[:, k], minlength=len(counts)) for k in range(3)],
         axis=-1,
@@ -216,20 +221,35 @@ def _voxel_centroids(points: np.ndarray, size: float) -> np.ndarray:
     return sums / counts[:, None]
 
 
+def _voxel_representatives(
+    points: np.ndarray, inverse: np.ndarray, counts: np.ndarray
+) -> np.ndarray:
+    """Per occupied voxel, the input point nearest its voxel's centroid ``(V, 3)``."""
+    cents = _voxel_centroids(points, inverse, counts)
+    dist = np.linalg.norm(points - cents[inverse], axis=1)
+    order = np.lexsort((dist, inverse))  # by voxel, nearest first
+    first = np.concatenate([[0], np.flatnonzero(np.diff(inverse[order])) + 1])
+    return points[order[first]]
+
+
 def voxel_downsample(
     points: np.ndarray,
     n_target: int = 1024,
     rng: np.random.Generator | int | None = None,
     iters: int = 40,
+    keep: str = "centroid",
 ) -> np.ndarray:
     """Down-sample a (real, dense, uneven) cloud ``(N, 3)`` to exactly ``n_target`` points.
 
     The voxel size is bisected (on a log scale, to 0.1%, at most ``iters`` steps) for the
     largest voxels that still give at least ``n_target`` occupied voxels; each voxel is
-    replaced by the centroid of its points; ``n_target`` of the centroids are then picked at
-    random (deterministic for a given ``rng``, default seed 0). A cloud with fewer distinct
-    points than ``n_target`` is padded by repeating random points (:func:`prepare_cloud`,
-    which feeds the models, never pads). Returns ``(n_target, 3)`` float64.
+    replaced by the centroid of its points (``keep="centroid"``: averages out sensor noise,
+    but lies inside a thin part when a voxel spans both its faces) or by the input point
+    nearest that centroid (``keep="point"``: always a point of the input); ``n_target`` of
+    them are then picked at random (deterministic for a given ``rng``, default seed 0).
+    A cloud with fewer distinct points than ``n_target`` is padded by repeating random
+    points (:func:`prepare_cloud`, which feeds the models, never pads). Returns
+    ``(n_target, 3)`` float64.
     """
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
@@ -237,6 +257,8 @@ def voxel_downsample(
     if not np.all(np.isfinite(pts)):
         raise ValueError("voxel_downsample: the points contain NaN or infinite values")
     n_target = _check_count(n_target, "voxel_downsample")
+    if keep not in ("centroid", "point"):
+        raise ValueError(f"voxel_downsample: keep must be 'centroid' or 'point', got {keep!r}")
     gen = as_generator(rng)
     unique = np.unique(pts, axis=0)
     if len(unique) <= n_target:
@@ -245,16 +267,22 @@ def voxel_downsample(
     extent = float((pts.max(axis=0) - pts.min(axis=0)).max())
     # hi: one voxel; lo: at most 2^20 voxels per axis (keeps the flat voxel keys in int64)
     lo, hi = extent * 2.0**-20, extent * 1.0001 + 1e-12
-    best = unique
+    groups = None  # the smallest voxel grid searched with at least n_target occupied
     for _ in range(iters):
         if hi <= lo * 1.001:
             break
         mid = math.sqrt(lo * hi)
-        cents = _voxel_centroids(pts, mid)
-        if len(cents) >= n_target:
-            lo, best = mid, cents
+        trial = _voxel_groups(pts, mid)
+        if len(trial[1]) >= n_target:
+            lo, groups = mid, trial
         else:
             hi = mid
+    if groups is None:  # no size searched gave enough voxels: the distinct points
+        best = unique
+    elif keep == "centroid":
+        best = _voxel_centroids(pts, *groups)
+    else:
+        best = _voxel_representatives(pts, *groups)
     idx = np.sort(gen.choice(len(best), size=n_target, replace=False))
     return np.ascontiguousarray(best[idx])
 
