@@ -17,8 +17,10 @@ each, simulated in the object's canonical pose:
 - ``voxel_point``: as ``voxel``, but each cell keeps the input point nearest its centroid
   (``voxel_downsample(..., keep="point")``), so that every model point is on the surface.
 
-Rows of several ``--out`` files (e.g. one per ``--variants`` subset, same seeds) are merged
-per object and seed by ``--summarize``.
+With ``--noise-mm S`` the dense sample gets isotropic Gaussian noise of S mm per point (a
+depth camera's), which voxel centroids average out and single points keep. Rows of several
+``--out`` files (e.g. one per ``--variants`` subset, same seeds) are merged per object, seed
+and noise by ``--summarize``.
 
 Usage::
 
@@ -60,9 +62,12 @@ def summarize(rows: list[dict]) -> None:
 
     Rows of the same object and seed are merged; the variants are those every row has.
     """
-    merged: dict[tuple[str, int], dict] = {}
+    merged: dict[tuple[str, int, float], dict] = {}
     for r in rows:
-        merged.setdefault((str(r["name"]), int(r["seed"])), {}).update(r)
+        key = (str(r["name"]), int(r["seed"]), float(r.get("noise_mm", 0.0)))
+        merged.setdefault(key, {}).update(r)
+    if len({k[2] for k in merged}) > 1:
+        raise SystemExit("--summarize: rows of several --noise-mm values; summarize each alone")
     rows = list(merged.values())
     variants = tuple(v for v in VARIANTS if all(v in r for r in rows))
     names = sorted({str(r["name"]) for r in rows})
@@ -98,6 +103,7 @@ def main() -> None:
     ap.add_argument("--objects", type=int, default=0, help="per category (0: all)")
     ap.add_argument("--seeds", default="0,1,2", help="cloud and draw seeds")
     ap.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated subset")
+    ap.add_argument("--noise-mm", type=float, default=0.0, help="noise of the dense sample")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--out", default=None, help="JSON file for the per-row results")
     ap.add_argument("--summarize", nargs="+", default=None, help="only summarize --out files")
@@ -124,6 +130,9 @@ def main() -> None:
         obj = _sim_object(r)
         for seed in seeds:
             dense = sample_surface(r.mesh, 16384, rng=1000 + seed)
+            if args.noise_mm:
+                noise = np.random.default_rng(2000 + seed).normal(size=dense.shape)
+                dense = dense + 1e-3 * args.noise_mm * noise
             clouds = {
                 "drawn": sample_surface(r.mesh, 1024, rng=seed),
                 "voxel": dense,
@@ -131,6 +140,7 @@ def main() -> None:
                 "voxel_point": dense,
             }
             row: dict[str, object] = {"name": r.name, "category": r.category, "seed": seed}
+            row["noise_mm"] = args.noise_mm
             for v in variants:
                 # predict's down-sampling, with point representatives for voxel_point
                 pointcloud.voxel_downsample = by_point if v == "voxel_point" else voxel_downsample
