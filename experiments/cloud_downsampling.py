@@ -81,10 +81,11 @@ def summarize(rows: list[dict]) -> None:
     for v in variants:
         mean = np.mean([per_obj[n][v] for n in names])
         line = f"{v}: mean over objects {mean:.2f}%"
-        if v != "drawn" and "drawn" in variants:
-            d = np.array([per_obj[n][v] - per_obj[n]["drawn"] for n in names])
-            se = d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else float("nan")
-            line += f"; paired against drawn {d.mean():+.2f} +- {se:.2f}"
+        for ref in ("drawn", "voxel"):  # paired per object against the drawn and the centroids
+            if ref in variants and VARIANTS.index(v) > VARIANTS.index(ref):
+                d = np.array([per_obj[n][v] - per_obj[n][ref] for n in names])
+                se = d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else float("nan")
+                line += f"; paired against {ref} {d.mean():+.2f} +- {se:.2f}"
         print(line)
     for v in variants:
         total: dict[str, int] = {}
