@@ -267,7 +267,7 @@ def voxel_downsample(
     extent = float((pts.max(axis=0) - pts.min(axis=0)).max())
     # hi: one voxel; lo: at most 2^20 voxels per axis (keeps the flat voxel keys in int64)
     lo, hi = extent * 2.0**-20, extent * 1.0001 + 1e-12
-    groups = None  # the smallest voxel grid searched with at least n_target occupied
+    groups = None  # the coarsest grid searched with at least n_target occupied voxels
     for _ in range(iters):
         if hi <= lo * 1.001:
             break
