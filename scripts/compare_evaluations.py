@@ -8,7 +8,9 @@ view, so the objects' own difficulty cancels. Per object the paired differences
 and each category reports the mean of the per-object ``d`` with its standard error over
 objects (``benchmarks/solver_steps.py`` takes the SE over rows instead, which treats an
 object's rotations as independent). The overall line averages the categories with equal
-weight, as the results tables do, with the standard error ``sqrt(sum SE_c^2) / C``. Rows
+weight, as the results tables do, with the standard error ``sqrt(sum SE_c^2) / C``; the
+``all objects`` line weighs every object equally (as the real set's per-object tables do),
+with the standard error over all objects. Rows
 present in only one file are counted and left out. Both files must have been made with the
 same settings apart from the model (the script says which settings differ).
 """
@@ -49,8 +51,8 @@ def compare(old: Path, new: Path, metric: str = "success") -> dict:
     """Paired differences NEW - OLD per category and overall.
 
     Returns ``{"categories": {cat: {"objects", "old", "new", "d", "se"}}, "overall": {...},
-    "unpaired": int, "settings_differ": [keys]}``; ``old``/``new`` are the paired rows'
-    means, ``se`` is NaN for a category with one object.
+    "all_objects": {...}, "unpaired": int, "settings_differ": [keys]}``; ``old``/``new`` are
+    the paired rows' means, ``se`` is NaN for a category with one object.
     """
     a, sa = _rows(old, metric)
     b, sb = _rows(new, metric)
@@ -63,20 +65,22 @@ def compare(old: Path, new: Path, metric: str = "success") -> dict:
     for key in common:
         cat, va = a[key]
         per_obj[cat][key[0]].append((va, b[key][1]))
-    cats: dict[str, dict] = {}
-    for cat in sorted(per_obj):
-        # (objects, 2): each object's mean (old, new) over its rotations and views
-        on = np.array([np.mean(v, axis=0) for v in per_obj[cat].values()])
+
+    def _paired(on: np.ndarray) -> dict:
         d = on[:, 1] - on[:, 0]
         k = len(d)
         se = float(d.std(ddof=1) / math.sqrt(k)) if k > 1 else math.nan
-        cats[cat] = {
+        return {
             "objects": k,
             "old": float(on[:, 0].mean()),
             "new": float(on[:, 1].mean()),
             "d": float(d.mean()),
             "se": se,
         }
+
+    # per category (objects, 2): each object's mean (old, new) over its rotations and views
+    means = {c: np.array([np.mean(v, axis=0) for v in per_obj[c].values()]) for c in per_obj}
+    cats = {cat: _paired(means[cat]) for cat in sorted(per_obj)}
     c = len(cats)
     overall = {
         "objects": sum(v["objects"] for v in cats.values()),
@@ -85,11 +89,13 @@ def compare(old: Path, new: Path, metric: str = "success") -> dict:
         "d": sum(v["d"] for v in cats.values()) / c,
         "se": math.sqrt(sum(v["se"] ** 2 for v in cats.values())) / c,
     }
+    every = _paired(np.concatenate([means[cat] for cat in cats]))
     skip = {"label"}
     differ = sorted(k for k in set(sa) | set(sb) if k not in skip and sa.get(k) != sb.get(k))
     return {
         "categories": cats,
         "overall": overall,
+        "all_objects": every,
         "unpaired": len(set(a) ^ set(b)),
         "settings_differ": differ,
     }
@@ -104,7 +110,8 @@ def main(argv: list[str] | None = None) -> int:
     res = compare(args.old, args.new, args.metric)
     print(f"{args.metric}: {args.new} - {args.old}, paired per object (mean d +- SE)")
     print(f"{'category':<12} {'objects':>7} {'old':>8} {'new':>8} {'d':>8} {'SE':>7}")
-    for name, v in [*res["categories"].items(), ("overall", res["overall"])]:
+    rows = [*res["categories"].items(), ("overall", res["overall"])]
+    for name, v in [*rows, ("all objects", res["all_objects"])]:
         print(
             f"{name:<12} {v['objects']:>7d} {v['old']:>8.3f} {v['new']:>8.3f} "
             f"{v['d']:>+8.3f} {v['se']:>7.3f}"

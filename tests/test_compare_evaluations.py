@@ -64,11 +64,17 @@ def test_paired_means_and_standard_errors(tmp_path: Path, capsys) -> None:
     assert mug["old"] == pytest.approx((75.0 + 50.0 + 90.0) / 3)
     assert res["overall"]["d"] == pytest.approx(5.5)
     assert res["overall"]["se"] == pytest.approx(math.sqrt(7.0 / 3.0 + 9.0) / 2)
+    # every object weighs the same: d = (5, 6, 1, 10, 4), mean 5.2, std sqrt(10.7)
+    every = res["all_objects"]
+    assert every["objects"] == 5 and every["d"] == pytest.approx(5.2)
+    assert every["se"] == pytest.approx(math.sqrt(10.7 / 5))
+    assert every["old"] == pytest.approx((75.0 + 50.0 + 90.0 + 60.0 + 40.0) / 5)
     assert res["unpaired"] == 1
     assert res["settings_differ"] == ["seed"]
     assert mod.main([str(old), str(new)]) == 0
     out = capsys.readouterr().out
     assert "overall" in out and "+5.500" in out and "settings that differ: seed" in out
+    assert "all objects" in out and "+5.200" in out
 
 
 def test_bad_input_is_one_line(tmp_path: Path) -> None:
