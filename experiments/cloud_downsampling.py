@@ -34,10 +34,12 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import json
 import warnings
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 import torch
@@ -144,11 +146,17 @@ def main() -> None:
             row["noise_mm"] = args.noise_mm
             for v in variants:
                 # predict's down-sampling, with point representatives for voxel_point
-                pointcloud.voxel_downsample = by_point if v == "voxel_point" else voxel_downsample
-                with warnings.catch_warnings():
+                as_points = v == "voxel_point"
+                with (
+                    (
+                        mock.patch.object(pointcloud, "voxel_downsample", by_point)
+                        if as_points
+                        else contextlib.nullcontext()
+                    ),
+                    warnings.catch_warnings(),
+                ):
                     warnings.simplefilter("ignore")
                     g = gen.predict(clouds[v], 100, seed=seed)
-                pointcloud.voxel_downsample = voxel_downsample
                 res = evaluate_grasps(obj, g.poses, SimConfig())
                 row[v] = 100.0 * float(res.success.mean())
                 row[f"{v}_failures"] = {k: int(n) for k, n in res.counts().items() if n}

@@ -105,8 +105,8 @@ def fill_card(card: dict[str, Any], results: Path) -> dict[str, Any]:
         r[block]["v4_test"]["simulated_success_pct"] = _per_category(s[v4], "success", 1)
         r[block]["real_objects"]["simulated_success_pct_mean_over_objects"] = real[rl]
         r[block]["real_objects"]["emd_mean_over_objects"] = _over_objects(s[rl], "emd", 3)
-    v4 = {k: s[k]["mean"]["success"] for k in ("v1", "v4", "v4_density")}
-    card["purpose"] = PURPOSE.format(**v4, **real)
+    procedural = {k: s[k]["mean"]["success"] for k in ("v1", "v4", "v4_density")}
+    card["purpose"] = PURPOSE.format(**procedural, **real)
     return card
 
 
