@@ -113,6 +113,26 @@ def test_sample_reads_a_mesh_file_by_its_surface(
     assert "looks like millimetres" in err and err.count("\n") == 1
 
 
+def test_a_broken_mesh_is_reported_before_the_model_loads(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The mesh's point count comes from the model's card, so the file is read (and a
+    damaged one refused) before the weights are loaded."""
+    import equigrasp.baselines
+
+    def no_load(*args: object, **kwargs: object) -> None:
+        raise AssertionError("the model was loaded before the mesh was read")
+
+    monkeypatch.setattr(equigrasp.baselines, "load_model", no_load)
+    make_object("mug", 0).mesh.export(tmp_path / "mug.stl")
+    data = (tmp_path / "mug.stl").read_bytes()
+    (tmp_path / "cut.stl").write_bytes(data[: len(data) // 2])  # a truncated download
+    for model in ("full", "partial"):
+        assert main(["sample", "--model", model, "--points", str(tmp_path / "cut.stl")]) == 2
+        err = capsys.readouterr().err
+        assert "cut.stl: not a valid binary STL" in err and err.count("\n") == 1, err
+
+
 def test_sample_filters_mark_collisions_and_the_table(
     mug_points: np.ndarray, cloud_file: Path, tmp_path: Path
 ) -> None:

@@ -199,21 +199,33 @@ def _run(args: argparse.Namespace) -> int:
     import torch
 
     from equigrasp.data.pointcloud import MESH_SURFACE_POINTS, is_mesh_file
-    from equigrasp.inference import COLLISION_MARGIN, DENSITY_FLOOR, FLOW_DEFAULTS, GraspGenerator
+    from equigrasp.inference import (
+        COLLISION_MARGIN,
+        DENSITY_FLOOR,
+        FLOW_DEFAULTS,
+        GraspGenerator,
+        model_card,
+    )
+    from equigrasp.pretrained import resolve_model
 
     _check_args(args)
     pts_path = Path(args.points)
     mesh = is_mesh_file(pts_path)
-    if not mesh:  # a mesh is drawn at the model's own point count, once the model is known
-        raw = _read_points(pts_path, args.key, MESH_SURFACE_POINTS)
+    # a mesh is drawn at the model's own point count, read from its card before the weights
+    # are loaded, so that a broken file is reported before any work
+    count = MESH_SURFACE_POINTS
+    if mesh:
+        count = args.points_count
+        if count is None:
+            count = int(model_card(resolve_model(args.model))["points"])
+        count = count or MESH_SURFACE_POINTS
+    raw = _read_points(pts_path, args.key, count)
     if args.threads:
         torch.set_num_threads(args.threads)
     dtype = torch.float64 if args.dtype == "float64" else torch.float32
     gen = GraspGenerator.from_pretrained(
         args.model, device=args.device or "cpu", dtype=dtype, num_points=args.points_count
     )
-    if mesh:
-        raw = _read_points(pts_path, args.key, gen.num_points or MESH_SURFACE_POINTS)
     margin = COLLISION_MARGIN if args.collision_margin is None else args.collision_margin
     floor = DENSITY_FLOOR if args.density_floor is None else args.density_floor or None
     if not args.filter_collisions:
