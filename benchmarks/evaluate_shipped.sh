@@ -78,6 +78,16 @@ wait
   "${FILTER[@]}" --density-floor 0.22 --model "$M/full" --label full --out "$OUT/real/density" \
   > "$OUT/real/density/average.log" 2>&1 &
 wait
+# full_noaug on v4's test split and the real set, unfiltered and through predict's defaults
+mkdir -p "$OUT/full_noaug/v4" "$OUT/full_noaug/real" "$OUT/full_noaug/real_density"
+"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N" --set data.root=v4 \
+  --model "$M/full_noaug" --label full_noaug --out "$OUT/full_noaug/v4" > "$OUT/full_noaug/v4/average.log" 2>&1 &
+"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --set data.root=real \
+  --model "$M/full_noaug" --label full_noaug --out "$OUT/full_noaug/real" > "$OUT/full_noaug/real/average.log" 2>&1 &
+wait
+"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --set data.root=real "${FILTER[@]}" \
+  --density-floor 0.22 --model "$M/full_noaug" --label full_noaug \
+  --out "$OUT/full_noaug/real_density" > "$OUT/full_noaug/real_density/average.log" 2>&1
 # partial on the real set and v4 through the filter on the seen points: partial_filter SUFFIX
 # [ARGS...] writes OUT/real/partial_SUFFIX and OUT/partial/v4_SUFFIX, both at once
 partial_filter() {
