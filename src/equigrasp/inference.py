@@ -73,7 +73,7 @@ __all__ = [
     "Grasps",
     "baseline_type",
     "min_model_points",
-    "model_card",
+    "training_card",
 ]
 
 #: Most grasps per call (about 40 s of CPU time for the default model).
@@ -322,12 +322,13 @@ def _read_model_config(model_dir: Path) -> dict[str, Any]:
     return cfg if isinstance(cfg, dict) else {}
 
 
-def model_card(model_dir: Path) -> dict[str, Any]:
-    """The card of the model in ``model_dir``, read from its ``config.json`` without
-    loading the weights: at least ``points`` (the training point count) and
-    ``training_spread_m``. Without a card (a run's ``best/`` or ``latest/``, any
-    baseline) both come from the training config saved in its metadata (``data.cloud``,
-    ``data.num_points``), else the full-cloud defaults."""
+def training_card(model_dir: Path) -> dict[str, Any]:
+    """The card of the model in ``model_dir`` as :class:`GraspGenerator` uses it, read from
+    its ``config.json`` without loading the weights: :func:`equigrasp.pretrained.model_card`
+    with ``points`` (the training point count) and ``training_spread_m`` always set. Without
+    them in the card (a run's ``best/`` or ``latest/``, any baseline) both come from the
+    training config saved in its metadata (``data.cloud``, ``data.num_points``), else the
+    full-cloud defaults."""
     cfg = _read_model_config(model_dir)
     card = dict(cfg.get("card") if isinstance(cfg.get("card"), dict) else {})
     if "points" not in card or "training_spread_m" not in card:
@@ -404,7 +405,7 @@ class GraspGenerator:
         ``device`` (``"cpu"``, ``"cuda"``, ``"cuda:1"``, ``"mps"`` or ``"auto"``) in ``dtype``
         (default ``torch.float32``).
 
-        The training point count and cloud spread come from :func:`model_card`.
+        The training point count and cloud spread come from :func:`training_card`.
         """
         import torch
 
@@ -420,7 +421,7 @@ class GraspGenerator:
             raise ValueError(f"dtype must be torch.float32 or torch.float64, got {dtype!r}")
         model_dir = resolve_model(name)
         model = load_model(model_dir, device=device, dtype=dtype)
-        return cls(model, num_points=num_points, name=str(name), card=model_card(model_dir))
+        return cls(model, num_points=num_points, name=str(name), card=training_card(model_dir))
 
     # ------------------------------------------------------------------ input
     def prepare(self, points: Any, *, allow_out_of_range: bool = False) -> PreparedCloud:

@@ -204,21 +204,18 @@ def _run(args: argparse.Namespace) -> int:
         DENSITY_FLOOR,
         FLOW_DEFAULTS,
         GraspGenerator,
-        model_card,
+        training_card,
     )
     from equigrasp.pretrained import resolve_model
 
     _check_args(args)
     pts_path = Path(args.points)
     mesh = is_mesh_file(pts_path)
-    # a mesh is drawn at the model's own point count, read from its card before the weights
-    # are loaded, so that a broken file is reported before any work
-    count = MESH_SURFACE_POINTS
-    if mesh:
-        count = args.points_count
-        if count is None:
-            count = int(model_card(resolve_model(args.model))["points"])
-        count = count or MESH_SURFACE_POINTS
+    count = MESH_SURFACE_POINTS  # unused for a cloud file
+    if mesh:  # the model's own point count, from its card: the file is read before the weights
+        n = args.points_count
+        n = int(training_card(resolve_model(args.model))["points"]) if n is None else n
+        count = n or MESH_SURFACE_POINTS
     raw = _read_points(pts_path, args.key, count)
     if args.threads:
         torch.set_num_threads(args.threads)
