@@ -55,8 +55,9 @@ def _pose_errors(A: torch.Tensor, B: torch.Tensor) -> tuple[torch.Tensor, torch.
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_full_precision_outputs_unchanged(dtype: torch.dtype) -> None:
     """Sampling, encoding and the loss's gradients equal the saved outputs of the code
-    before the fast path existed: bitwise with the PyTorch version, CPU kernel set and
-    thread count that wrote them (2 threads), to rounding otherwise."""
+    before the fast path existed: bitwise with the PyTorch version, CPU kernel set, CPU and
+    thread count that wrote them (``make_fp32_reference.kernels``, the file's metadata), to
+    rounding otherwise. The saved file does not name its CPU, so it is compared to rounding."""
     from safetensors import safe_open
 
     name = str(dtype).removeprefix("torch.")
