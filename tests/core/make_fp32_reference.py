@@ -9,7 +9,6 @@ with the code whose outputs are the reference on ``PYTHONPATH``::
 
 from __future__ import annotations
 
-import platform
 import sys
 from pathlib import Path
 
@@ -57,28 +56,12 @@ def outputs(dtype: torch.dtype) -> dict[str, torch.Tensor]:
     return out
 
 
-def cpu_model() -> str:
-    """The CPU's vendor, family and model: ``/proc/cpuinfo``, else ``platform.processor()``."""
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return platform.processor() or platform.machine()
-    fields: dict[str, str] = {}
-    for line in text.splitlines():
-        key, _, value = line.partition(":")
-        fields.setdefault(key.strip(), value.strip())
-    return " ".join(fields.get(k, "?") for k in ("vendor_id", "cpu family", "model", "model name"))
-
-
 def kernels() -> dict[str, str]:
-    """What decides bitwise reproducibility: the PyTorch version, its CPU kernel set, the CPU
-    itself (an AMD and an Intel CPU with the same AVX-512 kernel set round matmuls
-    differently) and the thread count (a matmul's reduction order depends on how it is split
-    over threads)."""
+    """What decides bitwise reproducibility: the PyTorch version, its CPU kernel set and the
+    thread count (a matmul's reduction order depends on how it is split over threads)."""
     return {
         "torch": str(torch.__version__),
         "cpu_capability": torch.backends.cpu.get_cpu_capability(),
-        "cpu": cpu_model(),
         "threads": str(torch.get_num_threads()),
     }
 

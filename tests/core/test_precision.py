@@ -55,25 +55,21 @@ def _pose_errors(A: torch.Tensor, B: torch.Tensor) -> tuple[torch.Tensor, torch.
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_full_precision_outputs_unchanged(dtype: torch.dtype) -> None:
     """Sampling, encoding and the loss's gradients equal the saved outputs of the code
-    before the fast path existed: bitwise with the PyTorch version, CPU kernel set, CPU and
-    thread count that wrote them (``make_fp32_reference.kernels``, the file's metadata), to
-    rounding otherwise. The saved file does not name its CPU, so it is compared to rounding."""
+    before the fast path existed, to rounding. Not bitwise: the same PyTorch, kernel set
+    (``make_fp32_reference.kernels``, the file's metadata) and thread count on another CPU
+    model (an AMD EPYC against the one that wrote the file) differ in the last bits."""
     from safetensors import safe_open
 
     name = str(dtype).removeprefix("torch.")
     with safe_open(str(REFERENCE), framework="pt") as f:
-        same_kernels = f.metadata() == mkref.kernels()
         keys = [k for k in f.keys() if k.startswith(name + "/")]  # noqa: SIM118
         ref = {k.split("/")[1]: f.get_tensor(k) for k in keys}
     now = mkref.outputs(dtype)
     assert set(now) == set(ref)
     tol = 1e-5 if dtype == torch.float32 else 1e-11
     for key, value in now.items():
-        if same_kernels:
-            assert torch.equal(value, ref[key]), key
-        else:
-            scale = float(ref[key].abs().max())
-            assert float((value - ref[key]).abs().max()) <= tol * scale, key
+        scale = float(ref[key].abs().max())
+        assert float((value - ref[key]).abs().max()) <= tol * scale, key
 
 
 def test_explicit_full_precision_is_the_default() -> None:
