@@ -1,30 +1,29 @@
-"""A learned grasp evaluator for partial views: does ranking ``partial``'s filtered grasps by
-a success classifier raise simulated success?
+"""Train the grasp evaluator of ``partial`` and measure what ranking its grasps does.
 
 Usage::
 
+    python experiments/evaluator_data.py --out runs/evd/data --per-category \
+        laptop=200,mug=233,bowl=48,pencil=48 --views 1 --shard 0/2   # and --shard 1/2
     python experiments/evaluator.py train --data runs/evd/data --out runs/evd/model
-    python experiments/evaluator.py eval --evaluator runs/evd/model --pool 300 \\
-        --root v4 --split val --objects 5 --out runs/evd/eval_v4_val [--control]
+    python experiments/evaluator.py eval --evaluator runs/evd/model --root v4 --split val \
+        --objects 5 --out runs/evd/eval_v4val [--control]
 
-The classifier sees the partial cloud in the grasp's own frame, ``q = R^T (p - t)`` for
-each of the 128 points ``p`` nearest the hand and grasp ``(R, t)``: a PointNet (shared MLP
-3-64-96-96, max pool, MLP 96-64-1) on those ``q``, so its score is exactly invariant when
-cloud and grasp move together (float64: 6e-17). It is trained on the simulated outcomes of
-``experiments/evaluator_data.py`` (training objects only), 10% of the objects held out for
-its ROC AUC.
+``train``: the classifier of :mod:`equigrasp.core.evaluator` on the simulated outcomes of
+``experiments/evaluator_data.py`` (training objects only; 10% of the objects held out for
+its loss and ROC AUC), Adam at ``--lr`` with a cosine decay, ``--views`` views x
+``--grasps`` grasps a step; written with ``GraspEvaluator.save_pretrained``.
 
-``eval`` runs ``equigrasp evaluate --experiment partial`` with ``predict``'s default filter
-(3 mm, density floor 0.22) but draws ``--pool`` filtered grasps per view and keeps the 100
-passing ones the classifier scores highest (``--control``: the first 100 passing ones of
-the same pool, in draw order). It writes ``partial.json`` in the evaluation's format, for
+``eval``: ``equigrasp evaluate --experiment partial`` with ``predict``'s default filter
+(3 mm, density floor 0.22) and ``--rank-pool`` ``--pool``: ``--pool`` times 100 grasps
+filled through the filter per view, the 100 that the evaluator scores highest kept
+(``--control``: the first 100 passing ones of the same pool, in draw order, which the
+CLI does not offer). Writes ``partial.json`` in the evaluation's format, for
 ``scripts/compare_evaluations.py``.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import time
 from pathlib import Path
@@ -33,36 +32,7 @@ import numpy as np
 import torch
 from torch import nn
 
-POINTS = 128  # the points nearest the hand that the classifier sees, per grasp
-CENTER_Z = 0.07  # where "nearest the hand" is measured from: on the approach axis (m)
-
-
-class GraspEvaluator(nn.Module):
-    """Success logit of grasps ``(B, M, 4, 4)`` on clouds ``(B, N, 3)`` -> ``(B, M)``: a
-    PointNet on the ``POINTS`` cloud points nearest the hand, in the grasp's frame."""
-
-    def __init__(self, width: int = 96, scale: float = 10.0) -> None:
-        super().__init__()
-        self.scale = scale
-        self.point = nn.Sequential(
-            nn.Linear(3, 64), nn.ReLU(), nn.Linear(64, width), nn.ReLU(), nn.Linear(width, width)
-        )
-        self.head = nn.Sequential(nn.ReLU(), nn.Linear(width, 64), nn.ReLU(), nn.Linear(64, 1))
-
-    def forward(self, points: torch.Tensor, grasps: torch.Tensor) -> torch.Tensor:
-        R, t = grasps[..., :3, :3], grasps[..., :3, 3]  # (B, M, 3, 3), (B, M, 3)
-        center = t + CENTER_Z * R[..., 2]  # (B, M, 3)
-        k = min(POINTS, points.shape[1])
-        near = torch.cdist(center, points).topk(k, dim=-1, largest=False).indices  # (B, M, k)
-        p = torch.gather(
-            points[:, None].expand(-1, near.shape[1], -1, -1),
-            2,
-            near[..., None].expand(-1, -1, -1, 3),
-        )  # (B, M, k, 3)
-        # q[b, m, n] = R[b, m]^T (p[b, m, n] - t[b, m])
-        q = torch.einsum("bmji,bmnj->bmni", R, p - t[:, :, None])
-        f = self.point(q * self.scale).amax(dim=2)  # (B, M, width)
-        return self.head(f)[..., 0]
+from equigrasp.core.evaluator import GraspEvaluator
 
 
 def load_data(folder: Path) -> dict[str, list]:
@@ -133,19 +103,17 @@ def train(args: argparse.Namespace) -> None:
                 f" ({time.time() - t0:.0f} s)",
                 flush=True,
             )
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    from safetensors.torch import save_file
-
-    save_file(model.state_dict(), str(out / "evaluator.safetensors"))
-    (out / "card.json").write_text(
-        json.dumps({"views": views, "held_out_objects": sorted(held), **vars(args)}, indent=1)
-    )
+    card = {
+        "training_views": views,
+        "success_share": float(Y.mean()),
+        "held_out_auc": round(held_out()[1], 4),
+        "held_out_objects": sorted(held),
+        "command": {k: v for k, v in vars(args).items() if k != "cmd"},
+    }
+    model.save_pretrained(args.out, metadata=card)
 
 
 def evaluate(args: argparse.Namespace) -> None:
-    from safetensors.torch import load_file
-
     import equigrasp.evaluate.experiments as ex
     from equigrasp.baselines import load_model
     from equigrasp.data.names import pick_per_category
@@ -153,38 +121,19 @@ def evaluate(args: argparse.Namespace) -> None:
     from equigrasp.pretrained import resolve_model
 
     torch.set_num_threads(args.threads)
-    scorer = GraspEvaluator()
-    if not args.control:
-        scorer.load_state_dict(load_file(str(Path(args.evaluator) / "evaluator.safetensors")))
-    scorer.eval()
-    original = ex._draw
-
-    def ranked_draw(model, points, settings, index, extra=None, camera=None):  # type: ignore[no-untyped-def]
-        n = settings.grasps
-        pool = dataclasses.replace(settings, grasps=args.pool)
-        G, info = original(model, points, pool, index, extra, camera)
-        passed = len(G) - int(info["filter_short"])
-        keep = np.arange(min(n, len(G)))
-        if not args.control and passed > 0:
-            with torch.no_grad():
-                s = scorer(
-                    points.float()[None],
-                    torch.as_tensor(G[:passed], dtype=torch.float32)[None],
-                )[0].numpy()
-            top = np.argsort(-s, kind="stable")[:n]
-            keep = np.concatenate([np.sort(top), np.arange(passed, len(G))])[:n]
-        info = {**info, "filter_short": float(max(0, n - passed))}
-        return G[keep], info
-
-    ex._draw = ranked_draw
+    scorer = None if args.control else GraspEvaluator.from_pretrained(args.evaluator)
     model = load_model(resolve_model(args.model)).eval()
     recs = load_records({"root": args.root}, [args.split])[args.split]
     if args.objects:
         recs = pick_per_category(recs, args.objects)
-    settings = ex.EvalSettings(collision_filter=True, collision_margin=0.003, density_floor=0.22)
+    settings = ex.EvalSettings(
+        collision_filter=True, collision_margin=0.003, density_floor=0.22, rank_pool=args.pool
+    )
     with torch.no_grad():
-        res = ex.run_average(model, recs, settings, cloud="partial", progress=False)
-    res["evaluator"] = {"pool": args.pool, "control": args.control, "path": args.evaluator}
+        res = ex.run_average(
+            model, recs, settings, cloud="partial", progress=False, evaluator=scorer
+        )
+    res["evaluator"] = {"control": args.control, "path": args.evaluator}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "partial.json").write_text(json.dumps(res, indent=1))
@@ -205,9 +154,9 @@ def main() -> None:
     t.add_argument("--log-every", type=int, default=250)
     t.add_argument("--threads", type=int, default=2)
     e = sub.add_parser("eval")
-    e.add_argument("--evaluator", default="")
+    e.add_argument("--evaluator", default="src/equigrasp/assets/models/partial")
     e.add_argument("--out", required=True)
-    e.add_argument("--pool", type=int, default=300)
+    e.add_argument("--pool", type=int, default=3)
     e.add_argument("--control", action="store_true")
     e.add_argument("--model", default="partial")
     e.add_argument("--root", default="v4")

@@ -185,6 +185,37 @@ def test_density_floor_drops_isolated_draws_and_draws_again(
             gen.predict(mug, 16, density_floor=bad)
 
 
+def test_rank_keeps_the_pool_grasps_the_evaluator_scores_highest(
+    gen: GraspGenerator,
+) -> None:
+    """``rank=3``: the pool is what ``predict`` would fill for 3x the grasps (same seed),
+    and the grasps kept are its ``num_grasps`` best by the shipped partial model's
+    evaluator, in draw order, with their probabilities; without an evaluator, a filter or
+    with a bad factor it refuses."""
+    part = GraspGenerator.from_pretrained("partial")
+    assert part.evaluator is not None and gen.evaluator is None
+    view = sample_partial(make_object("mug", 5).mesh, [0.3, -0.4, 0.87], 512, 0)
+    opts = {"seed": 3, "steps": 3}
+    pool = part.predict(view, 30, **opts)
+    ranked = part.predict(view, 10, rank=3, **opts)
+    assert pool.score is None and len(ranked) == 10
+    centre = pool.points.mean(axis=0)
+    logit = part._score(pool.points, pool.poses, centre)
+    best = np.sort(np.argsort(-logit, kind="stable")[:10])
+    np.testing.assert_array_equal(ranked.poses, pool.poses[best])
+    # (predict scores the poses before it rounds their float32 rotations)
+    np.testing.assert_allclose(ranked.score, 1 / (1 + np.exp(-logit[best])), rtol=1e-5)
+    assert ranked.score.min() >= np.sort(1 / (1 + np.exp(-logit)))[-10] - 1e-5
+    assert len(ranked[:4].score) == 4  # per-grasp, like the other arrays
+    with pytest.raises(ValueError, match="rank needs a grasp evaluator; full has none"):
+        gen.predict(view, 10, rank=3)
+    for bad in (1, 11, 2.5, True):
+        with pytest.raises(ValueError, match="rank must be an integer in"):
+            part.predict(view, 10, rank=bad)
+    with pytest.raises(ValueError, match="it needs filter_collisions"):
+        part.predict(view, 10, rank=3, filter_collisions=False)
+
+
 def test_predict_defaults_to_rkmk4_with_12_steps(gen: GraspGenerator, mug: np.ndarray) -> None:
     """The sampling default chosen in docs/speed.md (Fewer ODE steps): RKMK4 x 12."""
     from equigrasp.inference import FLOW_DEFAULTS

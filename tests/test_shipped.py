@@ -419,3 +419,29 @@ def test_filtered_results_on_a_card_are_those_of_its_files() -> None:
             float(np.mean([o["success"] for o in objs])), 1
         )
         assert got["emd_mean_over_objects"] == round(float(np.mean([o["emd"] for o in objs])), 3)
+
+
+def test_the_partial_models_evaluator_was_trained_on_training_objects_only() -> None:
+    """The grasp evaluator beside ``partial`` loads, and every object it was trained on is
+    a training object of benchmark v6 (whose objects are v4's; v6 overlays new labels) and
+    none of its validation or test objects."""
+    import numpy as np
+
+    from equigrasp.core.evaluator import EVALUATOR_CONFIG, GraspEvaluator
+    from equigrasp.data.sources import BUILTIN_BENCHMARKS
+
+    folder = MODELS / "partial"
+    GraspEvaluator.from_pretrained(folder)
+    meta = json.loads((folder / EVALUATOR_CONFIG).read_text())["metadata"]
+    used = meta["training_objects"]
+    assert (used["root"], used["split"]) == ("v6", "train") and len(used["names"]) > 400
+    root = BUILTIN_BENCHMARKS["v4"]
+    index = json.loads((root / "index.json").read_text())
+
+    def names(split: str) -> set[str]:
+        with np.load(root / index["splits"][split]) as z:
+            return {f"{c}_{s}" for c, s in zip(z["category"], z["seed"], strict=True)}
+
+    assert set(used["names"]) <= names("train")
+    assert not set(used["names"]) & (names("val") | names("test"))
+    assert set(meta["held_out_objects"]) <= set(used["names"])

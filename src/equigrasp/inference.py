@@ -143,6 +143,8 @@ class Grasps:
         density: ``(G,)`` each grasp's density among all grasps drawn, over their median
             (:func:`~equigrasp.gripper.relative_density`), or ``None`` without the density
             floor.
+        score: ``(G,)`` the grasp evaluator's success probability, or ``None`` when the
+            grasps were not ranked (``predict``'s ``rank``).
     """
 
     poses: np.ndarray
@@ -160,6 +162,7 @@ class Grasps:
     requested: int
     draws: int = 1
     density: np.ndarray | None = None
+    score: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.poses)
@@ -352,6 +355,9 @@ class GraspGenerator:
             clouds (default: the card's, else the built-in benchmark's).
         name: shown in messages.
         card: the model's card (``config.json``'s ``card``), kept for reference.
+        evaluator: a :class:`~equigrasp.core.evaluator.GraspEvaluator` trained on this
+            model's grasps, for ``predict``'s ``rank`` (``from_pretrained`` loads the one
+            beside the model, if any).
     """
 
     def __init__(
@@ -362,8 +368,10 @@ class GraspGenerator:
         spread_range: tuple[float, float] | None = None,
         name: str = "model",
         card: dict[str, Any] | None = None,
+        evaluator: Any = None,
     ) -> None:
         self.model = model.eval()
+        self.evaluator = None if evaluator is None else evaluator.eval()
         self.card = dict(card or {})
         self.name = name
         if num_points is None:
@@ -419,9 +427,18 @@ class GraspGenerator:
         dtype = torch.float32 if dtype is None else dtype
         if dtype not in (torch.float32, torch.float64):
             raise ValueError(f"dtype must be torch.float32 or torch.float64, got {dtype!r}")
+        from equigrasp.core.evaluator import GraspEvaluator, has_evaluator
+
         model_dir = resolve_model(name)
         model = load_model(model_dir, device=device, dtype=dtype)
-        return cls(model, num_points=num_points, name=str(name), card=training_card(model_dir))
+        evaluator = GraspEvaluator.from_pretrained(model_dir) if has_evaluator(model_dir) else None
+        return cls(
+            model,
+            num_points=num_points,
+            name=str(name),
+            card=training_card(model_dir),
+            evaluator=evaluator,
+        )
 
     # ------------------------------------------------------------------ input
     def prepare(self, points: Any, *, allow_out_of_range: bool = False) -> PreparedCloud:
@@ -454,6 +471,7 @@ class GraspGenerator:
         pregrasp_distance: float = PREGRASP_DISTANCE,
         allow_out_of_range: bool = False,
         density_floor: float | None = DENSITY_FLOOR,
+        rank: int | None = None,
     ) -> Grasps:
         """Grasps for one cloud ``points (N, 3)`` (numpy or torch, metres).
 
@@ -499,6 +517,12 @@ class GraspGenerator:
                 (``filter_collisions=False`` is the model's own draw). The first draw then
                 holds at least ``DENSITY_DRAW`` grasps, so that the density is estimated
                 from enough.
+            rank: fill ``rank * num_grasps`` grasps (2-10) through the filters and return
+                the ``num_grasps`` of them that the grasp evaluator scores most likely to
+                hold, in draw order, with their ``score``; needs the filter and an
+                evaluator (the shipped ``partial`` model has one). On real objects' partial
+                views ``rank=3`` held 3.5 points more at a wider spread (EMD 0.61 -> 0.80;
+                docs/notes/grasp_evaluator.md). ``None``: no ranking.
 
         Raises:
             ValueError: bad arguments or a cloud that fails the checks (one line each);
@@ -531,6 +555,19 @@ class GraspGenerator:
                 f"density_floor must be a share in (0, 1] or None, got {density_floor!r}"
             )
         floor = float(density_floor) if density_floor is not None and filter_collisions else None
+        if rank is not None:
+            if (
+                isinstance(rank, bool)
+                or not isinstance(rank, (int, np.integer))
+                or not 2 <= rank <= 10
+            ):
+                raise ValueError(f"rank must be an integer in [2, 10] or None, got {rank!r}")
+            rank = int(rank)
+            if self.evaluator is None:
+                raise ValueError(f"rank needs a grasp evaluator; {self.name} has none")
+            if not filter_collisions or keep_invalid:
+                raise ValueError("rank ranks the filtered grasps: it needs filter_collisions")
+        target = n * (rank or 1)  # grasps to fill through the filters
         if keep_invalid or not filtering:
             draws = 1
         cloud = self.prepare(points, allow_out_of_range=allow_out_of_range)
@@ -543,7 +580,7 @@ class GraspGenerator:
         marks: list[tuple[np.ndarray, np.ndarray | None, np.ndarray | None]] = []
         passed = total = 0
         density: np.ndarray | None = None
-        size = n if floor is None else max(n, DENSITY_DRAW)
+        size = target if floor is None else max(target, DENSITY_DRAW)
         code: dict[str, Any] = {}
         if draws > 1 and isinstance(self.model, EquiGraspFlow):  # one encoder pass for all
             with torch.no_grad():
@@ -575,13 +612,14 @@ class GraspGenerator:
             else:  # the density among all drawn so far, the earlier draws' again too
                 density = relative_density(np.concatenate(drawn))
                 passed = int((np.concatenate([m[0] for m in marks]) & (density >= floor)).sum())
-            if passed >= n:
+            if passed >= target:
                 break
             # the next draw: the shortfall at the pass rate so far, with a quarter to spare,
             # at most 4 times the grasps asked for
             rate = max(passed / max(total, 1), 0.05)
-            size = min(MAX_GRASPS, 4 * n, math.ceil(1.25 * (n - passed) / rate))
+            size = min(MAX_GRASPS, 4 * target, math.ceil(1.25 * (target - passed) / rate))
         poses = np.concatenate(drawn)
+        score = None
         valid = np.concatenate([m[0] for m in marks])
         if density is not None:  # the floor's, over the pool as it is now
             valid &= density >= floor
@@ -590,7 +628,11 @@ class GraspGenerator:
         if keep_invalid:  # the first n of the draw (the density floor's draw holds more)
             keep = np.arange(min(n, len(poses)))
         else:
-            keep = np.flatnonzero(valid)[:n]
+            keep = np.flatnonzero(valid)[:target]
+            if rank is not None and len(keep):
+                logit = self._score(cloud.points, poses[keep], centre)
+                best = np.sort(np.argsort(-logit, kind="stable")[:n])
+                keep, score = keep[best], 1.0 / (1.0 + np.exp(-logit[best]))
             if filtering and len(keep) < n:
                 warnings.warn(
                     f"{self.name}: only {len(keep)} of {n} grasps pass the filters after "
@@ -628,7 +670,22 @@ class GraspGenerator:
             requested=n,
             draws=len(drawn),
             density=density,
+            score=score,
         )
+
+    def _score(self, points: np.ndarray, poses: np.ndarray, centre: np.ndarray) -> np.ndarray:
+        """The evaluator's logits ``(G,)`` of ``poses (G, 4, 4)`` on ``points (n, 3)``, both
+        moved by ``-centre`` first (float32 keeps its digits near the origin)."""
+        import torch
+
+        moved = poses.copy()
+        moved[:, :3, 3] -= centre
+        with torch.no_grad():
+            logit = self.evaluator.score(
+                torch.as_tensor(points - centre, dtype=torch.float32),
+                torch.as_tensor(moved, dtype=torch.float32),
+            )
+        return logit.double().cpu().numpy()
 
     def _sampler_options(self, **given: Any) -> dict[str, Any]:
         """The keywords of ``model.sample`` besides the generator: EquiGraspFlow's ODE options

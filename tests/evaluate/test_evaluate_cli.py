@@ -423,6 +423,12 @@ def test_seeds_errors(model_dir: Path, capsys) -> None:
             "--collision-filter is for the average and partial experiments",
         ),
         (["--density-floor", "0.5"], "--density-floor needs --collision-filter"),
+        (["--rank-pool", "3"], "--rank-pool needs --collision-filter"),
+        (["--collision-filter", "--rank-pool", "1"], "--rank-pool must be an integer in"),
+        (
+            ["--collision-filter", "--rank-pool", "3"],
+            "--rank-pool needs a grasp evaluator beside the model",
+        ),
         (["--collision-filter", "--density-floor", "0"], "--density-floor must be a share in"),
         (["--collision-filter", "--density-floor", "nan"], "--density-floor must be a share in"),
         (["--collision-filter", "--density-floor", "1.5"], "--density-floor must be a share in"),
@@ -483,8 +489,8 @@ def test_collision_filter_keeps_grasps_whose_hand_holds_no_cloud_point(
     clouds: list[np.ndarray] = []
     real = experiments._draw
 
-    def spy(model, points, settings, index, extra=None, camera=None):
-        gen, info = real(model, points, settings, index, extra, camera)
+    def spy(model, points, settings, index, extra=None, camera=None, evaluator=None):
+        gen, info = real(model, points, settings, index, extra, camera, evaluator)
         clouds.append(points.double().numpy())
         draws.append(gen)
         return gen, info
@@ -577,8 +583,8 @@ def test_density_floor_drops_the_sparse_draws_from_the_filtered_set(
         drawn.append(out.double().numpy())
         return out
 
-    def spy_draw(model, points, settings, index, extra=None, camera=None):
-        gen, info = real(model, points, settings, index, extra, camera)
+    def spy_draw(model, points, settings, index, extra=None, camera=None, evaluator=None):
+        gen, info = real(model, points, settings, index, extra, camera, evaluator)
         kept.append((gen, points.double().numpy()))
         return gen, info
 
@@ -622,8 +628,8 @@ def test_filter_points_add_a_denser_view_to_the_filtered_cloud(
     made: dict[int, np.ndarray] = {}
     real, real_extra = experiments._draw, GraspDataset.extra_points
 
-    def spy(model, points, settings, index, extra=None, camera=None):
-        gen, info = real(model, points, settings, index, extra, camera)
+    def spy(model, points, settings, index, extra=None, camera=None, evaluator=None):
+        gen, info = real(model, points, settings, index, extra, camera, evaluator)
         assert extra is None or extra is made[index], "not the item's own extra points"
         seen.append((points.double().numpy(), extra, gen))
         return gen, info
@@ -678,8 +684,8 @@ def test_hidden_limit_drops_hands_behind_the_seen_surface_of_each_view(
     cams: dict[int, np.ndarray] = {}
     real, real_camera = experiments._draw, GraspDataset.camera
 
-    def spy(model, points, settings, index, extra=None, camera=None):
-        gen, info = real(model, points, settings, index, extra, camera)
+    def spy(model, points, settings, index, extra=None, camera=None, evaluator=None):
+        gen, info = real(model, points, settings, index, extra, camera, evaluator)
         assert camera is None or camera is cams[index], "not the item's own camera"
         seen.append((points.double().numpy(), camera, gen, info))
         return gen, info
@@ -738,3 +744,46 @@ def test_run_average_refuses_filter_options_outside_their_filter() -> None:
     ):
         with pytest.raises(ValueError, match="is a share in \\(0, 1\\] of the collision filter"):
             run_average(model, [], settings)
+
+
+def test_rank_pool_keeps_the_pool_grasps_the_evaluator_scores_highest(
+    model_dir: Path, tmp_path: Path, monkeypatch
+) -> None:
+    """--rank-pool K: the pool is what the filter fills for K x --grasps, and the grasps
+    kept are the --grasps of it that the model folder's evaluator scores highest, in draw
+    order; the report says so."""
+    import dataclasses
+    import shutil
+
+    import torch
+
+    from equigrasp.core.evaluator import GraspEvaluator
+    from equigrasp.evaluate import experiments
+
+    ranked_dir = tmp_path / "ranked_model"
+    shutil.copytree(model_dir, ranked_dir)
+    torch.manual_seed(0)
+    scorer = GraspEvaluator()
+    scorer.save_pretrained(ranked_dir)
+    real = experiments._draw
+    checked = []
+
+    def spy(model, points, settings, index, extra=None, camera=None, evaluator=None):
+        gen, info = real(model, points, settings, index, extra, camera, evaluator)
+        assert evaluator is not None and settings.rank_pool == 2
+        plain = dataclasses.replace(settings, grasps=2 * settings.grasps, rank_pool=0)
+        pool, pinfo = real(model, points, plain, index, extra, camera)
+        passed = len(pool) - int(pinfo["filter_short"])
+        score = scorer.score(points, torch.as_tensor(pool[:passed])).numpy()
+        best = np.sort(np.argsort(-score, kind="stable")[: settings.grasps])
+        want = np.concatenate([pool[:passed][best], pool[passed:]])[: settings.grasps]
+        np.testing.assert_array_equal(gen, want)
+        checked.append(passed > settings.grasps)
+        return gen, info
+
+    monkeypatch.setattr(experiments, "_draw", spy)
+    opts = ["--no-sim", "--grasps", "6", "--collision-filter", "--rank-pool", "2"]
+    res = _run(ranked_dir, tmp_path / "r", *opts)
+    assert res["settings"]["rank_pool"] == 2 and any(checked), "no pool to rank"
+    md = next((tmp_path / "r").glob("*.md")).read_text()
+    assert "12 grasps filled through it, of which the 6 the grasp evaluator scores" in md

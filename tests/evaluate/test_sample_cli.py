@@ -217,6 +217,9 @@ def test_sample_errors(cloud_file: Path, mug_points: np.ndarray, tmp_path: Path,
             [*base, "--no-filter-collisions", "--density-floor", "0.5"],
             "--density-floor is part of the collision filter",
         ),
+        ([*base, "--rank", "1"], "--rank must be an integer in [2, 10], got 1"),
+        ([*base, "--rank", "3", "--keep-invalid"], "--rank ranks the filtered grasps"),
+        ([*base, "--rank", "3"], "rank needs a grasp evaluator; full has none"),
         ([*base, "--device", cuda], f"--device='{cuda}' but"),
         ([*base, "--device", "gpu"], "--device"),
         ([*base, "--steps", "0"], "--steps must be in [1, 1000]"),
@@ -263,7 +266,12 @@ def _check_capture(path: Path, tmp_path: Path, capsys) -> None:
     z = np.load(out)
     assert z["points"].shape == (512, 3)  # the partial model's training count
     assert z["grasps"].shape == (8, 4, 4) and np.isfinite(z["grasps"]).all()
-    assert png.is_file()
+    assert png.is_file() and "score" not in z
+    ranked = tmp_path / "ranked.npz"
+    assert main([*argv, "--key", "smoothed_object_pc", "--rank", "3", "--out", str(ranked)]) == 0
+    r = np.load(ranked)
+    assert r["grasps"].shape == (8, 4, 4) and ((r["score"] > 0) & (r["score"] < 1)).all()
+    assert json.loads(str(r["meta"]))["rank"] == 3
 
 
 def test_capture_needs_explicit_key_standin(tmp_path: Path, capsys) -> None:

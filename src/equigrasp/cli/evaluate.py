@@ -226,6 +226,9 @@ def _check_args(args: argparse.Namespace) -> None:
     floor = getattr(args, "density_floor", None)
     if floor is not None and not (math.isfinite(floor) and 0.0 < floor <= 1.0):
         raise ValueError(f"--density-floor must be a share in (0, 1], got {floor}")
+    rank = getattr(args, "rank_pool", None)
+    if rank is not None and not 2 <= rank <= 10:
+        raise ValueError(f"--rank-pool must be an integer in [2, 10], got {rank}")
     if not getattr(args, "collision_filter", False):
         for option, given in (
             ("--collision-margin", margin),
@@ -233,6 +236,7 @@ def _check_args(args: argparse.Namespace) -> None:
             ("--filter-points", extra),
             ("--hidden-limit", hidden),
             ("--density-floor", floor),
+            ("--rank-pool", rank),
         ):
             if given is not None:
                 raise ValueError(f"{option} needs --collision-filter")
@@ -303,6 +307,7 @@ def _check_compare_args(args: argparse.Namespace) -> None:
         ("--filter-points", getattr(args, "filter_points", None) is not None),
         ("--hidden-limit", getattr(args, "hidden_limit", None) is not None),
         ("--density-floor", getattr(args, "density_floor", None) is not None),
+        ("--rank-pool", getattr(args, "rank_pool", None) is not None),
     ):
         if given:
             raise ValueError(f"{option} is for one model (--model), not for --compare")
@@ -531,6 +536,16 @@ def _run(args: argparse.Namespace) -> int:
         for exp in ("partial" if partial else "average", "consistency", "timing"):
             _run(argparse.Namespace(**{**vars(args), "experiment": exp}))
         return 0
+    evaluator = None
+    if getattr(args, "rank_pool", None) is not None:
+        from equigrasp.core.evaluator import GraspEvaluator, has_evaluator
+
+        if not has_evaluator(model_dir):
+            raise ValueError(
+                f"--rank-pool needs a grasp evaluator beside the model; {model_dir} has none "
+                "(the shipped partial model has one: docs/notes/grasp_evaluator.md)"
+            )
+        evaluator = GraspEvaluator.from_pretrained(model_dir)
     dtype = torch.float64 if args.dtype == "float64" else torch.float32
     model = load_model(model_dir, device=args.device, dtype=dtype)
     model.eval()
@@ -565,6 +580,7 @@ def _run(args: argparse.Namespace) -> int:
         filter_points=int(getattr(args, "filter_points", None) or 0),
         hidden_limit=getattr(args, "hidden_limit", None),
         density_floor=getattr(args, "density_floor", None),
+        rank_pool=int(getattr(args, "rank_pool", None) or 0),
     )
     progress = not args.no_progress
     num_points = d.get("num_points")
@@ -601,6 +617,7 @@ def _run(args: argparse.Namespace) -> int:
                 rotations=args.rotations or 3,
                 views=args.views,
                 progress=progress,
+                evaluator=evaluator,
             )
         else:
             res = run_average(
@@ -611,6 +628,7 @@ def _run(args: argparse.Namespace) -> int:
                 num_points=num_points,
                 rotations=args.rotations or 3,
                 progress=progress,
+                evaluator=evaluator,
             )
         if args.references and exp in ("average", "partial"):
             res["references"] = _references(model, records, settings, res["settings"], progress)
@@ -821,6 +839,14 @@ def add_parser(subparsers: Any) -> None:
         help="--collision-filter: also drop grasps whose density among all drawn grasps is "
         "below this share (0-1] of their median (equigrasp.gripper.relative_density: the "
         "isolated draws, which fail more often); default none",
+    )
+    p.add_argument(
+        "--rank-pool",
+        type=int,
+        default=None,
+        help="--collision-filter: fill this many times --grasps through the filter and keep "
+        "the --grasps that the model's grasp evaluator scores highest (2-10; the model folder "
+        "must hold evaluator.safetensors, as the shipped partial model's does); default none",
     )
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--no-progress", action="store_true")

@@ -22,7 +22,9 @@ the cloud's own frame. Grasps whose open hand (its boxes grown by ``--collision-
 draws share (density under ``--density-floor``, 0.22, of the drawn grasps' median); the
 model draws again until ``--num`` pass (at most ``--max-draws`` draws);
 ``--no-filter-collisions`` writes the model's own draw, ``--keep-invalid`` one whole draw
-with the failing grasps marked ``valid = false``. A
+with the failing grasps marked ``valid = false``. ``--rank K`` fills K x ``--num`` through
+the filters and keeps the ``--num`` that the model's grasp evaluator scores most likely to
+hold (the shipped ``partial`` model has one), written with their ``score``. A
 ``.npy`` holding a pickled dict (e.g. a RealSense capture) is only read with ``--key NAME``,
 which is the explicit opt-in to unpickling: pass it only for files you trust.
 
@@ -30,7 +32,8 @@ Outputs: ``.npz`` with ``grasps (n, 4, 4)`` (hand poses: origin at the hand base
 approach, x closing), ``pregrasps (n, 4, 4)`` (moved back by ``--pregrasp`` metres along the
 approach axis), ``tcp (n, 4, 4)`` (the point between the pads), ``position (n, 3)``,
 ``quaternion_xyzw (n, 4)``, ``width (n,)`` (estimated opening, m), ``valid (n,)``,
-``collision_points (n,)`` and ``density (n,)`` (with the filter), ``points``
+``collision_points (n,)`` and ``density (n,)`` (with the filter), ``score (n,)`` (with
+``--rank``), ``points``
 (the cloud given to the model) and ``meta`` (a JSON string: the model, its ``model_type``, the
 seed, the ODE options used, ``null`` for a baseline); or ``.json`` with the same as nested
 lists.
@@ -135,6 +138,11 @@ def _check_args(args: argparse.Namespace) -> None:
     if floor and not args.filter_collisions:
         raise ValueError("--density-floor is part of the collision filter: it has no effect "
                          "with --no-filter-collisions")  # fmt: skip
+    if args.rank is not None and not 2 <= args.rank <= 10:
+        raise ValueError(f"--rank must be an integer in [2, 10], got {args.rank}")
+    if args.rank is not None and (not args.filter_collisions or args.keep_invalid):
+        raise ValueError("--rank ranks the filtered grasps: it needs the collision filter "
+                         "and no --keep-invalid")  # fmt: skip
     if args.out and Path(args.out).suffix.lower() not in (".npz", ".json"):
         raise ValueError(f"--out must end in .npz or .json, got {args.out}")
     if args.device is not None:
@@ -247,6 +255,7 @@ def _run(args: argparse.Namespace) -> int:
             pregrasp_distance=args.pregrasp,
             density_floor=floor,
             allow_out_of_range=args.allow_out_of_range,
+            rank=args.rank,
         )
     dt = time.perf_counter() - t0
     for w in caught:
@@ -275,6 +284,7 @@ def _run(args: argparse.Namespace) -> int:
         "filter_collisions": bool(args.filter_collisions),
         "collision_margin": margin if args.filter_collisions else None,
         "density_floor": floor,
+        "rank": args.rank,
         "draws": res.draws,
         "frame": "input cloud, metres; hand frame: origin at the hand base, +z approach, x closing",
     }
@@ -293,6 +303,8 @@ def _run(args: argparse.Namespace) -> int:
         arrays["table_clearance"] = res.table_clearance
     if res.density is not None:
         arrays["density"] = res.density
+    if res.score is not None:
+        arrays["score"] = res.score
     if args.out:
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -400,6 +412,14 @@ def add_parser(subparsers: Any) -> None:
         help="with the collision filter, also drop grasps whose density among all drawn "
         "grasps is below this share of their median: the isolated draws, which fail more "
         "often (default 0.22; 0: off)",
+    )
+    p.add_argument(
+        "--rank",
+        type=int,
+        default=None,
+        help="fill this many times --num through the filters (2-10) and keep the --num that "
+        "the model's grasp evaluator scores most likely to hold (the partial model has one; "
+        "on real objects' partial views 3 held 3.5 points more, at a wider spread)",
     )
     p.add_argument(
         "--keep-invalid",

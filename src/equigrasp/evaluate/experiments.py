@@ -100,6 +100,11 @@ class EvalSettings:
             drawn grasps is below this share of their median
             (:func:`~equigrasp.gripper.relative_density`): the isolated draws, which fail
             more often; ``None`` = no such test.
+        rank_pool: with ``collision_filter``, draw ``rank_pool * grasps`` grasps at a time
+            and fill that many through the filter, then keep the ``grasps`` of them that
+            the model's grasp evaluator (:mod:`equigrasp.core.evaluator`) scores highest, in
+            draw order; without an evaluator (a control), the first ``grasps`` passing
+            ones of the same pool. ``0`` = no ranking.
     """
 
     grasps: int = 100
@@ -118,6 +123,7 @@ class EvalSettings:
     filter_points: int = 0
     hidden_limit: float | None = None
     density_floor: float | None = None
+    rank_pool: int = 0
 
     def sim_config(self) -> Any:
         """The simulator's :class:`~equigrasp.sim.mujoco_sim.SimConfig` for these settings."""
@@ -256,6 +262,7 @@ def _draw(
     index: int,
     extra: np.ndarray | None = None,
     camera: np.ndarray | None = None,
+    evaluator: Any = None,
 ) -> tuple[np.ndarray, dict[str, float] | None]:
     """``settings.grasps`` generated grasps ``(n, 4, 4)`` (float64) for ``points (N, 3)``,
     through the collision filter when ``settings.collision_filter`` (see
@@ -263,21 +270,28 @@ def _draw(
     ``settings.hidden_limit`` the hand's hidden share from ``camera (3,)``), with
     ``{"filter_pass": % of drawn grasps passing, "filter_draws": draws made, "filter_short":
     grasps filled in from failing ones}``; else ``None``. With ``settings.density_floor``
-    a grasp passes only if it is also dense enough among all grasps drawn so far."""
+    a grasp passes only if it is also dense enough among all grasps drawn so far; with
+    ``settings.rank_pool``, the pool is ranked by ``evaluator`` (a
+    :class:`~equigrasp.core.evaluator.GraspEvaluator`; ``None``: the pool's first
+    passing grasps)."""
     from equigrasp.gripper import hidden_hand_share, points_in_gripper, relative_density
 
     ref = next(model.parameters())
 
+    pool = settings.grasps * max(1, int(settings.rank_pool))
+
     def sample(key: tuple[int, ...]) -> np.ndarray:
         out = model.sample(
             points.to(ref.device),
-            settings.grasps,
+            pool,
             generator=_generator(model, settings.seed, index, *key),
             **sampler_options(model, settings),
         )
         return out.double().cpu().numpy()
 
     if not settings.collision_filter:
+        if settings.rank_pool:
+            raise ValueError("rank_pool ranks the collision filter's grasps")
         return sample((11,)), None
     n = settings.grasps
     cloud = points.double().cpu().numpy()
@@ -302,7 +316,7 @@ def _draw(
         if settings.density_floor is not None:  # over all drawn so far
             sparse = relative_density(G) < float(settings.density_floor)
         passed = int(((H == 0) & ~sparse).sum())
-        if passed >= n:
+        if passed >= pool:
             break
     # passing grasps first, in draw order; the rest by their hits, the sparse last of those
     order = np.lexsort((np.arange(len(G)), sparse, H))
@@ -311,6 +325,11 @@ def _draw(
         "filter_draws": float(len(drawn)),
         "filter_short": float(max(0, n - passed)),
     }
+    if settings.rank_pool and evaluator is not None and passed > 0:
+        first = order[: min(passed, pool)]
+        score = evaluator.score(points, torch.as_tensor(G[first])).cpu().numpy()
+        best = first[np.sort(np.argsort(-score, kind="stable")[:n])]
+        order = np.concatenate([best, order[passed:]])
     return G[order[:n]], info
 
 
@@ -335,8 +354,12 @@ def run_average(
     views: int = 3,
     progress: bool = True,
     oracle: bool = False,
+    evaluator: Any = None,
 ) -> dict[str, Any]:
     """EMD (+ simulated success) over ``rotations`` (x ``views`` for partial clouds).
+
+    ``evaluator``: the :class:`~equigrasp.core.evaluator.GraspEvaluator` that ranks the
+    filtered pool when ``settings.rank_pool`` is set (``None`` there: the unranked control).
 
     ``oracle=True`` replaces the model's samples by ``settings.grasps`` of the object's own
     successful grasps, drawn from those the EMD does not compare against: the floor of the
@@ -379,7 +402,7 @@ def run_average(
                 else None
             )
             camera = ds.camera(i) if settings.hidden_limit is not None else None
-            gen, info = _draw(model, item["points"], settings, i, extra, camera)
+            gen, info = _draw(model, item["points"], settings, i, extra, camera, evaluator)
         row = {
             "name": item["name"],
             "category": item["category"],

@@ -114,6 +114,12 @@ def _filter_note(res: dict[str, Any]) -> str:
         if floor is not None
         else ""
     )
+    pool = int(s.get("rank_pool") or 0)
+    if pool:
+        dense += (
+            f"; {pool * int(s['grasps'])} grasps filled through it, of which the"
+            f" {s['grasps']} the grasp evaluator scores highest are kept"
+        )
     return (
         f" Collision filter on {seen} (hand boxes grown by "
         f"{1000 * float(s['collision_margin']):g} mm{hidden}, up to {s['filter_draws']} draws)"

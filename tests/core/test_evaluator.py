@@ -1,0 +1,98 @@
+"""The grasp evaluator: invariance under a joint rigid motion, its nearest-points crop,
+save/load, and that it learns a rule that depends on where the hand is."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import roma
+import torch
+
+from equigrasp.core.evaluator import (
+    EVALUATOR_CONFIG,
+    GraspEvaluator,
+    GraspEvaluatorConfig,
+    has_evaluator,
+)
+
+
+def _poses(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    T = torch.eye(4, dtype=R.dtype).expand(*R.shape[:-2], 4, 4).clone()
+    T[..., :3, :3], T[..., :3, 3] = R, t
+    return T
+
+
+def test_score_is_invariant_to_a_joint_rigid_motion_in_float64() -> None:
+    torch.manual_seed(0)
+    m = GraspEvaluator().double()
+    P = torch.randn(2, 300, 3, dtype=torch.float64) * 0.05
+    G = _poses(
+        roma.random_rotmat((2, 40), dtype=torch.float64), torch.randn(2, 40, 3).double() * 0.05
+    )
+    for _ in range(3):
+        A = _poses(roma.random_rotmat(dtype=torch.float64), torch.randn(3, dtype=torch.float64))
+        moved = m(P @ A[:3, :3].T + A[:3, 3], A @ G)
+        torch.testing.assert_close(moved, m(P, G), rtol=0, atol=1e-12)
+    # a grasp moved alone (the cloud not) scores differently
+    assert (m(P, A @ G) - m(P, G)).abs().max() > 1e-3
+
+
+def test_only_the_points_nearest_the_hand_count() -> None:
+    """Points beyond the ``points`` nearest the hand centre do not change the score."""
+    torch.manual_seed(1)
+    m = GraspEvaluator(GraspEvaluatorConfig(points=16)).double()
+    near = torch.randn(1, 16, 3, dtype=torch.float64) * 0.01 + torch.tensor([0, 0, 0.07]).double()
+    far = torch.randn(1, 50, 3, dtype=torch.float64) * 0.01 + 1.0
+    G = torch.eye(4, dtype=torch.float64)[None, None]
+    torch.testing.assert_close(m(torch.cat([near, far], 1), G), m(near, G), rtol=0, atol=0)
+    assert (m(torch.cat([near[:, :8], far], 1), G) - m(near, G)).abs().item() > 1e-6
+
+
+def test_save_load_round_trip_and_errors(tmp_path: Path) -> None:
+    m = GraspEvaluator(GraspEvaluatorConfig(width=32))
+    assert not has_evaluator(tmp_path)
+    m.save_pretrained(tmp_path, metadata={"note": "x"})
+    assert has_evaluator(tmp_path)
+    back = GraspEvaluator.from_pretrained(tmp_path)
+    P, G = torch.randn(200, 3) * 0.05, torch.eye(4).repeat(5, 1, 1)
+    torch.testing.assert_close(back.score(P, G), m.score(P, G), rtol=0, atol=0)
+    assert back.score(P, G[:0]).shape == (0,)
+    (tmp_path / EVALUATOR_CONFIG).write_text("{")
+    with pytest.raises(ValueError, match="corrupt grasp evaluator config"):
+        GraspEvaluator.from_pretrained(tmp_path)
+    with pytest.raises(FileNotFoundError, match="grasp evaluator file not found"):
+        GraspEvaluator.from_pretrained(tmp_path / "none")
+
+
+def test_learns_whether_the_fingers_hold_a_point() -> None:
+    """A learning test: the label is whether a cloud point lies between the fingertips
+    (a rule in the hand's frame); 300 steps take the held-out accuracy from chance to
+    above 90%."""
+    torch.manual_seed(0)
+    gen = torch.Generator().manual_seed(0)
+
+    def batch(n: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        P = torch.rand(n, 64, 3, generator=gen) * 0.2 - 0.1
+        R = roma.random_rotmat(n * 8, device=None).reshape(n, 8, 3, 3)
+        t = torch.rand(n, 8, 3, generator=gen) * 0.2 - 0.1 - 0.1034 * R[..., 2]
+        G = _poses(R, t)
+        q = torch.einsum("bmji,bmnj->bmni", R, P[:, None] - t[:, :, None])
+        inside = ((q[..., 0].abs() < 0.04) & (q[..., 1].abs() < 0.02)) & (
+            (q[..., 2] - 0.1034).abs() < 0.02
+        )
+        return P, G, inside.any(-1).float()
+
+    m = GraspEvaluator(GraspEvaluatorConfig(points=32, width=64))
+    opt = torch.optim.Adam(m.parameters(), lr=3e-3)
+    P, G, y = batch(64)
+    acc0 = ((m(P, G) > 0).float() == y).float().mean()
+    for _ in range(300):
+        Pb, Gb, yb = batch(16)
+        loss = torch.nn.functional.binary_cross_entropy_with_logits(m(Pb, Gb), yb)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    acc = ((m(P, G) > 0).float() == y).float().mean()
+    assert 0.2 < y.mean() < 0.8
+    assert acc > 0.9 and acc > acc0 + 0.2
