@@ -214,6 +214,8 @@ def test_rank_keeps_the_pool_grasps_the_evaluator_scores_highest(
             part.predict(view, 10, rank=bad)
     with pytest.raises(ValueError, match="it needs filter_collisions"):
         part.predict(view, 10, rank=3, filter_collisions=False)
+    with pytest.raises(ValueError, match="num_grasps x rank must be at most 10000"):
+        part.predict(view, 4000, rank=3)
 
 
 def test_predict_defaults_to_rkmk4_with_12_steps(gen: GraspGenerator, mug: np.ndarray) -> None:

@@ -563,6 +563,10 @@ class GraspGenerator:
             ):
                 raise ValueError(f"rank must be an integer in [2, 10] or None, got {rank!r}")
             rank = int(rank)
+            if n * rank > MAX_GRASPS:
+                raise ValueError(
+                    f"num_grasps x rank must be at most {MAX_GRASPS}, got {n} x {rank}"
+                )
             if self.evaluator is None:
                 raise ValueError(f"rank needs a grasp evaluator; {self.name} has none")
             if not filter_collisions or keep_invalid:
