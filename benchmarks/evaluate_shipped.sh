@@ -105,6 +105,9 @@ partial_filter() {
 partial_filter filtered
 partial_filter filtered_dense --filter-points 4096  # 4096 more points of each view in the filter
 partial_filter density --density-floor 0.22         # and the density floor (predict's default)
+# ranked by the grasp evaluator beside the partial model (predict's rank=3; needs its
+# evaluator.safetensors: docs/TRAINING.md)
+partial_filter ranked --density-floor 0.22 --rank-pool 3
 # timing alone (nothing else running), 2 threads
 "$PY" -m equigrasp.cli evaluate --model "$M/paper_so3" --experiment timing --threads 2 \
   --no-progress --label "paper_so3" --out "$OUT/paper_so3" > "$OUT/paper_so3/timing.log" 2>&1
