@@ -16,8 +16,9 @@ its loss and ROC AUC), Adam at ``--lr`` with a cosine decay, ``--views`` views x
 ``eval``: ``equigrasp evaluate --experiment partial`` with ``predict``'s default filter
 (3 mm, density floor 0.22) and ``--rank-pool`` ``--pool``: ``--pool`` times 100 grasps
 filled through the filter per view, the 100 that the evaluator scores highest kept
-(``--control``: the first 100 passing ones of the same pool, in draw order, which the
-CLI does not offer). Writes ``partial.json`` in the evaluation's format, for
+(``--threshold P``: those whose success probability is at least ``P``, in draw order,
+then the best others; ``--control``: the first 100 passing ones of the same pool, in draw
+order; the CLI offers neither). Writes ``partial.json`` in the evaluation's format, for
 ``scripts/compare_evaluations.py``.
 """
 
@@ -127,13 +128,18 @@ def evaluate(args: argparse.Namespace) -> None:
     if args.objects:
         recs = pick_per_category(recs, args.objects)
     settings = ex.EvalSettings(
-        collision_filter=True, collision_margin=0.003, density_floor=0.22, rank_pool=args.pool
+        collision_filter=True,
+        collision_margin=0.003,
+        density_floor=0.22,
+        rank_pool=args.pool,
+        rank_threshold=args.threshold,
     )
     with torch.no_grad():
         res = ex.run_average(
             model, recs, settings, cloud="partial", progress=False, evaluator=scorer
         )
     res["evaluator"] = {"control": args.control, "path": args.evaluator}
+    res["evaluator"]["threshold"] = args.threshold
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "partial.json").write_text(json.dumps(res, indent=1))
@@ -158,6 +164,7 @@ def main() -> None:
     e.add_argument("--out", required=True)
     e.add_argument("--pool", type=int, default=3)
     e.add_argument("--control", action="store_true")
+    e.add_argument("--threshold", type=float, default=None)
     e.add_argument("--model", default="partial")
     e.add_argument("--root", default="v4")
     e.add_argument("--split", default="val")

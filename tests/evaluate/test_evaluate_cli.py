@@ -787,3 +787,31 @@ def test_rank_pool_keeps_the_pool_grasps_the_evaluator_scores_highest(
     assert res["settings"]["rank_pool"] == 2 and any(checked), "no pool to rank"
     md = next((tmp_path / "r").glob("*.md")).read_text()
     assert "12 grasps filled through it, of which the 6 the grasp evaluator scores" in md
+
+
+def test_rank_threshold_keeps_the_likely_grasps_in_draw_order(model_dir: Path) -> None:
+    """``rank_threshold`` P: the pool's grasps scored at least P, in draw order, then the
+    best of the others."""
+    import dataclasses
+
+    import torch
+
+    from equigrasp.baselines import load_model
+    from equigrasp.core.evaluator import GraspEvaluator
+    from equigrasp.evaluate.experiments import EvalSettings, _draw
+
+    torch.manual_seed(0)
+    model, scorer = load_model(model_dir).eval(), GraspEvaluator()
+    pts = torch.as_tensor(np.random.default_rng(0).normal(0, 0.03, (256, 3)), dtype=torch.float32)
+    base = EvalSettings(grasps=6, steps=3, collision_filter=True, collision_margin=0.0)
+    pool, info = _draw(model, pts, dataclasses.replace(base, grasps=18), 0)
+    passed = len(pool) - int(info["filter_short"])
+    p = torch.sigmoid(scorer.score(pts, torch.as_tensor(pool[:passed]))).numpy()
+    k = len(p) // 2  # a threshold between two scores, so rounding cannot move a grasp
+    threshold = float(np.sort(p)[k - 1 : k + 1].mean())
+    ranked = dataclasses.replace(base, rank_pool=3, rank_threshold=threshold)
+    gen, _ = _draw(model, pts, ranked, 0, evaluator=scorer)
+    good, rest = np.flatnonzero(p >= threshold), np.flatnonzero(p < threshold)
+    want = np.concatenate([pool[good], pool[rest[np.argsort(-p[rest])]], pool[passed:]])
+    np.testing.assert_array_equal(gen, want[:6])
+    assert passed > 6 and len(good) < passed, "nothing to rank: the test checks nothing"

@@ -105,6 +105,9 @@ class EvalSettings:
             the model's grasp evaluator (:mod:`equigrasp.core.evaluator`) scores highest, in
             draw order; without an evaluator (a control), the first ``grasps`` passing
             ones of the same pool. ``0`` = no ranking.
+        rank_threshold: with ``rank_pool``, keep instead the pool's grasps whose success
+            probability is at least this, in draw order, then the best of the others
+            (fewer leave the spread of the draw); ``None`` = the highest scored.
     """
 
     grasps: int = 100
@@ -124,6 +127,7 @@ class EvalSettings:
     hidden_limit: float | None = None
     density_floor: float | None = None
     rank_pool: int = 0
+    rank_threshold: float | None = None
 
     def sim_config(self) -> Any:
         """The simulator's :class:`~equigrasp.sim.mujoco_sim.SimConfig` for these settings."""
@@ -328,7 +332,12 @@ def _draw(
     if settings.rank_pool and evaluator is not None and passed > 0:
         first = order[: min(passed, pool)]
         score = evaluator.score(points, torch.as_tensor(G[first])).cpu().numpy()
-        best = first[np.sort(np.argsort(-score, kind="stable")[:n])]
+        if settings.rank_threshold is None:
+            best = first[np.sort(np.argsort(-score, kind="stable")[:n])]
+        else:
+            good = 1.0 / (1.0 + np.exp(-score)) >= float(settings.rank_threshold)
+            rest = np.flatnonzero(~good)
+            best = np.concatenate([first[good], first[rest[np.argsort(-score[rest])]]])
         order = np.concatenate([best, order[passed:]])
     return G[order[:n]], info
 
