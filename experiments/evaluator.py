@@ -109,6 +109,7 @@ def train(args: argparse.Namespace) -> None:
         "success_share": float(Y.mean()),
         "held_out_auc": round(held_out()[1], 4),
         "held_out_objects": sorted(held),
+        "training_objects": {"root": args.root, "split": args.split, "names": names},
         "command": {k: v for k, v in vars(args).items() if k != "cmd"},
     }
     model.save_pretrained(args.out, metadata=card)
@@ -153,6 +154,8 @@ def main() -> None:
     t = sub.add_parser("train")
     t.add_argument("--data", required=True)
     t.add_argument("--out", required=True)
+    t.add_argument("--root", default="v6", help="the data's benchmark (for the card)")
+    t.add_argument("--split", default="train", help="the data's split (for the card)")
     t.add_argument("--steps", type=int, default=2000)
     t.add_argument("--views", type=int, default=16)
     t.add_argument("--grasps", type=int, default=64)
