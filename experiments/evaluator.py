@@ -107,7 +107,7 @@ def train(args: argparse.Namespace) -> None:
     card = {
         "training_views": views,
         "success_share": float(Y.mean()),
-        "held_out_auc": round(held_out()[1], 4),
+        "held_out_auc": round(ha, 4),  # at the last step, which always logs
         "held_out_objects": sorted(held),
         "training_objects": {"root": args.root, "split": args.split, "names": names},
         "command": {k: v for k, v in vars(args).items() if k != "cmd"},

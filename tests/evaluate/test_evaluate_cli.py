@@ -725,7 +725,8 @@ def test_the_filter_points_cap_is_what_predict_checks() -> None:
 
 def test_run_average_refuses_filter_options_outside_their_filter() -> None:
     """The Python API checks what the CLI checks, before any work: the limit needs the
-    collision filter and partial clouds (their cameras), the density floor the filter."""
+    collision filter and partial clouds (their cameras), the density floor and the ranking
+    the filter."""
     import torch
 
     from equigrasp.evaluate.experiments import EvalSettings, run_average
@@ -744,6 +745,8 @@ def test_run_average_refuses_filter_options_outside_their_filter() -> None:
     ):
         with pytest.raises(ValueError, match="is a share in \\(0, 1\\] of the collision filter"):
             run_average(model, [], settings)
+    with pytest.raises(ValueError, match="rank_pool ranks the collision filter's grasps"):
+        run_average(model, [], EvalSettings(rank_pool=3))
 
 
 def test_rank_pool_keeps_the_pool_grasps_the_evaluator_scores_highest(

@@ -282,6 +282,7 @@ def _draw(
 
     ref = next(model.parameters())
 
+    # the grasps to fill through the filter (run_average allows rank_pool only with it)
     pool = settings.grasps * max(1, int(settings.rank_pool))
 
     def sample(key: tuple[int, ...]) -> np.ndarray:
@@ -294,8 +295,6 @@ def _draw(
         return out.double().cpu().numpy()
 
     if not settings.collision_filter:
-        if settings.rank_pool:
-            raise ValueError("rank_pool ranks the collision filter's grasps")
         return sample((11,)), None
     n = settings.grasps
     cloud = points.double().cpu().numpy()
@@ -386,6 +385,8 @@ def run_average(
         raise ValueError(
             f"density_floor (got {floor!r}) is a share in (0, 1] of the collision filter"
         )
+    if settings.rank_pool and not settings.collision_filter:
+        raise ValueError("rank_pool ranks the collision filter's grasps: it needs the filter")
     ref = next(model.parameters())
     ds = GraspDataset(
         list(records),
