@@ -1,4 +1,4 @@
-"""Train the grasp evaluator of ``partial`` and measure what ranking its grasps does.
+"""Train the grasp evaluator of a model and measure what ranking its grasps does.
 
 Usage::
 
@@ -8,18 +8,26 @@ Usage::
     python experiments/evaluator.py eval --evaluator runs/evd/model --root v4 --split val \
         --objects 5 --out runs/evd/eval_v4val [--control]
 
+and for ``full`` (whole clouds, one rotation each)::
+
+    python experiments/evaluator_data.py --out runs/evf/data --model full --cloud full \
+        --per-category laptop=300,mug=233,bowl=48,pencil=48 --views 1 --shard 0/2  # and 1/2
+    python experiments/evaluator.py train --data runs/evf/data --out runs/evf/model
+    python experiments/evaluator.py eval --evaluator runs/evf/model --model full \
+        --cloud full --out runs/evf/eval_v4val [--control]
+
 ``train``: the classifier of :mod:`equigrasp.core.evaluator` on the simulated outcomes of
 ``experiments/evaluator_data.py`` (training objects only; 10% of the objects held out for
 its loss and ROC AUC), Adam at ``--lr`` with a cosine decay, ``--views`` views x
 ``--grasps`` grasps a step; written with ``GraspEvaluator.save_pretrained``.
 
-``eval``: ``equigrasp evaluate --experiment partial`` with ``predict``'s default filter
-(3 mm, density floor 0.22) and ``--rank-pool`` ``--pool``: ``--pool`` times 100 grasps
-filled through the filter per view, the 100 that the evaluator scores highest kept
-(``--threshold P``: those whose success probability is at least ``P``, in draw order,
-then the best others; ``--control``: the first 100 passing ones of the same pool, in draw
-order; the CLI offers neither). Writes ``partial.json`` in the evaluation's format, for
-``scripts/compare_evaluations.py``.
+``eval``: ``equigrasp evaluate --experiment partial`` (``--cloud full``: ``average``) with
+``predict``'s default filter (3 mm, density floor 0.22) and ``--rank-pool`` ``--pool``:
+``--pool`` times 100 grasps filled through the filter per cloud, the 100 that the evaluator
+scores highest kept (``--threshold P``: those whose success probability is at least ``P``,
+in draw order, then the best others; ``--control``: the first 100 passing ones of the same
+pool, in draw order; the CLI offers neither). Writes ``partial.json`` (``average.json``) in
+the evaluation's format, for ``scripts/compare_evaluations.py``.
 """
 
 from __future__ import annotations
@@ -137,13 +145,14 @@ def evaluate(args: argparse.Namespace) -> None:
     )
     with torch.no_grad():
         res = ex.run_average(
-            model, recs, settings, cloud="partial", progress=False, evaluator=scorer
+            model, recs, settings, cloud=args.cloud, progress=False, evaluator=scorer
         )
     res["evaluator"] = {"control": args.control, "path": args.evaluator}
     res["evaluator"]["threshold"] = args.threshold
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "partial.json").write_text(json.dumps(res, indent=1))
+    name = "partial" if args.cloud == "partial" else "average"
+    (out / f"{name}.json").write_text(json.dumps(res, indent=1))
     s = res["summary"]
     print(json.dumps({"mean": s["mean"], "per_category": s["per_category"]}, indent=1))
 
@@ -169,6 +178,7 @@ def main() -> None:
     e.add_argument("--control", action="store_true")
     e.add_argument("--threshold", type=float, default=None)
     e.add_argument("--model", default="partial")
+    e.add_argument("--cloud", choices=("partial", "full"), default="partial")
     e.add_argument("--root", default="v4")
     e.add_argument("--split", default="val")
     e.add_argument("--objects", type=int, default=5)

@@ -1,18 +1,20 @@
-"""Simulated outcomes of the shipped ``partial`` model's filtered grasps on training views.
+"""Simulated outcomes of a shipped model's filtered grasps on training clouds.
 
 Usage: ``python experiments/evaluator_data.py --out runs/evaluator_data [--root v6]
 [--split train] [--per-category laptop=150,mug=233,bowl=40,pencil=40] [--views 2]
-[--grasps 200] [--shard 0/2]``
+[--grasps 200] [--shard 0/2] [--model partial --cloud partial]``
 
 For each object (the first ``n`` of its category in the split, in stored order) and each of
-``--views`` fixed partial views (one rotation; seed 1000, so no view of an evaluation), the
-model draws ``--grasps`` grasps through ``predict``'s default filter (3 mm collision filter on
-the seen points, density floor 0.22, up to 4 draws), and every one of them is simulated
-as the evaluation does (``SimConfig()`` defaults, gravity along the object's -z). One
-``<name>.npz`` per object holds ``points (V, 512, 3)``, ``grasps (V, G, 4, 4)`` (item frame,
-float32), ``success (V, G)`` and ``reason (V, G)`` (the simulator's reason codes, see
-``REASONS``); existing files are skipped, so a stopped run resumes. ``--shard i/n`` takes
-every n-th object from the i-th, to run n processes side by side.
+``--views`` fixed clouds (``--cloud partial``: partial views of one rotation; ``full``: whole
+clouds of ``--views`` rotations; seed 1000, so no cloud of an evaluation), the model draws
+``--grasps`` grasps through ``predict``'s default filter (3 mm collision filter on the
+cloud's points, density floor 0.22, up to 4 draws), and every one of them is simulated as
+the evaluation does (``SimConfig()`` defaults, gravity along the object's -z). One
+``<name>.npz`` per object holds ``points (V, N, 3)`` (512 points of a view, 1024 of a whole
+cloud), ``grasps (V, G, 4, 4)`` (item frame, float32), ``success (V, G)`` and
+``reason (V, G)`` (the simulator's reason codes, see ``REASONS``); existing files are
+skipped, so a stopped run resumes. ``--shard i/n`` takes every n-th object from the i-th,
+to run n processes side by side.
 
 These are the training examples of a grasp evaluator (``experiments/evaluator.py``): they
 come from the training split only.
@@ -46,6 +48,7 @@ def main() -> None:
     ap.add_argument("--views", type=int, default=2)
     ap.add_argument("--grasps", type=int, default=200)
     ap.add_argument("--model", default="partial")
+    ap.add_argument("--cloud", choices=("partial", "full"), default="partial")
     ap.add_argument("--shard", default="0/1")
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
@@ -73,9 +76,12 @@ def main() -> None:
         path = out / f"{rec.name}.npz"
         if path.exists():
             continue
-        ds = GraspDataset(
-            [rec], "val", cloud="partial", num_rotations=1, num_views=args.views, seed=1000
-        )
+        if args.cloud == "partial":
+            ds = GraspDataset(
+                [rec], "val", cloud="partial", num_rotations=1, num_views=args.views, seed=1000
+            )
+        else:
+            ds = GraspDataset([rec], "val", cloud="full", num_rotations=args.views, seed=1000)
         parts = rec.meta.get("parts")
         obj = as_sim_object(list(parts) if parts is not None else rec.mesh)
         pts, grs, ok, why = [], [], [], []
