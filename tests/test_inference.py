@@ -191,9 +191,10 @@ def test_rank_keeps_the_pool_grasps_the_evaluator_scores_highest(
     """``rank=3``: the pool is what ``predict`` would fill for 3x the grasps (same seed),
     and the grasps kept are its ``num_grasps`` best by the shipped partial model's
     evaluator, in draw order, with their probabilities; without an evaluator, a filter or
-    with a bad factor it refuses."""
+    with a bad factor it refuses. ``full`` has its own evaluator, ``full_noaug`` none."""
     part = GraspGenerator.from_pretrained("partial")
-    assert part.evaluator is not None and gen.evaluator is None
+    noaug = GraspGenerator.from_pretrained("full_noaug")
+    assert part.evaluator is not None and gen.evaluator is not None and noaug.evaluator is None
     view = sample_partial(make_object("mug", 5).mesh, [0.3, -0.4, 0.87], 512, 0)
     opts = {"seed": 3, "steps": 3}
     pool = part.predict(view, 30, **opts)
@@ -207,8 +208,8 @@ def test_rank_keeps_the_pool_grasps_the_evaluator_scores_highest(
     np.testing.assert_allclose(ranked.score, 1 / (1 + np.exp(-logit[best])), rtol=1e-5)
     assert ranked.score.min() >= np.sort(1 / (1 + np.exp(-logit)))[-10] - 1e-5
     assert len(ranked[:4].score) == 4  # per-grasp, like the other arrays
-    with pytest.raises(ValueError, match="rank needs a grasp evaluator; full has none"):
-        gen.predict(view, 10, rank=3)
+    with pytest.raises(ValueError, match="rank needs a grasp evaluator; full_noaug has none"):
+        noaug.predict(view, 10, rank=3)
     for bad in (1, 11, 2.5, True):
         with pytest.raises(ValueError, match="rank must be an integer in"):
             part.predict(view, 10, rank=bad)

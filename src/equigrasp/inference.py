@@ -520,9 +520,10 @@ class GraspGenerator:
             rank: fill ``rank * num_grasps`` grasps (2-10) through the filters and return
                 the ``num_grasps`` of them that the grasp evaluator scores most likely to
                 hold, in draw order, with their ``score``; needs the filter and an
-                evaluator (the shipped ``partial`` model has one). On real objects' partial
-                views ``rank=3`` held 3.5 points more at a wider spread (EMD 0.61 -> 0.80;
-                docs/notes/grasp_evaluator.md). ``None``: no ranking.
+                evaluator (the shipped ``partial`` and ``full`` models have one). ``rank=3``
+                held 3.5 points more on real objects' partial views, and took ``full``
+                from 93.0% to 97.8% on v4's test split, at a wider spread (EMD +0.09 to
+                +0.19; docs/notes/grasp_evaluator.md). ``None``: no ranking.
 
         Raises:
             ValueError: bad arguments or a cloud that fails the checks (one line each);

@@ -543,7 +543,7 @@ def _run(args: argparse.Namespace) -> int:
         if not has_evaluator(model_dir):
             raise ValueError(
                 f"--rank-pool needs a grasp evaluator beside the model; {model_dir} has none "
-                "(the shipped partial model has one: docs/notes/grasp_evaluator.md)"
+                "(the shipped full and partial models have one: docs/notes/grasp_evaluator.md)"
             )
         evaluator = GraspEvaluator.from_pretrained(model_dir)
     dtype = torch.float64 if args.dtype == "float64" else torch.float32

@@ -24,7 +24,7 @@ model draws again until ``--num`` pass (at most ``--max-draws`` draws);
 ``--no-filter-collisions`` writes the model's own draw, ``--keep-invalid`` one whole draw
 with the failing grasps marked ``valid = false``. ``--rank K`` fills K x ``--num`` through
 the filters and keeps the ``--num`` that the model's grasp evaluator scores most likely to
-hold (the shipped ``partial`` model has one), written with their ``score``. A
+hold (the shipped ``full`` and ``partial`` models have one), written with their ``score``. A
 ``.npy`` holding a pickled dict (e.g. a RealSense capture) is only read with ``--key NAME``,
 which is the explicit opt-in to unpickling: pass it only for files you trust.
 
@@ -418,8 +418,8 @@ def add_parser(subparsers: Any) -> None:
         type=int,
         default=None,
         help="fill this many times --num through the filters (2-10) and keep the --num that "
-        "the model's grasp evaluator scores most likely to hold (the partial model has one; "
-        "on real objects' partial views 3 held 3.5 points more, at a wider spread)",
+        "the model's grasp evaluator scores most likely to hold (full and partial have one; "
+        "on every test set 3 held more, at a wider spread)",
     )
     p.add_argument(
         "--keep-invalid",
