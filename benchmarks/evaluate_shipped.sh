@@ -78,6 +78,14 @@ wait
   "${FILTER[@]}" --density-floor 0.22 --model "$M/full" --label full --out "$OUT/real/density" \
   > "$OUT/real/density/average.log" 2>&1 &
 wait
+# ... ranked by the grasp evaluator beside full (predict's rank=3)
+mkdir -p "$OUT/full/v4_ranked" "$OUT/real/ranked"
+RANK=("${FILTER[@]}" --density-floor 0.22 --rank-pool 3 --model "$M/full" --label full)
+"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N" --set data.root=v4 \
+  "${RANK[@]}" --out "$OUT/full/v4_ranked" > "$OUT/full/v4_ranked/average.log" 2>&1 &
+"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --set data.root=real \
+  "${RANK[@]}" --out "$OUT/real/ranked" > "$OUT/real/ranked/average.log" 2>&1 &
+wait
 # full_noaug on v4's test split and the real set, unfiltered and through predict's defaults
 mkdir -p "$OUT/full_noaug/v4" "$OUT/full_noaug/real" "$OUT/full_noaug/real_density"
 "$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N" --set data.root=v4 \
