@@ -423,18 +423,20 @@ def test_filtered_results_on_a_card_are_those_of_its_files() -> None:
 
 @pytest.mark.parametrize("name", ["partial", "full"])
 def test_the_grasp_evaluators_were_trained_on_training_objects_only(name: str) -> None:
-    """The grasp evaluator beside ``name`` loads, and every object it was trained on is
-    a training object of benchmark v6 (whose objects are v4's; v6 overlays new labels) and
-    none of its validation or test objects."""
+    """The grasp evaluator beside ``name`` loads, was trained on the grasps of the shipped
+    checkpoint (its step count), and every object it was trained on is a training object of
+    benchmark v6 (whose objects are v4's; v6 overlays new labels) and none of its validation
+    or test objects."""
     import numpy as np
 
     from equigrasp.core.evaluator import EVALUATOR_CONFIG, GraspEvaluator
     from equigrasp.data.sources import BUILTIN_BENCHMARKS
+    from equigrasp.pretrained import model_card
 
     folder = MODELS / name
     GraspEvaluator.from_pretrained(folder)
     meta = json.loads((folder / EVALUATOR_CONFIG).read_text())["metadata"]
-    assert meta["trained_for"].startswith(f"{name} (")
+    assert meta["trained_for"] == f"{name} ({model_card(name)['training_steps']} steps)"
     used = meta["training_objects"]
     assert (used["root"], used["split"]) == ("v6", "train") and len(used["names"]) > 400
     root = BUILTIN_BENCHMARKS["v4"]
