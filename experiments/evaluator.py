@@ -142,6 +142,7 @@ def evaluate(args: argparse.Namespace) -> None:
         density_floor=0.22,
         rank_pool=args.pool,
         rank_threshold=args.threshold,
+        refine_steps=args.refine,
     )
     with torch.no_grad():
         res = ex.run_average(
@@ -149,6 +150,7 @@ def evaluate(args: argparse.Namespace) -> None:
         )
     res["evaluator"] = {"control": args.control, "path": args.evaluator}
     res["evaluator"]["threshold"] = args.threshold
+    res["evaluator"]["refine"] = args.refine
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     name = "partial" if args.cloud == "partial" else "average"
@@ -177,6 +179,7 @@ def main() -> None:
     e.add_argument("--pool", type=int, default=3)
     e.add_argument("--control", action="store_true")
     e.add_argument("--threshold", type=float, default=None)
+    e.add_argument("--refine", type=int, default=0, help="refinement steps on the evaluator")
     e.add_argument("--model", default="partial")
     e.add_argument("--cloud", choices=("partial", "full"), default="partial")
     e.add_argument("--root", default="v4")

@@ -130,7 +130,7 @@ def test_the_filter_keeps_the_first_draw_and_draws_again_to_fill(
     encoded: list[int] = []
     hook = gen.model.encoder.register_forward_hook(lambda *_: encoded.append(1))
     try:
-        g = gen.predict(mug, 16, seed=1, steps=3, density_floor=None)
+        g = gen.predict(mug, 16, seed=1, steps=3, density_floor=None, refine=None)
     finally:
         hook.remove()
     np.testing.assert_array_equal(g.poses[: len(passing)], passing)
@@ -139,10 +139,10 @@ def test_the_filter_keeps_the_first_draw_and_draws_again_to_fill(
     assert (points_in_gripper(mug, g.poses, margin=COLLISION_MARGIN) == 0).all()
     # the later draws are new grasps, and the same seed gives the same ones
     assert not np.isclose(g.poses[len(passing) :, None], passing[None]).all(axis=(2, 3)).any()
-    again = gen.predict(mug, 16, seed=1, steps=3, density_floor=None)
+    again = gen.predict(mug, 16, seed=1, steps=3, density_floor=None, refine=None)
     np.testing.assert_array_equal(again.poses, g.poses)
     with pytest.warns(RuntimeWarning, match=f"only {len(passing)} of 16 grasps pass .* 1 draw "):
-        one = gen.predict(mug, 16, seed=1, steps=3, max_draws=1, density_floor=None)
+        one = gen.predict(mug, 16, seed=1, steps=3, max_draws=1, density_floor=None, refine=None)
     np.testing.assert_array_equal(one.poses, passing)
     with pytest.raises(ValueError, match="max_draws must be in"):
         gen.predict(mug, 16, max_draws=0)
@@ -158,7 +158,7 @@ def test_density_floor_drops_isolated_draws_and_draws_again(
     from equigrasp.gripper import relative_density
     from equigrasp.inference import DENSITY_DRAW, DENSITY_FLOOR
 
-    opts = {"seed": 1, "steps": 3}
+    opts = {"seed": 1, "steps": 3, "refine": None}  # the filter's draws as drawn
     first = gen.predict(mug, DENSITY_DRAW, filter_collisions=False, **opts)  # the first draw
     assert first.density is None  # no filter: the model's own draw
     rel = relative_density(first.poses)
@@ -196,7 +196,7 @@ def test_rank_keeps_the_pool_grasps_the_evaluator_scores_highest(
     noaug = GraspGenerator.from_pretrained("full_noaug")
     assert part.evaluator is not None and gen.evaluator is not None and noaug.evaluator is None
     view = sample_partial(make_object("mug", 5).mesh, [0.3, -0.4, 0.87], 512, 0)
-    opts = {"seed": 3, "steps": 3}
+    opts = {"seed": 3, "steps": 3, "refine": None}  # the ranked grasps as drawn
     pool = part.predict(view, 30, **opts)
     ranked = part.predict(view, 10, rank=3, **opts)
     assert pool.score is None and len(ranked) == 10
@@ -219,12 +219,62 @@ def test_rank_keeps_the_pool_grasps_the_evaluator_scores_highest(
         part.predict(view, 4000, rank=3)
 
 
+def test_refine_moves_the_returned_grasps_uphill_within_the_filters(
+    gen: GraspGenerator, mug: np.ndarray
+) -> None:
+    """``refine=4``: the grasps ``predict`` would return unrefined (same seed), each moved
+    at most 4 mm and 4 degrees in its own frame to a pose the evaluator scores no lower,
+    with its probability; every one still passes the collision filter and the table plane.
+    ``"auto"`` (the default) is 4 steps for a model with an evaluator, none without one,
+    after ranking or with ``keep_invalid``; bad values, an explicit ``keep_invalid`` and a
+    model without an evaluator are refused."""
+    import roma
+
+    noaug = GraspGenerator.from_pretrained("full_noaug")
+    plane = (0.0, 0.0, 1.0, -float(mug[:, 2].min()) + 0.01)
+    opts = {"seed": 3, "steps": 3, "table_plane": plane}
+    plain = gen.predict(mug, 40, refine=None, **opts)
+    refined = gen.predict(mug, 40, refine=4, **opts)
+    np.testing.assert_array_equal(gen.predict(mug, 40, **opts).poses, refined.poses)
+    np.testing.assert_array_equal(gen.predict(mug, 40, refine=0, **opts).poses, plain.poses)
+    marked = gen.predict(mug, 40, keep_invalid=True, **opts)
+    assert marked.score is None  # "auto": no refinement of a whole marked draw
+    ranked = gen.predict(mug, 10, rank=2, **opts)  # "auto": no refinement after ranking
+    np.testing.assert_array_equal(
+        ranked.poses, gen.predict(mug, 10, rank=2, refine=None, **opts).poses
+    )
+    assert ranked.refine_steps == 0 and refined.refine_steps == 4
+    assert noaug.predict(mug, 10, **opts).score is None  # "auto": no evaluator, none
+    assert plain.score is None and len(refined) == 40 and refined.valid.all()
+    centre = plain.points.mean(axis=0)
+    start = 1 / (1 + np.exp(-gen._score(plain.points, plain.poses, centre)))
+    assert (refined.score >= start - 1e-4).all() and (refined.score > start + 1e-3).any()
+    np.testing.assert_allclose(
+        refined.score,
+        1 / (1 + np.exp(-gen._score(refined.points, refined.poses, centre))),
+        atol=1e-4,
+    )
+    rel = np.linalg.inv(plain.poses) @ refined.poses
+    assert np.linalg.norm(rel[:, :3, 3], axis=1).max() <= 0.004 + 1e-6
+    angle = roma.rotmat_to_rotvec(torch.as_tensor(rel[:, :3, :3])).norm(dim=1)
+    assert float(angle.max()) <= 4 * 0.0175 + 1e-4
+    assert (points_in_gripper(mug, refined.poses, margin=COLLISION_MARGIN) == 0).all()
+    assert (refined.collision_points == 0).all() and (refined.table_clearance >= 0).all()
+    with pytest.raises(ValueError, match="refine needs a grasp evaluator; full_noaug has none"):
+        noaug.predict(mug, 10, refine=4)
+    for bad in (-1, 21, 2.5, True, "yes"):
+        with pytest.raises(ValueError, match="refine must be an integer in"):
+            gen.predict(mug, 10, refine=bad)
+    with pytest.raises(ValueError, match="not with keep_invalid"):
+        gen.predict(mug, 10, refine=4, keep_invalid=True)
+
+
 def test_predict_defaults_to_rkmk4_with_12_steps(gen: GraspGenerator, mug: np.ndarray) -> None:
     """The sampling default chosen in docs/speed.md (Fewer ODE steps): RKMK4 x 12."""
     from equigrasp.inference import FLOW_DEFAULTS
 
     assert FLOW_DEFAULTS == {"guidance": 2.0, "steps": 12, "solver": "rkmk4"}
-    g = gen.predict(mug, 4, seed=1, density_floor=None)  # one draw of 4 (all pass)
+    g = gen.predict(mug, 4, seed=1, density_floor=None, refine=None)  # one draw of 4 (all pass)
     ref = gen.model.sample(
         torch.as_tensor(mug, dtype=torch.float32),
         4,

@@ -67,6 +67,7 @@ __all__ = [
     "FLOW_DEFAULTS",
     "MAX_GRASPS",
     "PREGRASP_DISTANCE",
+    "REFINE_STEPS",
     "TRAINING_SPREAD",
     "GraspGenerationError",
     "GraspGenerator",
@@ -81,6 +82,9 @@ MAX_GRASPS = 10_000
 #: ``predict``'s default ``density_floor``, chosen on benchmark v4's val split
 #: (docs/notes/grasp_density.md).
 DENSITY_FLOOR = 0.22
+#: ``predict``'s refinement steps on a model's grasp evaluator where it has one, chosen on
+#: benchmark v4's val split (docs/notes/grasp_evaluator.md).
+REFINE_STEPS = 4
 #: With ``density_floor``, ``predict``'s first draw holds at least this many grasps.
 DENSITY_DRAW = 100
 #: Default distance (m) by which pre-grasp poses are backed off along the approach axis.
@@ -141,10 +145,11 @@ class Grasps:
         requested: grasps asked for.
         draws: the model's draws made to fill ``requested`` through the filters.
         density: ``(G,)`` each grasp's density among all grasps drawn, over their median
-            (:func:`~equigrasp.gripper.relative_density`), or ``None`` without the density
-            floor.
+            (:func:`~equigrasp.gripper.relative_density`; of the drawn pose when refined),
+            or ``None`` without the density floor.
         score: ``(G,)`` the grasp evaluator's success probability, or ``None`` when the
-            grasps were not ranked (``predict``'s ``rank``).
+            grasps were neither ranked nor refined (``predict``'s ``rank``, ``refine``).
+        refine_steps: the refinement steps taken on the evaluator's score (0: none).
     """
 
     poses: np.ndarray
@@ -163,6 +168,7 @@ class Grasps:
     draws: int = 1
     density: np.ndarray | None = None
     score: np.ndarray | None = None
+    refine_steps: int = 0
 
     def __len__(self) -> int:
         return len(self.poses)
@@ -184,7 +190,7 @@ class Grasps:
         per_grasp = {
             f.name: getattr(self, f.name)[idx]
             for f in fields(self)
-            if f.name not in ("pregrasp_distance", "points", "requested", "draws")
+            if f.name not in ("pregrasp_distance", "points", "requested", "draws", "refine_steps")
             and getattr(self, f.name) is not None
         }
         return replace(self, **per_grasp)
@@ -472,6 +478,7 @@ class GraspGenerator:
         allow_out_of_range: bool = False,
         density_floor: float | None = DENSITY_FLOOR,
         rank: int | None = None,
+        refine: int | str | None = "auto",
     ) -> Grasps:
         """Grasps for one cloud ``points (N, 3)`` (numpy or torch, metres).
 
@@ -524,6 +531,16 @@ class GraspGenerator:
                 held 3.5 points more on real objects' partial views, and took ``full``
                 from 93.0% to 97.8% on v4's test split, at a wider spread (EMD +0.09 to
                 +0.19; docs/notes/grasp_evaluator.md). ``None``: no ranking.
+            refine: move each returned grasp uphill on the grasp evaluator's score, this many
+                steps (1-20) of 1 mm and 1 degree in the grasp's own frame, keeping the best
+                scored pose of each, with ``score``; a moved grasp whose hand then fails a
+                filter keeps its drawn pose. Exactly equivariant, and it costs no extra
+                draws. ``"auto"`` (default): ``REFINE_STEPS`` (4) where the model has an
+                evaluator (the shipped ``full`` and ``partial``), the collision filter is on
+                and the grasps are neither ranked nor ``keep_invalid``, else none: on v4's
+                test split it takes ``full`` from 92.4% to 94.9% at an EMD 0.007 higher;
+                after ``rank`` it adds little (docs/notes/grasp_evaluator.md). ``None`` or
+                ``0``: no refinement.
 
         Raises:
             ValueError: bad arguments or a cloud that fails the checks (one line each);
@@ -572,6 +589,23 @@ class GraspGenerator:
                 raise ValueError(f"rank needs a grasp evaluator; {self.name} has none")
             if not filter_collisions or keep_invalid:
                 raise ValueError("rank ranks the filtered grasps: it needs filter_collisions")
+        if refine == "auto":  # not after ranking: on v4's val objects it adds nothing there
+            auto = self.evaluator is not None and bool(filter_collisions) and not keep_invalid
+            refine = REFINE_STEPS if auto and rank is None else None
+        elif refine is not None:
+            if (
+                isinstance(refine, bool)
+                or not isinstance(refine, (int, np.integer))
+                or not 0 <= refine <= 20
+            ):
+                raise ValueError(
+                    f"refine must be an integer in [0, 20], 'auto' or None, got {refine!r}"
+                )
+            refine = int(refine) or None
+            if refine and self.evaluator is None:
+                raise ValueError(f"refine needs a grasp evaluator; {self.name} has none")
+            if refine and keep_invalid:
+                raise ValueError("refine moves the returned grasps: not with keep_invalid")
         target = n * (rank or 1)  # grasps to fill through the filters
         if keep_invalid or not filtering:
             draws = 1
@@ -650,6 +684,25 @@ class GraspGenerator:
         density = None if density is None else density[keep]
         hits = None if hits is None else hits[keep]
         clearance = None if clearance is None else clearance[keep]
+        if refine is not None and len(poses):
+            moved, logit = self._refine(cloud.points, poses, centre, refine)
+            ok = np.ones(len(poses), dtype=bool)
+            if filter_collisions:
+                new_hits = points_in_gripper(
+                    cloud.dense, moved, margin=float(collision_margin), chunk=16
+                )
+                ok &= new_hits == 0
+            if plane is not None:
+                new_clearance = _table_clearance(moved, plane)
+                ok &= new_clearance >= 0.0
+            if hits is not None:
+                hits = np.where(ok, new_hits, hits)
+            if clearance is not None:
+                clearance = np.where(ok, new_clearance, clearance)
+            poses = np.where(ok[:, None, None], moved, poses)
+            if not ok.all():  # the kept drawn poses keep their own scores
+                logit[~ok] = self._score(cloud.points, poses[~ok], centre)
+            score = 1.0 / (1.0 + np.exp(-logit))
 
         R, quat = _rotations_to_quaternions(poses[:, :3, :3])
         poses[:, :3, :3] = R
@@ -676,6 +729,7 @@ class GraspGenerator:
             draws=len(drawn),
             density=density,
             score=score,
+            refine_steps=refine or 0,
         )
 
     def _score(self, points: np.ndarray, poses: np.ndarray, centre: np.ndarray) -> np.ndarray:
@@ -691,6 +745,25 @@ class GraspGenerator:
                 torch.as_tensor(moved, dtype=torch.float32),
             )
         return logit.double().cpu().numpy()
+
+    def _refine(
+        self, points: np.ndarray, poses: np.ndarray, centre: np.ndarray, steps: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``poses (G, 4, 4)`` refined ``steps`` steps on the evaluator's score
+        (:meth:`~equigrasp.core.evaluator.GraspEvaluator.refine`) and their logits ``(G,)``,
+        the poses kept in float64 and moved by ``-centre`` while scored."""
+        import torch
+
+        moved = poses.copy()
+        moved[:, :3, 3] -= centre
+        new, logit = self.evaluator.refine(
+            torch.as_tensor(points - centre, dtype=torch.float32),
+            torch.as_tensor(moved, dtype=torch.float64),
+            steps=steps,
+        )
+        out = new.cpu().numpy()
+        out[:, :3, 3] += centre
+        return out, logit.detach().double().cpu().numpy()
 
     def _sampler_options(self, **given: Any) -> dict[str, Any]:
         """The keywords of ``model.sample`` besides the generator: EquiGraspFlow's ODE options

@@ -96,3 +96,46 @@ def test_learns_whether_the_fingers_hold_a_point() -> None:
     acc = ((m(P, G) > 0).float() == y).float().mean()
     assert 0.2 < y.mean() < 0.8
     assert acc > 0.9 and acc > acc0 + 0.2
+
+
+def test_refine_moves_grasps_exactly_with_the_cloud_in_float64() -> None:
+    """Refined grasps of a moved cloud are the moved refined grasps (the steps are taken in
+    the grasps' own frames on an invariant score), to float64 rounding."""
+    torch.manual_seed(2)
+    f = torch.float64
+    m = GraspEvaluator().double()
+    P = torch.randn(300, 3, dtype=f) * 0.05
+    G = _poses(roma.random_rotmat(40, dtype=f), torch.randn(40, 3, dtype=f) * 0.05)
+    out, logit = m.refine(P, G, steps=4)
+    assert (out - G).abs().max() > 1e-4  # the grasps moved
+    for _ in range(3):
+        A = _poses(roma.random_rotmat(dtype=f), torch.randn(3, dtype=f))
+        moved, moved_logit = m.refine(P @ A[:3, :3].T + A[:3, 3], A @ G, steps=4)
+        torch.testing.assert_close(moved, A @ out, rtol=0, atol=1e-12)
+        torch.testing.assert_close(moved_logit, logit, rtol=0, atol=1e-12)
+
+
+def test_refine_never_lowers_a_score_and_stays_within_its_steps() -> None:
+    """Each grasp keeps its best scored iterate (the start included): no score falls, none
+    moves more than steps x (translation, rotation), the rotations stay rotations, the dtype
+    is kept, and 0 steps change nothing; most grasps gain (the steps go uphill)."""
+    torch.manual_seed(3)
+    m = GraspEvaluator()
+    P = torch.randn(400, 3) * 0.04
+    G = _poses(roma.random_rotmat(64, dtype=torch.float64), torch.randn(64, 3).double() * 0.04)
+    start = m.score(P, G)
+    out, logit = m.refine(P, G, steps=5, translation=0.002, rotation=0.03, chunk=16)
+    assert out.dtype == torch.float64 and logit.shape == (64,)
+    torch.testing.assert_close(logit, m.score(P, out), rtol=0, atol=1e-5)
+    assert (logit >= start - 1e-6).all() and (logit > start + 1e-3).float().mean() > 0.5
+    rel = torch.linalg.inv(G) @ out  # the motion in each grasp's frame
+    assert rel[:, :3, 3].norm(dim=1).max() <= 5 * 0.002 + 1e-9
+    angle = roma.rotmat_to_rotvec(rel[:, :3, :3]).norm(dim=1)
+    assert angle.max() <= 5 * 0.03 + 1e-6
+    eye = torch.eye(3, dtype=torch.float64)
+    torch.testing.assert_close(out[:, :3, :3].mT @ out[:, :3, :3], eye.expand(64, 3, 3))
+    same, same_logit = m.refine(P, G, steps=0)
+    torch.testing.assert_close(same, G, rtol=0, atol=0)
+    torch.testing.assert_close(same_logit, start, rtol=0, atol=0)
+    empty, empty_logit = m.refine(P, G[:0])
+    assert empty.shape == (0, 4, 4) and empty_logit.shape == (0,)

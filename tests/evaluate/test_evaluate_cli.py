@@ -429,6 +429,12 @@ def test_seeds_errors(model_dir: Path, capsys) -> None:
             ["--collision-filter", "--rank-pool", "3"],
             "--rank-pool needs a grasp evaluator beside the model",
         ),
+        (["--refine", "4"], "--refine needs --collision-filter"),
+        (["--collision-filter", "--refine", "0"], "--refine must be an integer in \\[1, 20\\]"),
+        (
+            ["--collision-filter", "--refine", "4"],
+            "--refine needs a grasp evaluator beside the model",
+        ),
         (["--collision-filter", "--density-floor", "0"], "--density-floor must be a share in"),
         (["--collision-filter", "--density-floor", "nan"], "--density-floor must be a share in"),
         (["--collision-filter", "--density-floor", "1.5"], "--density-floor must be a share in"),
@@ -747,6 +753,12 @@ def test_run_average_refuses_filter_options_outside_their_filter() -> None:
             run_average(model, [], settings)
     with pytest.raises(ValueError, match="rank_pool ranks the collision filter's grasps"):
         run_average(model, [], EvalSettings(rank_pool=3))
+    for settings in (
+        EvalSettings(refine_steps=2),
+        EvalSettings(refine_steps=2, collision_filter=True),
+    ):
+        with pytest.raises(ValueError, match="refine_steps needs the collision filter and a"):
+            run_average(model, [], settings)  # (no evaluator given)
 
 
 def test_rank_pool_keeps_the_pool_grasps_the_evaluator_scores_highest(
@@ -790,6 +802,42 @@ def test_rank_pool_keeps_the_pool_grasps_the_evaluator_scores_highest(
     assert res["settings"]["rank_pool"] == 2 and any(checked), "no pool to rank"
     md = next((tmp_path / "r").glob("*.md")).read_text()
     assert "12 grasps filled through it, of which the 6 the grasp evaluator scores" in md
+
+
+def test_refine_moves_the_kept_grasps_on_the_evaluator(model_dir: Path, tmp_path: Path) -> None:
+    """--refine N: the filter's grasps, each moved to its refined pose unless the moved hand
+    holds cloud points (then its drawn pose); the rows say how many moved, the report how."""
+    import dataclasses
+    import shutil
+
+    import torch
+
+    from equigrasp.baselines import load_model
+    from equigrasp.core.evaluator import GraspEvaluator
+    from equigrasp.evaluate.experiments import EvalSettings, _draw
+    from equigrasp.gripper import points_in_gripper
+
+    torch.manual_seed(0)
+    model, scorer = load_model(model_dir).eval(), GraspEvaluator()
+    pts = torch.as_tensor(np.random.default_rng(0).normal(0, 0.03, (256, 3)), dtype=torch.float32)
+    base = EvalSettings(grasps=12, steps=3, collision_filter=True, collision_margin=0.0)
+    drawn, _ = _draw(model, pts, base, 0)
+    gen, info = _draw(model, pts, dataclasses.replace(base, refine_steps=2), 0, evaluator=scorer)
+    moved, _ = scorer.refine(pts, torch.as_tensor(drawn), steps=2)
+    moved = moved.numpy()
+    ok = points_in_gripper(pts.double().numpy(), moved, margin=0.0) == 0
+    np.testing.assert_array_equal(gen, np.where(ok[:, None, None], moved, drawn))
+    assert ok.any() and info["refine_moved"] == pytest.approx(
+        100 * np.mean(ok & np.any(moved != drawn, axis=(1, 2)))
+    )
+    ranked_dir = tmp_path / "refined_model"
+    shutil.copytree(model_dir, ranked_dir)
+    scorer.save_pretrained(ranked_dir)
+    opts = ["--no-sim", "--grasps", "6", "--collision-filter", "--refine", "2"]
+    res = _run(ranked_dir, tmp_path / "r", *opts)
+    assert res["settings"]["refine_steps"] == 2 and all("refine_moved" in r for r in res["rows"])
+    md = next((tmp_path / "r").glob("*.md")).read_text()
+    assert "the kept grasps refined 2 steps on the grasp evaluator's score" in md
 
 
 def test_rank_threshold_keeps_the_likely_grasps_in_draw_order(model_dir: Path) -> None:

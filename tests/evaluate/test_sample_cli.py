@@ -139,7 +139,7 @@ def test_sample_filters_mark_collisions_and_the_table(
     bottom = float(mug_points[:, 2].min())
     plane = f"0,0,1,{-bottom + 0.001}"  # the table 1 mm under the mug
     argv = ["sample", "--points", str(cloud_file), "--num", "16", "--steps", "4"]
-    argv += ["--density-floor", "0"]  # the collision and table filters alone first
+    argv += ["--density-floor", "0", "--refine", "0"]  # the collision and table filters alone
     argv += ["--keep-invalid", "--table-plane", plane, "--out", str(tmp_path / "f.npz")]
     assert main(argv) == 0
     z = np.load(tmp_path / "f.npz")
@@ -223,6 +223,12 @@ def test_sample_errors(cloud_file: Path, mug_points: np.ndarray, tmp_path: Path,
             [*base, "--model", "full_noaug", "--rank", "3"],
             "rank needs a grasp evaluator; full_noaug has none",
         ),
+        ([*base, "--refine", "21"], "--refine must be an integer in [0, 20], got 21"),
+        ([*base, "--refine", "2", "--keep-invalid"], "--refine moves the written grasps"),
+        (
+            [*base, "--model", "full_noaug", "--refine", "2"],
+            "refine needs a grasp evaluator; full_noaug has none",
+        ),
         ([*base, "--device", cuda], f"--device='{cuda}' but"),
         ([*base, "--device", "gpu"], "--device"),
         ([*base, "--steps", "0"], "--steps must be in [1, 1000]"),
@@ -269,12 +275,26 @@ def _check_capture(path: Path, tmp_path: Path, capsys) -> None:
     z = np.load(out)
     assert z["points"].shape == (512, 3)  # the partial model's training count
     assert z["grasps"].shape == (8, 4, 4) and np.isfinite(z["grasps"]).all()
-    assert png.is_file() and "score" not in z
+    assert png.is_file() and ((z["score"] > 0) & (z["score"] < 1)).all()
+    assert json.loads(str(z["meta"]))["refine"] == 4  # partial has an evaluator: refined
+    plain = tmp_path / "plain.npz"
+    argv = [*argv, "--key", "smoothed_object_pc"]
+    assert main([*argv, "--refine", "0", "--out", str(plain)]) == 0
+    p = np.load(plain)
+    assert "score" not in p and json.loads(str(p["meta"]))["refine"] == 0
+    moved = np.linalg.norm(z["position"] - p["position"], axis=1)
+    assert moved.max() <= 0.004 + 1e-6 and moved.max() > 0
     ranked = tmp_path / "ranked.npz"
-    assert main([*argv, "--key", "smoothed_object_pc", "--rank", "3", "--out", str(ranked)]) == 0
+    assert main([*argv, "--rank", "3", "--out", str(ranked)]) == 0
     r = np.load(ranked)
     assert r["grasps"].shape == (8, 4, 4) and ((r["score"] > 0) & (r["score"] < 1)).all()
     assert json.loads(str(r["meta"]))["rank"] == 3
+    refined = tmp_path / "refined.npz"
+    assert main([*argv, "--refine", "2", "--out", str(refined)]) == 0
+    f = np.load(refined)
+    moved = np.linalg.norm(f["position"] - p["position"], axis=1)
+    assert moved.max() <= 0.002 + 1e-6 and moved.max() > 0
+    assert json.loads(str(f["meta"]))["refine"] == 2
 
 
 def test_capture_needs_explicit_key_standin(tmp_path: Path, capsys) -> None:

@@ -229,6 +229,9 @@ def _check_args(args: argparse.Namespace) -> None:
     rank = getattr(args, "rank_pool", None)
     if rank is not None and not 2 <= rank <= 10:
         raise ValueError(f"--rank-pool must be an integer in [2, 10], got {rank}")
+    refine = getattr(args, "refine", None)
+    if refine is not None and not 1 <= refine <= 20:
+        raise ValueError(f"--refine must be an integer in [1, 20], got {refine}")
     if not getattr(args, "collision_filter", False):
         for option, given in (
             ("--collision-margin", margin),
@@ -237,6 +240,7 @@ def _check_args(args: argparse.Namespace) -> None:
             ("--hidden-limit", hidden),
             ("--density-floor", floor),
             ("--rank-pool", rank),
+            ("--refine", refine),
         ):
             if given is not None:
                 raise ValueError(f"{option} needs --collision-filter")
@@ -308,6 +312,7 @@ def _check_compare_args(args: argparse.Namespace) -> None:
         ("--hidden-limit", getattr(args, "hidden_limit", None) is not None),
         ("--density-floor", getattr(args, "density_floor", None) is not None),
         ("--rank-pool", getattr(args, "rank_pool", None) is not None),
+        ("--refine", getattr(args, "refine", None) is not None),
     ):
         if given:
             raise ValueError(f"{option} is for one model (--model), not for --compare")
@@ -537,12 +542,17 @@ def _run(args: argparse.Namespace) -> int:
             _run(argparse.Namespace(**{**vars(args), "experiment": exp}))
         return 0
     evaluator = None
-    if getattr(args, "rank_pool", None) is not None:
+    needs = [
+        o
+        for o, a in (("--rank-pool", "rank_pool"), ("--refine", "refine"))
+        if getattr(args, a, None) is not None
+    ]
+    if needs:
         from equigrasp.core.evaluator import GraspEvaluator, has_evaluator
 
         if not has_evaluator(model_dir):
             raise ValueError(
-                f"--rank-pool needs a grasp evaluator beside the model; {model_dir} has none "
+                f"{needs[0]} needs a grasp evaluator beside the model; {model_dir} has none "
                 "(the shipped full and partial models have one: docs/notes/grasp_evaluator.md)"
             )
         evaluator = GraspEvaluator.from_pretrained(model_dir)
@@ -581,6 +591,7 @@ def _run(args: argparse.Namespace) -> int:
         hidden_limit=getattr(args, "hidden_limit", None),
         density_floor=getattr(args, "density_floor", None),
         rank_pool=int(getattr(args, "rank_pool", None) or 0),
+        refine_steps=int(getattr(args, "refine", None) or 0),
     )
     progress = not args.no_progress
     num_points = d.get("num_points")
@@ -847,6 +858,13 @@ def add_parser(subparsers: Any) -> None:
         help="--collision-filter: fill this many times --grasps through the filter and keep "
         "the --grasps that the model's grasp evaluator scores highest (2-10; the model folder "
         "must hold evaluator.safetensors, as the shipped partial model's does); default none",
+    )
+    p.add_argument(
+        "--refine",
+        type=int,
+        default=None,
+        help="--collision-filter: move the kept grasps this many steps (1-20; 1 mm and 1 "
+        "degree each) uphill on the model's grasp evaluator's score; default none",
     )
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--no-progress", action="store_true")

@@ -24,7 +24,9 @@ model draws again until ``--num`` pass (at most ``--max-draws`` draws);
 ``--no-filter-collisions`` writes the model's own draw, ``--keep-invalid`` one whole draw
 with the failing grasps marked ``valid = false``. ``--rank K`` fills K x ``--num`` through
 the filters and keeps the ``--num`` that the model's grasp evaluator scores most likely to
-hold (the shipped ``full`` and ``partial`` models have one), written with their ``score``. A
+hold (the shipped ``full`` and ``partial`` models have one), written with their ``score``;
+unranked, a model with an evaluator moves each written grasp 4 steps (1 mm, 1 degree) uphill
+on that score (``--refine N`` for N steps, 0 for none). A
 ``.npy`` holding a pickled dict (e.g. a RealSense capture) is only read with ``--key NAME``,
 which is the explicit opt-in to unpickling: pass it only for files you trust.
 
@@ -33,7 +35,7 @@ approach, x closing), ``pregrasps (n, 4, 4)`` (moved back by ``--pregrasp`` metr
 approach axis), ``tcp (n, 4, 4)`` (the point between the pads), ``position (n, 3)``,
 ``quaternion_xyzw (n, 4)``, ``width (n,)`` (estimated opening, m), ``valid (n,)``,
 ``collision_points (n,)`` and ``density (n,)`` (with the filter), ``score (n,)`` (with
-``--rank``), ``points``
+ranking or refinement), ``points``
 (the cloud given to the model) and ``meta`` (a JSON string: the model, its ``model_type``, the
 seed, the ODE options used, ``null`` for a baseline); or ``.json`` with the same as nested
 lists.
@@ -143,6 +145,10 @@ def _check_args(args: argparse.Namespace) -> None:
     if args.rank is not None and (not args.filter_collisions or args.keep_invalid):
         raise ValueError("--rank ranks the filtered grasps: it needs the collision filter "
                          "and no --keep-invalid")  # fmt: skip
+    if args.refine is not None and not 0 <= args.refine <= 20:
+        raise ValueError(f"--refine must be an integer in [0, 20], got {args.refine}")
+    if args.refine and args.keep_invalid:
+        raise ValueError("--refine moves the written grasps: not with --keep-invalid")
     if args.out and Path(args.out).suffix.lower() not in (".npz", ".json"):
         raise ValueError(f"--out must end in .npz or .json, got {args.out}")
     if args.device is not None:
@@ -256,6 +262,7 @@ def _run(args: argparse.Namespace) -> int:
             density_floor=floor,
             allow_out_of_range=args.allow_out_of_range,
             rank=args.rank,
+            refine="auto" if args.refine is None else args.refine,
         )
     dt = time.perf_counter() - t0
     for w in caught:
@@ -285,6 +292,7 @@ def _run(args: argparse.Namespace) -> int:
         "collision_margin": margin if args.filter_collisions else None,
         "density_floor": floor,
         "rank": args.rank,
+        "refine": res.refine_steps,
         "draws": res.draws,
         "frame": "input cloud, metres; hand frame: origin at the hand base, +z approach, x closing",
     }
@@ -420,6 +428,14 @@ def add_parser(subparsers: Any) -> None:
         help="fill this many times --num through the filters (2-10) and keep the --num that "
         "the model's grasp evaluator scores most likely to hold (full and partial have one; "
         "on every test set 3 held more, at a wider spread)",
+    )
+    p.add_argument(
+        "--refine",
+        type=int,
+        default=None,
+        help="move each grasp this many steps (0-20; 1 mm and 1 degree each) uphill on the "
+        "model's grasp evaluator's score, keeping its best scored pose (default: 4 where the "
+        "model has an evaluator, as full and partial do, with the filter and no --rank; 0: none)",
     )
     p.add_argument(
         "--keep-invalid",

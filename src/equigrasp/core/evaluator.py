@@ -83,6 +83,62 @@ class GraspEvaluator(nn.Module):
         ]
         return torch.cat(out) if out else torch.zeros(0, dtype=ref.dtype, device=ref.device)
 
+    def refine(
+        self,
+        points: torch.Tensor,
+        grasps: torch.Tensor,
+        steps: int = 4,
+        translation: float = 0.001,
+        rotation: float = 0.0175,
+        chunk: int = 1024,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Grasps ``(M, 4, 4)`` on one cloud ``(N, 3)`` moved uphill on their logit.
+
+        Each of ``steps`` steps moves every grasp in its own frame, ``g <- g (R(w), v)``,
+        by ``translation`` m along the logit's gradient in ``v`` and ``rotation`` rad about
+        its gradient in ``w`` (both at ``(w, v) = 0``, normalised to those lengths); of the
+        start and the ``steps`` iterates, each grasp keeps the one scored highest, so no grasp
+        is scored lower than it came and none moves more than ``steps * translation`` m or
+        ``steps * rotation`` rad. The logit is invariant under a rigid motion of cloud and
+        grasps together and the steps are taken in the grasps' own frames, so the refined
+        grasps move exactly with the cloud. Returns the grasps ``(M, 4, 4)`` (dtype of
+        ``grasps``) and their logits ``(M,)``."""
+        from equigrasp.core.lie import so3_exp
+
+        ref = next(self.parameters())
+        pts = points.to(ref)[None]
+        eye = torch.eye(4, dtype=ref.dtype, device=ref.device)
+        out_g, out_s = [], []
+        for s in range(0, len(grasps), chunk):
+            g = grasps[s : s + chunk].to(ref.device)  # kept in its own dtype
+            with torch.no_grad():
+                best_s = self(pts, g.to(ref)[None])[0]
+            best_g = g.clone()
+            for _ in range(max(0, int(steps))):
+                xi = torch.zeros(len(g), 6, dtype=ref.dtype, device=ref.device, requires_grad=True)
+                with torch.enable_grad():
+                    top = torch.cat((so3_exp(xi[:, 3:]), xi[:, :3, None]), dim=2)  # (m, 3, 4)
+                    step = torch.cat((top, eye[3:].expand(len(g), 1, 4)), dim=1)
+                    (grad,) = torch.autograd.grad(self(pts, (g.to(ref) @ step)[None]).sum(), xi)
+                grad = grad.to(g.dtype)
+                v, w = grad[:, :3], grad[:, 3:]
+                move = torch.eye(4, dtype=g.dtype, device=g.device).repeat(len(g), 1, 1)
+                move[:, :3, 3] = translation * v / v.norm(dim=1, keepdim=True).clamp_min(1e-30)
+                move[:, :3, :3] = so3_exp(
+                    rotation * w / w.norm(dim=1, keepdim=True).clamp_min(1e-30)
+                )
+                g = g @ move
+                with torch.no_grad():
+                    sc = self(pts, g.to(ref)[None])[0]
+                up = sc > best_s
+                best_s = torch.where(up, sc, best_s)
+                best_g[up] = g[up]
+            out_g.append(best_g)
+            out_s.append(best_s)
+        if not out_g:
+            return grasps.clone(), torch.zeros(0, dtype=ref.dtype, device=ref.device)
+        return torch.cat(out_g).to(grasps.device), torch.cat(out_s)
+
     def save_pretrained(
         self, directory: str | Path, metadata: dict[str, Any] | None = None
     ) -> Path:

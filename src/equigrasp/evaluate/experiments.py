@@ -108,6 +108,11 @@ class EvalSettings:
         rank_threshold: with ``rank_pool``, keep instead the pool's grasps whose success
             probability is at least this, in draw order, then the best of the others
             (fewer leave the spread of the draw); ``None`` = the highest scored.
+        refine_steps: with ``collision_filter``, move the kept grasps this many steps
+            uphill on the grasp evaluator's score
+            (:meth:`~equigrasp.core.evaluator.GraspEvaluator.refine`: 1 mm and 1 degree a
+            step in the grasp's frame); a moved hand that then holds cloud points keeps the
+            drawn pose. ``0`` = no refinement.
     """
 
     grasps: int = 100
@@ -128,6 +133,7 @@ class EvalSettings:
     density_floor: float | None = None
     rank_pool: int = 0
     rank_threshold: float | None = None
+    refine_steps: int = 0
 
     def sim_config(self) -> Any:
         """The simulator's :class:`~equigrasp.sim.mujoco_sim.SimConfig` for these settings."""
@@ -277,7 +283,8 @@ def _draw(
     a grasp passes only if it is also dense enough among all grasps drawn so far; with
     ``settings.rank_pool``, the pool is ranked by ``evaluator`` (a
     :class:`~equigrasp.core.evaluator.GraspEvaluator`; ``None``: the pool's first
-    passing grasps)."""
+    passing grasps); with ``settings.refine_steps`` the kept grasps are refined on it
+    (``info["refine_moved"]``: % of them moved)."""
     from equigrasp.gripper import hidden_hand_share, points_in_gripper, relative_density
 
     ref = next(model.parameters())
@@ -338,7 +345,15 @@ def _draw(
             rest = np.flatnonzero(~good)
             best = np.concatenate([first[good], first[rest[np.argsort(-score[rest])]]])
         order = np.concatenate([best, order[passed:]])
-    return G[order[:n]], info
+    out = G[order[:n]]
+    if settings.refine_steps and evaluator is not None and len(out):
+        moved, _ = evaluator.refine(points, torch.as_tensor(out), steps=settings.refine_steps)
+        moved = moved.double().cpu().numpy()
+        # a refined grasp whose hand now holds cloud points keeps its drawn pose
+        keep = points_in_gripper(cloud, moved, margin=float(settings.collision_margin)) == 0
+        info["refine_moved"] = 100.0 * float(np.mean(keep & np.any(moved != out, axis=(1, 2))))
+        out = np.where(keep[:, None, None], moved, out)
+    return out, info
 
 
 def _held_out(gt: np.ndarray, n: int, name: str, index: int) -> np.ndarray:
@@ -367,7 +382,8 @@ def run_average(
     """EMD (+ simulated success) over ``rotations`` (x ``views`` for partial clouds).
 
     ``evaluator``: the :class:`~equigrasp.core.evaluator.GraspEvaluator` that ranks the
-    filtered pool when ``settings.rank_pool`` is set (``None`` there: the unranked control).
+    filtered pool when ``settings.rank_pool`` is set (``None`` there: the unranked control)
+    and refines the kept grasps when ``settings.refine_steps`` is.
 
     ``oracle=True`` replaces the model's samples by ``settings.grasps`` of the object's own
     successful grasps, drawn from those the EMD does not compare against: the floor of the
@@ -387,6 +403,8 @@ def run_average(
         )
     if settings.rank_pool and not settings.collision_filter:
         raise ValueError("rank_pool ranks the collision filter's grasps: it needs the filter")
+    if settings.refine_steps and (not settings.collision_filter or evaluator is None):
+        raise ValueError("refine_steps needs the collision filter and a grasp evaluator")
     ref = next(model.parameters())
     ds = GraspDataset(
         list(records),

@@ -120,6 +120,12 @@ def _filter_note(res: dict[str, Any]) -> str:
             f"; {pool * int(s['grasps'])} grasps filled through it, of which the"
             f" {s['grasps']} the grasp evaluator scores highest are kept"
         )
+    refine = int(s.get("refine_steps") or 0)
+    if refine:
+        dense += (
+            f"; the kept grasps refined {refine} step{'s' * (refine > 1)} on the grasp "
+            "evaluator's score (1 mm and 1 degree a step)"
+        )
     return (
         f" Collision filter on {seen} (hand boxes grown by "
         f"{1000 * float(s['collision_margin']):g} mm{hidden}, up to {s['filter_draws']} draws)"
