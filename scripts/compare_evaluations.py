@@ -2,6 +2,10 @@
 
 Usage: ``python scripts/compare_evaluations.py OLD.json NEW.json [--metric success|emd]``
 
+Over several seeds: ``OLD_S0.json,OLD_S1.json,... NEW_S0.json,NEW_S1.json,...`` (as many on
+each side, in the same seed order): the k-th files are paired with each other, and each
+object's ``d`` is its mean over all of them.
+
 Rows are paired by ``(name, rotation_index, view_index)``: the same object, rotation and
 view, so the objects' own difficulty cancels. Per object the paired differences
 ``d = NEW - OLD`` are averaged over its rotations and views (these are not independent),
@@ -26,36 +30,55 @@ from pathlib import Path
 
 import numpy as np
 
-Key = tuple[str, int, int]
+Key = tuple[str, int, int, int]  # (object, file of the seed list, rotation, view)
 
 
-def _rows(path: Path, metric: str) -> tuple[dict[Key, tuple[str, float]], dict]:
-    try:
-        doc = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as err:
-        raise SystemExit(f"{path}: not a readable evaluation JSON ({err})") from None
-    if not isinstance(doc, dict) or not isinstance(doc.get("rows"), list):
-        raise SystemExit(f"{path}: no 'rows' list (not an `equigrasp evaluate` result)")
+def _rows(paths: list[Path], metric: str) -> tuple[dict[Key, tuple[str, float]], dict]:
     out: dict[Key, tuple[str, float]] = {}
-    for r in doc["rows"]:
-        if r.get(metric) is None:
-            continue
-        key = (str(r["name"]), int(r.get("rotation_index", 0)), int(r.get("view_index", -1)))
-        out[key] = (str(r["category"]), float(r[metric]))
-    if not out:
-        raise SystemExit(f"{path}: no row has '{metric}'")
-    return out, doc.get("settings", {})
+    settings: dict = {}
+    for slot, path in enumerate(paths):
+        try:
+            doc = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as err:
+            raise SystemExit(f"{path}: not a readable evaluation JSON ({err})") from None
+        if not isinstance(doc, dict) or not isinstance(doc.get("rows"), list):
+            raise SystemExit(f"{path}: no 'rows' list (not an `equigrasp evaluate` result)")
+        found = 0
+        for r in doc["rows"]:
+            if r.get(metric) is None:
+                continue
+            rot, view = int(r.get("rotation_index", 0)), int(r.get("view_index", -1))
+            out[(str(r["name"]), slot, rot, view)] = (str(r["category"]), float(r[metric]))
+            found += 1
+        if not found:
+            raise SystemExit(f"{path}: no row has '{metric}'")
+        if slot == 0:
+            settings = doc.get("settings", {})
+    return out, settings
 
 
-def compare(old: Path, new: Path, metric: str = "success") -> dict:
-    """Paired differences NEW - OLD per category and overall.
+def _paths(given: Path | str | list[Path]) -> list[Path]:
+    """One file, or a comma-separated list of them (one per seed)."""
+    if isinstance(given, list):
+        return given
+    return [Path(p) for p in str(given).split(",") if p]
+
+
+def compare(
+    old: Path | str | list[Path], new: Path | str | list[Path], metric: str = "success"
+) -> dict:
+    """Paired differences NEW - OLD per category and overall (``old``, ``new``: one result
+    each, or lists of them, one per seed, paired in order).
 
     Returns ``{"categories": {cat: {"objects", "old", "new", "d", "se"}}, "overall": {...},
     "all_objects": {...}, "unpaired": int, "settings_differ": [keys]}``; ``old``/``new`` are
     the paired rows' means, ``se`` is NaN for a category with one object.
     """
-    a, sa = _rows(old, metric)
-    b, sb = _rows(new, metric)
+    olds, news = _paths(old), _paths(new)
+    if len(olds) != len(news):
+        raise SystemExit(f"{len(olds)} old and {len(news)} new files: give as many of each")
+    a, sa = _rows(olds, metric)
+    b, sb = _rows(news, metric)
     common = sorted(set(a) & set(b))
     if not common:
         raise SystemExit(f"{old} and {new} share no (object, rotation, view) row")
@@ -103,8 +126,8 @@ def compare(old: Path, new: Path, metric: str = "success") -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("old", type=Path)
-    p.add_argument("new", type=Path)
+    p.add_argument("old", help="a result JSON, or several joined by commas (one per seed)")
+    p.add_argument("new", help="the same for the other model or setting")
     p.add_argument("--metric", choices=["success", "emd"], default="success")
     args = p.parse_args(argv)
     res = compare(args.old, args.new, args.metric)

@@ -87,3 +87,23 @@ def test_bad_input_is_one_line(tmp_path: Path) -> None:
     other = _write(tmp_path / "other.json", [("b", "mug", 0, 1.0)])
     with pytest.raises(SystemExit, match="share no"):
         mod.compare(good, other)
+
+
+def test_several_seeds_are_paired_file_by_file(tmp_path: Path, capsys) -> None:
+    """Comma-joined files: the k-th old file pairs with the k-th new one, and an object's
+    d is its mean over all of them (here m1: (10 + 0 + 2) / 3 = 4, m2: (6 + 0) / 2 = 3)."""
+    mod = _load()
+    o0 = _write(tmp_path / "o0.json", [("m1", "mug", 0, 80.0), ("m2", "mug", 0, 50.0)])
+    n0 = _write(tmp_path / "n0.json", [("m1", "mug", 0, 90.0), ("m2", "mug", 0, 56.0)])
+    o1 = _write(tmp_path / "o1.json", [("m1", "mug", 0, 70.0), ("m1", "mug", 1, 60.0)])
+    n1 = _write(tmp_path / "n1.json", [("m1", "mug", 0, 70.0), ("m1", "mug", 1, 62.0)])
+    o2 = _write(tmp_path / "o2.json", [("m2", "mug", 0, 40.0)])
+    n2 = _write(tmp_path / "n2.json", [("m2", "mug", 0, 40.0)])
+    res = mod.compare(f"{o0},{o1},{o2}", f"{n0},{n1},{n2}")
+    mug = res["categories"]["mug"]
+    assert mug["objects"] == 2 and mug["d"] == pytest.approx(3.5)
+    assert mug["se"] == pytest.approx(0.5)  # std of (4, 3) = sqrt(0.5), / sqrt(2)
+    assert mod.main([f"{o0},{o1},{o2}", f"{n0},{n1},{n2}"]) == 0
+    assert "+3.500" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="2 old and 1 new files"):
+        mod.compare(f"{o0},{o1}", str(n0))
