@@ -9,7 +9,8 @@ both precisions, ``full`` (float32, the reference) and ``bf16`` (the bfloat16 fa
 every compiled scenario) also at ``fast32`` (that fast path with float32 matmuls), with the
 shipped default model (``--random`` for random
 weights); ``predict_100`` is ``GraspGenerator.predict`` with all its defaults (12 steps,
-the collision filter and its refill draws) on a procedural mug. The machine's float32 and
+the collision filter and its refill draws, the density floor and, with the shipped model,
+the refinement on its grasp evaluator) on a procedural mug. The machine's float32 and
 bfloat16 matmul speeds (a 4096x2048 @ 2048x2048 product) are measured in the same run, so
 numbers from different machines can be compared.
 
@@ -190,26 +191,33 @@ def scenario(
                 out["ode_seconds"], _ = _median_time(ode, repeats)
     elif name == "predict_100":
         # GraspGenerator.predict with every default (12 RKMK4 steps, the 3 mm collision filter
-        # drawing again until 100 pass) on a procedural mug's 1024-point surface cloud
+        # drawing again until 100 pass, the density floor, the refinement) on a procedural
+        # mug's 1024-point surface cloud
         import warnings
 
+        from equigrasp.core.evaluator import GraspEvaluator, has_evaluator
         from equigrasp.data.objects import make_object
         from equigrasp.data.pointcloud import sample_surface
         from equigrasp.inference import GraspGenerator
+        from equigrasp.pretrained import MODELS_DIR
 
         model.precision = pr
-        gen = GraspGenerator(model, name=label)
+        folder = MODELS_DIR / label  # the shipped model's grasp evaluator: the refinement
+        scorer = GraspEvaluator.from_pretrained(folder) if has_evaluator(folder) else None
+        gen = GraspGenerator(model, name=label, evaluator=scorer)
         mug = sample_surface(make_object("mug", 3).mesh, 1024, 0)
         draws: list[int] = []
 
-        def run() -> None:
+        def run(refine: str | None = "auto") -> None:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                draws.append(gen.predict(mug, 100, seed=len(draws)).draws)
+                draws.append(gen.predict(mug, 100, seed=len(draws), refine=refine).draws)
 
         run()  # warm-up
         out["seconds"], out["all"] = _median_time(run, repeats)
         out["draws"] = draws[1:]
+        if scorer is not None:  # the same without the refinement (refine=None)
+            out["seconds_unrefined"], _ = _median_time(lambda: run(None), repeats)
     elif name == "train_4x1000":
         P = _cloud(4)
         g = torch.Generator().manual_seed(1)

@@ -86,7 +86,15 @@ RANK=("${FILTER[@]}" --density-floor 0.22 --rank-pool 3 --model "$M/full" --labe
 "$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --set data.root=real \
   "${RANK[@]}" --out "$OUT/real/ranked" > "$OUT/real/ranked/average.log" 2>&1 &
 wait
-# full_noaug on v4's test split and the real set, unfiltered and through predict's defaults
+# ... moved 4 steps uphill on the grasp evaluator's score instead (predict's default refine)
+mkdir -p "$OUT/full/v4_refined" "$OUT/real/refined"
+REFINE=("${FILTER[@]}" --density-floor 0.22 --refine 4 --model "$M/full" --label full)
+"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N" --set data.root=v4 \
+  "${REFINE[@]}" --out "$OUT/full/v4_refined" > "$OUT/full/v4_refined/average.log" 2>&1 &
+"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --set data.root=real \
+  "${REFINE[@]}" --out "$OUT/real/refined" > "$OUT/real/refined/average.log" 2>&1 &
+wait
+# full_noaug on v4's test split and the real set, unfiltered and through predict's filters
 mkdir -p "$OUT/full_noaug/v4" "$OUT/full_noaug/real" "$OUT/full_noaug/real_density"
 "$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N" --set data.root=v4 \
   --model "$M/full_noaug" --label full_noaug --out "$OUT/full_noaug/v4" > "$OUT/full_noaug/v4/average.log" 2>&1 &
@@ -116,6 +124,7 @@ partial_filter density --density-floor 0.22         # and the density floor (pre
 # ranked by the grasp evaluator beside the partial model (predict's rank=3; needs its
 # evaluator.safetensors: docs/TRAINING.md)
 partial_filter ranked --density-floor 0.22 --rank-pool 3
+partial_filter refined --density-floor 0.22 --refine 4  # predict's default refine instead
 # timing alone (nothing else running), 2 threads
 "$PY" -m equigrasp.cli evaluate --model "$M/paper_so3" --experiment timing --threads 2 \
   --no-progress --label "paper_so3" --out "$OUT/paper_so3" > "$OUT/paper_so3/timing.log" 2>&1
