@@ -111,15 +111,27 @@ class GraspEvaluator(nn.Module):
         out_g, out_s = [], []
         for s in range(0, len(grasps), chunk):
             g = grasps[s : s + chunk].to(ref.device)  # kept in its own dtype
-            with torch.no_grad():
-                best_s = self(pts, g.to(ref)[None])[0]
-            best_g = g.clone()
-            for _ in range(max(0, int(steps))):
-                xi = torch.zeros(len(g), 6, dtype=ref.dtype, device=ref.device, requires_grad=True)
-                with torch.enable_grad():
+            best_g, best_s = g.clone(), None
+            for k in range(max(0, int(steps)) + 1):
+                # one pass gives the logit at g (the step at xi = 0 is the identity) and,
+                # but after the last step, its gradient in g's own frame
+                xi = torch.zeros(len(g), 6, dtype=ref.dtype, device=ref.device)
+                last = k == max(0, int(steps))
+                xi.requires_grad_(not last)
+                with torch.enable_grad() if not last else torch.no_grad():
                     top = torch.cat((so3_exp(xi[:, 3:]), xi[:, :3, None]), dim=2)  # (m, 3, 4)
                     step = torch.cat((top, eye[3:].expand(len(g), 1, 4)), dim=1)
-                    (grad,) = torch.autograd.grad(self(pts, (g.to(ref) @ step)[None]).sum(), xi)
+                    logit = self(pts, (g.to(ref) @ step)[None])[0]
+                    grad = None if last else torch.autograd.grad(logit.sum(), xi)[0]
+                logit = logit.detach()
+                if best_s is None:
+                    best_s = logit
+                else:
+                    up = logit > best_s
+                    best_s = torch.where(up, logit, best_s)
+                    best_g[up] = g[up]
+                if grad is None:
+                    break
                 grad = grad.to(g.dtype)
                 v, w = grad[:, :3], grad[:, 3:]
                 move = torch.eye(4, dtype=g.dtype, device=g.device).repeat(len(g), 1, 1)
@@ -128,11 +140,6 @@ class GraspEvaluator(nn.Module):
                     rotation * w / w.norm(dim=1, keepdim=True).clamp_min(1e-30)
                 )
                 g = g @ move
-                with torch.no_grad():
-                    sc = self(pts, g.to(ref)[None])[0]
-                up = sc > best_s
-                best_s = torch.where(up, sc, best_s)
-                best_g[up] = g[up]
             out_g.append(best_g)
             out_s.append(best_s)
         if not out_g:
