@@ -624,15 +624,9 @@ class GraspGenerator:
         if draws > 1 and isinstance(self.model, EquiGraspFlow):  # one encoder pass for all
             with torch.no_grad():
                 code["code"] = self.model.encode(pts)
-        for d in range(draws):
-            gen = None
-            if seed is not None:
-                gen = torch.Generator(device=ref.device)
-                gen.manual_seed(_draw_seed(int(seed), d))
-            out = self.model.sample(pts, size, generator=gen, **options, **code)
-            poses = out.detach().to("cpu", torch.float64).numpy().copy()
-            poses[:, :3, 3] += centre
-            poses = self._check_output(poses, cloud, size, refuse=d == 0)
+
+        def filters(poses: np.ndarray) -> tuple[np.ndarray, Any, Any]:
+            """``(valid, hits, clearance)`` of ``poses`` under the filters asked for."""
             valid = np.ones(len(poses), dtype=bool)
             hits = clearance = None
             if filter_collisions:
@@ -643,6 +637,18 @@ class GraspGenerator:
             if plane is not None:
                 clearance = _table_clearance(poses, plane)
                 valid &= clearance >= 0.0
+            return valid, hits, clearance
+
+        for d in range(draws):
+            gen = None
+            if seed is not None:
+                gen = torch.Generator(device=ref.device)
+                gen.manual_seed(_draw_seed(int(seed), d))
+            out = self.model.sample(pts, size, generator=gen, **options, **code)
+            poses = out.detach().to("cpu", torch.float64).numpy().copy()
+            poses[:, :3, 3] += centre
+            poses = self._check_output(poses, cloud, size, refuse=d == 0)
+            valid, hits, clearance = filters(poses)
             drawn.append(poses)
             marks.append((valid, hits, clearance))
             total += len(valid)
@@ -686,15 +692,7 @@ class GraspGenerator:
         clearance = None if clearance is None else clearance[keep]
         if refine is not None and len(poses):
             moved, logit = self._refine(cloud.points, poses, centre, refine)
-            ok = np.ones(len(poses), dtype=bool)
-            if filter_collisions:
-                new_hits = points_in_gripper(
-                    cloud.dense, moved, margin=float(collision_margin), chunk=16
-                )
-                ok &= new_hits == 0
-            if plane is not None:
-                new_clearance = _table_clearance(moved, plane)
-                ok &= new_clearance >= 0.0
+            ok, new_hits, new_clearance = filters(moved)
             if hits is not None:
                 hits = np.where(ok, new_hits, hits)
             if clearance is not None:
