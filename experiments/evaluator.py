@@ -26,8 +26,9 @@ its loss and ROC AUC), Adam at ``--lr`` with a cosine decay, ``--views`` views x
 ``--pool`` times 100 grasps filled through the filter per cloud, the 100 that the evaluator
 scores highest kept (``--threshold P``: those whose success probability is at least ``P``,
 in draw order, then the best others; ``--control``: the first 100 passing ones of the same
-pool, in draw order; the CLI offers neither). Writes ``partial.json`` (``average.json``) in
-the evaluation's format, for ``scripts/compare_evaluations.py``.
+pool, in draw order; the CLI offers neither; ``--pool 0``: no ranking); ``--refine N``: the
+kept grasps then refined N steps on the evaluator's score. Writes ``partial.json``
+(``average.json``) in the evaluation's format, for ``scripts/compare_evaluations.py``.
 """
 
 from __future__ import annotations
