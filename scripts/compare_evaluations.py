@@ -57,18 +57,14 @@ def _rows(paths: list[Path], metric: str) -> tuple[dict[Key, tuple[str, float]],
     return out, settings
 
 
-def _paths(given: Path | str | list[Path]) -> list[Path]:
+def _paths(given: Path | str) -> list[Path]:
     """One file, or a comma-separated list of them (one per seed)."""
-    if isinstance(given, list):
-        return given
     return [Path(p) for p in str(given).split(",") if p]
 
 
-def compare(
-    old: Path | str | list[Path], new: Path | str | list[Path], metric: str = "success"
-) -> dict:
+def compare(old: Path | str, new: Path | str, metric: str = "success") -> dict:
     """Paired differences NEW - OLD per category and overall (``old``, ``new``: one result
-    each, or lists of them, one per seed, paired in order).
+    each, or comma-separated lists of them, one per seed, paired in order).
 
     Returns ``{"categories": {cat: {"objects", "old", "new", "d", "se"}}, "overall": {...},
     "all_objects": {...}, "unpaired": int, "settings_differ": [keys]}``; ``old``/``new`` are

@@ -108,15 +108,16 @@ class GraspEvaluator(nn.Module):
         ref = next(self.parameters())
         pts = points.to(ref)[None]
         eye = torch.eye(4, dtype=ref.dtype, device=ref.device)
+        n = max(0, int(steps))
         out_g, out_s = [], []
         for s in range(0, len(grasps), chunk):
             g = grasps[s : s + chunk].to(ref.device)  # kept in its own dtype
             best_g, best_s = g.clone(), None
-            for k in range(max(0, int(steps)) + 1):
+            for k in range(n + 1):
                 # one pass gives the logit at g (the step at xi = 0 is the identity) and,
                 # but after the last step, its gradient in g's own frame
                 xi = torch.zeros(len(g), 6, dtype=ref.dtype, device=ref.device)
-                last = k == max(0, int(steps))
+                last = k == n
                 xi.requires_grad_(not last)
                 with torch.enable_grad() if not last else torch.no_grad():
                     top = torch.cat((so3_exp(xi[:, 3:]), xi[:, :3, None]), dim=2)  # (m, 3, 4)
