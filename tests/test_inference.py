@@ -269,6 +269,43 @@ def test_refine_moves_the_returned_grasps_uphill_within_the_filters(
         gen.predict(mug, 10, refine=4, keep_invalid=True)
 
 
+def test_min_score_keeps_the_grasps_the_evaluator_trusts_and_draws_again(
+    gen: GraspGenerator, mug: np.ndarray
+) -> None:
+    """``min_score`` P: a grasp passes only if the evaluator also gives it at least P. One
+    draw: its passing grasps scored P or more in draw order, then the best scored of the
+    others; with more draws, every grasp returned at P or more. Refused without an
+    evaluator or the filter, with ``rank`` and outside [0, 1]."""
+    opts = {"seed": 3, "steps": 3, "refine": None, "density_floor": None}
+    draw = gen.predict(mug, 40, keep_invalid=True, **opts)  # the first draw, marked
+    p = 1 / (1 + np.exp(-gen._score(draw.points, draw.poses, draw.points.mean(axis=0))))
+    ok = np.flatnonzero(draw.valid)
+    k = len(ok) // 2  # a limit between two scores, so rounding cannot move a grasp
+    limit = float(np.sort(p[ok])[k - 1 : k + 1].mean())
+    with pytest.warns(RuntimeWarning, match="grasps pass the filters after 1 draw"):
+        one = gen.predict(mug, 40, min_score=limit, max_draws=1, **opts)
+    good, low = ok[p[ok] >= limit], ok[p[ok] < limit]
+    want = np.concatenate([good, low[np.argsort(-p[low], kind="stable")]])
+    assert 0 < len(good) < len(ok) == len(one)  # short: the low-scored fill in
+    np.testing.assert_allclose(one.poses, draw.poses[want], atol=1e-6)
+    np.testing.assert_allclose(one.score, p[want], atol=1e-4)
+    many = gen.predict(mug, 40, min_score=limit, **opts)
+    assert len(many) == 40 and many.draws > 1 and (many.score >= limit - 1e-4).all()
+    assert (points_in_gripper(mug, many.poses, margin=COLLISION_MARGIN) == 0).all()
+    refined = gen.predict(mug, 40, min_score=limit, seed=3, steps=3, density_floor=None)
+    assert refined.refine_steps == 4 and (refined.score >= many.score - 1e-4).all()
+    noaug = GraspGenerator.from_pretrained("full_noaug")
+    with pytest.raises(ValueError, match="min_score needs a grasp evaluator; full_noaug"):
+        noaug.predict(mug, 10, min_score=0.5)
+    for bad in (-0.1, 1.5, True, "0.5"):
+        with pytest.raises(ValueError, match="min_score must be in \\[0, 1\\] or None"):
+            gen.predict(mug, 10, min_score=bad)
+    with pytest.raises(ValueError, match="min_score is a filter: it needs filter_collisions"):
+        gen.predict(mug, 10, min_score=0.5, filter_collisions=False)
+    with pytest.raises(ValueError, match="min_score and rank both select by the evaluator"):
+        gen.predict(mug, 10, min_score=0.5, rank=2)
+
+
 def test_predict_defaults_to_rkmk4_with_12_steps(gen: GraspGenerator, mug: np.ndarray) -> None:
     """The sampling default chosen in docs/speed.md (Fewer ODE steps): RKMK4 x 12."""
     from equigrasp.inference import FLOW_DEFAULTS

@@ -478,6 +478,7 @@ class GraspGenerator:
         allow_out_of_range: bool = False,
         density_floor: float | None = DENSITY_FLOOR,
         rank: int | None = None,
+        min_score: float | None = None,
         refine: int | str | None = "auto",
     ) -> Grasps:
         """Grasps for one cloud ``points (N, 3)`` (numpy or torch, metres).
@@ -531,6 +532,11 @@ class GraspGenerator:
                 held 3.5 points more on real objects' partial views, and took ``full``
                 from 93.0% to 97.8% on v4's test split, at a wider spread (EMD +0.09 to
                 +0.19; docs/notes/grasp_evaluator.md). ``None``: no ranking.
+            min_score: a grasp passes only if the grasp evaluator also gives it at least
+                this success probability (0-1), the model drawing again as for the other
+                filters; if too few pass after ``max_draws``, the best-scored of those
+                failing only this test fill in. Needs the filter and an evaluator; not
+                with ``rank``. ``None``: no such test.
             refine: move each returned grasp uphill on the grasp evaluator's score, this many
                 steps (1-20) of 1 mm and 1 degree in the grasp's own frame, keeping the best
                 scored pose of each, with ``score``; a moved grasp whose hand then fails a
@@ -589,6 +595,20 @@ class GraspGenerator:
                 raise ValueError(f"rank needs a grasp evaluator; {self.name} has none")
             if not filter_collisions or keep_invalid:
                 raise ValueError("rank ranks the filtered grasps: it needs filter_collisions")
+        if min_score is not None:
+            if (
+                isinstance(min_score, bool)
+                or not isinstance(min_score, (int, float, np.integer, np.floating))
+                or not 0.0 <= min_score <= 1.0
+            ):
+                raise ValueError(f"min_score must be in [0, 1] or None, got {min_score!r}")
+            min_score = float(min_score)
+            if self.evaluator is None:
+                raise ValueError(f"min_score needs a grasp evaluator; {self.name} has none")
+            if not filter_collisions or keep_invalid:
+                raise ValueError("min_score is a filter: it needs filter_collisions")
+            if rank is not None:
+                raise ValueError("min_score and rank both select by the evaluator: pass one")
         if refine == "auto":  # not after ranking: on v4's val objects it adds nothing there
             auto = self.evaluator is not None and bool(filter_collisions) and not keep_invalid
             refine = REFINE_STEPS if auto and rank is None else None
@@ -617,6 +637,7 @@ class GraspGenerator:
         pts = torch.as_tensor(cloud.points - centre, dtype=ref.dtype, device=ref.device)
         drawn: list[np.ndarray] = []
         marks: list[tuple[np.ndarray, np.ndarray | None, np.ndarray | None]] = []
+        probs: list[np.ndarray] = []  # with min_score: the evaluator's, 0 where a filter fails
         passed = total = 0
         density: np.ndarray | None = None
         size = target if floor is None else max(target, DENSITY_DRAW)
@@ -651,12 +672,19 @@ class GraspGenerator:
             valid, hits, clearance = filters(poses)
             drawn.append(poses)
             marks.append((valid, hits, clearance))
+            if min_score is not None:  # scored where the other filters may pass them
+                logit = np.full(len(poses), -np.inf)
+                if valid.any():
+                    logit[valid] = self._score(cloud.points, poses[valid], centre)
+                probs.append(1.0 / (1.0 + np.exp(-logit)))
             total += len(valid)
-            if floor is None:
-                passed += int(valid.sum())
-            else:  # the density among all drawn so far, the earlier draws' again too
+            ok = np.concatenate([m[0] for m in marks])
+            if floor is not None:  # the density among all drawn so far, earlier draws' again too
                 density = relative_density(np.concatenate(drawn))
-                passed = int((np.concatenate([m[0] for m in marks]) & (density >= floor)).sum())
+                ok &= density >= floor
+            if min_score is not None:
+                ok &= np.concatenate(probs) >= min_score
+            passed = int(ok.sum())
             if passed >= target:
                 break
             # the next draw: the shortfall at the pass rate so far, with a quarter to spare,
@@ -674,6 +702,13 @@ class GraspGenerator:
             keep = np.arange(min(n, len(poses)))
         else:
             keep = np.flatnonzero(valid)[:target]
+            if min_score is not None:  # those scored enough in draw order, then the best others
+                prob = np.concatenate(probs)
+                high = np.flatnonzero(valid & (prob >= min_score))
+                low = np.flatnonzero(valid & (prob < min_score))
+                low = low[np.argsort(-prob[low], kind="stable")]
+                keep = np.concatenate([high, low])[:target]
+                score = prob[keep]
             if rank is not None and len(keep):
                 logit = self._score(cloud.points, poses[keep], centre)
                 best = np.sort(np.argsort(-logit, kind="stable")[:n])

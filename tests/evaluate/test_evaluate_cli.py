@@ -429,6 +429,16 @@ def test_seeds_errors(model_dir: Path, capsys) -> None:
             ["--collision-filter", "--rank-pool", "3"],
             "--rank-pool needs a grasp evaluator beside the model",
         ),
+        (["--min-score", "0.5"], "--min-score needs --collision-filter"),
+        (["--collision-filter", "--min-score", "1.5"], "--min-score must be a probability"),
+        (
+            ["--collision-filter", "--min-score", "0.5", "--rank-pool", "3"],
+            "--min-score and --rank-pool both select",
+        ),
+        (
+            ["--collision-filter", "--min-score", "0.5"],
+            "--min-score needs a grasp evaluator beside the model",
+        ),
         (["--refine", "4"], "--refine needs --collision-filter"),
         (["--collision-filter", "--refine", "0"], "--refine must be an integer in \\[1, 20\\]"),
         (
@@ -866,3 +876,53 @@ def test_rank_threshold_keeps_the_likely_grasps_in_draw_order(model_dir: Path) -
     want = np.concatenate([pool[good], pool[rest[np.argsort(-p[rest])]], pool[passed:]])
     np.testing.assert_array_equal(gen, want[:6])
     assert passed > 6 and len(good) < passed, "nothing to rank: the test checks nothing"
+
+
+def test_min_score_passes_only_the_grasps_the_evaluator_trusts(
+    model_dir: Path, tmp_path: Path
+) -> None:
+    """``min_score`` P, one draw: the collision-free grasps scored P or more in draw order,
+    then the best scored of the other collision-free ones, then those that hit; refused
+    without an evaluator or with ``rank_pool``; the CLI's report says so."""
+    import dataclasses
+    import shutil
+
+    import torch
+
+    from equigrasp.baselines import load_model
+    from equigrasp.core.evaluator import GraspEvaluator
+    from equigrasp.evaluate.experiments import EvalSettings, _draw, run_average
+
+    torch.manual_seed(0)
+    model, scorer = load_model(model_dir).eval(), GraspEvaluator()
+    pts = torch.as_tensor(np.random.default_rng(0).normal(0, 0.03, (256, 3)), dtype=torch.float32)
+    base = EvalSettings(grasps=18, steps=3, collision_filter=True, filter_draws=1)
+    drawn, info = _draw(model, pts, base, 0)
+    passed = len(drawn) - int(info["filter_short"])
+    p = torch.sigmoid(scorer.score(pts, torch.as_tensor(drawn[:passed]))).numpy()
+    k = len(p) // 2  # a limit between two scores, so rounding cannot move a grasp
+    limit = float(np.sort(p)[k - 1 : k + 1].mean())
+    gen, sinfo = _draw(model, pts, dataclasses.replace(base, min_score=limit), 0, evaluator=scorer)
+    good, low = np.flatnonzero(p >= limit), np.flatnonzero(p < limit)
+    want = np.concatenate([drawn[good], drawn[low[np.argsort(-p[low])]], drawn[passed:]])
+    np.testing.assert_array_equal(gen, want)
+    assert 0 < len(good) < passed < len(drawn), "nothing to sort: the test checks nothing"
+    assert sinfo["filter_short"] == len(drawn) - len(good)
+    for settings, message in (
+        (dataclasses.replace(base, min_score=0.5), "min_score needs the collision filter"),
+        (EvalSettings(min_score=0.5), "min_score needs the collision filter"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            run_average(model, [], settings)
+    with pytest.raises(ValueError, match="not with rank_pool"):
+        run_average(
+            model, [], dataclasses.replace(base, min_score=0.5, rank_pool=2), evaluator=scorer
+        )
+    scored_dir = tmp_path / "scored_model"
+    shutil.copytree(model_dir, scored_dir)
+    scorer.save_pretrained(scored_dir)
+    opts = ["--no-sim", "--grasps", "6", "--collision-filter", "--min-score", "0.4"]
+    res = _run(scored_dir, tmp_path / "r", *opts)
+    assert res["settings"]["min_score"] == 0.4
+    md = next((tmp_path / "r").glob("*.md")).read_text()
+    assert "and under 0.4 of the grasp evaluator's success score" in md

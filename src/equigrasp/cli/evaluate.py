@@ -229,6 +229,11 @@ def _check_args(args: argparse.Namespace) -> None:
     rank = getattr(args, "rank_pool", None)
     if rank is not None and not 2 <= rank <= 10:
         raise ValueError(f"--rank-pool must be an integer in [2, 10], got {rank}")
+    score = getattr(args, "min_score", None)
+    if score is not None and not (math.isfinite(score) and 0.0 <= score <= 1.0):
+        raise ValueError(f"--min-score must be a probability in [0, 1], got {score}")
+    if score is not None and rank is not None:
+        raise ValueError("--min-score and --rank-pool both select by the evaluator: pass one")
     refine = getattr(args, "refine", None)
     if refine is not None and not 1 <= refine <= 20:
         raise ValueError(f"--refine must be an integer in [1, 20], got {refine}")
@@ -240,6 +245,7 @@ def _check_args(args: argparse.Namespace) -> None:
             ("--hidden-limit", hidden),
             ("--density-floor", floor),
             ("--rank-pool", rank),
+            ("--min-score", score),
             ("--refine", refine),
         ):
             if given is not None:
@@ -312,6 +318,7 @@ def _check_compare_args(args: argparse.Namespace) -> None:
         ("--hidden-limit", getattr(args, "hidden_limit", None) is not None),
         ("--density-floor", getattr(args, "density_floor", None) is not None),
         ("--rank-pool", getattr(args, "rank_pool", None) is not None),
+        ("--min-score", getattr(args, "min_score", None) is not None),
         ("--refine", getattr(args, "refine", None) is not None),
     ):
         if given:
@@ -544,7 +551,11 @@ def _run(args: argparse.Namespace) -> int:
     evaluator = None
     needs = [
         o
-        for o, a in (("--rank-pool", "rank_pool"), ("--refine", "refine"))
+        for o, a in (
+            ("--rank-pool", "rank_pool"),
+            ("--min-score", "min_score"),
+            ("--refine", "refine"),
+        )
         if getattr(args, a, None) is not None
     ]
     if needs:
@@ -591,6 +602,7 @@ def _run(args: argparse.Namespace) -> int:
         hidden_limit=getattr(args, "hidden_limit", None),
         density_floor=getattr(args, "density_floor", None),
         rank_pool=int(getattr(args, "rank_pool", None) or 0),
+        min_score=getattr(args, "min_score", None),
         refine_steps=int(getattr(args, "refine", None) or 0),
     )
     progress = not args.no_progress
@@ -858,6 +870,14 @@ def add_parser(subparsers: Any) -> None:
         help="--collision-filter: fill this many times --grasps through the filter and keep "
         "the --grasps that the model's grasp evaluator scores highest (2-10; the model folder "
         "must hold evaluator.safetensors, as the shipped partial model's does); default none",
+    )
+    p.add_argument(
+        "--min-score",
+        type=float,
+        default=None,
+        help="--collision-filter: also drop grasps that the model's grasp evaluator gives a "
+        "success probability under this (0-1), drawing again; if too few pass, the best "
+        "scored of them fill in (predict's min_score); default none",
     )
     p.add_argument(
         "--refine",

@@ -108,6 +108,10 @@ class EvalSettings:
         rank_threshold: with ``rank_pool``, keep instead the pool's grasps whose success
             probability is at least this, in draw order, then the best of the others
             (fewer leave the spread of the draw); ``None`` = the highest scored.
+        min_score: with ``collision_filter``, a grasp passes only if the grasp evaluator
+            also gives it at least this success probability, drawing again as for the other
+            tests; a set still short is filled with the best scored of the grasps failing
+            only this test (``predict``'s ``min_score``). ``None`` = no such test.
         refine_steps: with ``collision_filter``, move the kept grasps this many steps
             uphill on the grasp evaluator's score
             (:meth:`~equigrasp.core.evaluator.GraspEvaluator.refine`: 1 mm and 1 degree a
@@ -133,6 +137,7 @@ class EvalSettings:
     density_floor: float | None = None
     rank_pool: int = 0
     rank_threshold: float | None = None
+    min_score: float | None = None
     refine_steps: int = 0
 
     def sim_config(self) -> Any:
@@ -309,6 +314,8 @@ def _draw(
         cloud = np.concatenate([cloud, np.asarray(extra, dtype=np.float64)])
     drawn: list[np.ndarray] = []
     hits: list[np.ndarray] = []
+    probs: list[np.ndarray] = []  # with min_score: the evaluator's, 0 where the hand hits
+    floor = settings.min_score
     for d in range(max(1, int(settings.filter_draws))):
         gen = sample((11,) if d == 0 else (11, d))  # the first draw is the unfiltered one
         drawn.append(gen)
@@ -321,15 +328,26 @@ def _draw(
             hidden = hidden_hand_share(cloud, camera, gen) > float(settings.hidden_limit)
             hit = 2 * hit + hidden
         hits.append(hit)
+        if floor is not None:
+            logit = np.full(len(gen), -np.inf)
+            if (hit == 0).any():
+                logit[hit == 0] = evaluator.score(points, torch.as_tensor(gen[hit == 0])).cpu()
+            probs.append(1.0 / (1.0 + np.exp(-logit)))
         G, H = np.concatenate(drawn), np.concatenate(hits)
         sparse = np.zeros(len(G), dtype=bool)
         if settings.density_floor is not None:  # over all drawn so far
             sparse = relative_density(G) < float(settings.density_floor)
-        passed = int(((H == 0) & ~sparse).sum())
+        low = np.zeros(len(G), dtype=bool)
+        if floor is not None:
+            low = np.concatenate(probs) < float(floor)
+        passed = int(((H == 0) & ~sparse & ~low).sum())
         if passed >= pool:
             break
-    # passing grasps first, in draw order; the rest by their hits, the sparse last of those
-    order = np.lexsort((np.arange(len(G)), sparse, H))
+    # passing grasps first, in draw order; then those failing only min_score, best first;
+    # the rest by their hits, the sparse last of those
+    prob = np.concatenate(probs) if floor is not None else np.zeros(len(G))
+    fill = np.where((H == 0) & ~sparse & low, -prob, 0.0)
+    order = np.lexsort((np.arange(len(G)), fill, low, sparse, H))
     info = {
         "filter_pass": 100.0 * passed / len(H),
         "filter_draws": float(len(drawn)),
@@ -383,7 +401,8 @@ def run_average(
 
     ``evaluator``: the :class:`~equigrasp.core.evaluator.GraspEvaluator` that ranks the
     filtered pool when ``settings.rank_pool`` is set (``None`` there: the unranked control)
-    and refines the kept grasps when ``settings.refine_steps`` is.
+    and refines the kept grasps when ``settings.refine_steps`` is; with
+    ``settings.min_score`` it also scores the drawn grasps.
 
     ``oracle=True`` replaces the model's samples by ``settings.grasps`` of the object's own
     successful grasps, drawn from those the EMD does not compare against: the floor of the
@@ -405,6 +424,11 @@ def run_average(
         raise ValueError("rank_pool ranks the collision filter's grasps: it needs the filter")
     if settings.refine_steps and (not settings.collision_filter or evaluator is None):
         raise ValueError("refine_steps needs the collision filter and a grasp evaluator")
+    if settings.min_score is not None:
+        if not (settings.collision_filter and evaluator is not None):
+            raise ValueError("min_score needs the collision filter and a grasp evaluator")
+        if settings.rank_pool or not 0.0 <= settings.min_score <= 1.0:
+            raise ValueError("min_score is a probability in [0, 1], not with rank_pool")
     ref = next(model.parameters())
     ds = GraspDataset(
         list(records),

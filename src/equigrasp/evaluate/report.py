@@ -120,6 +120,8 @@ def _filter_note(res: dict[str, Any]) -> str:
             f"; {pool * int(s['grasps'])} grasps filled through it, of which the"
             f" {s['grasps']} the grasp evaluator scores highest are kept"
         )
+    if s.get("min_score") is not None:
+        dense += f", and under {float(s['min_score']):g} of the grasp evaluator's success score"
     refine = int(s.get("refine_steps") or 0)
     if refine:
         dense += (
