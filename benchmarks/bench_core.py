@@ -10,7 +10,7 @@ every compiled scenario) also at ``fast32`` (that fast path with float32 matmuls
 shipped default model (``--random`` for random
 weights); ``predict_100`` is ``GraspGenerator.predict`` with all its defaults (12 steps,
 the collision filter and its refill draws, the density floor and, with the shipped model,
-the refinement on its grasp evaluator) on a procedural mug. The machine's float32 and
+its grasp evaluator's min_score and refinement) on a procedural mug. The machine's float32 and
 bfloat16 matmul speeds (a 4096x2048 @ 2048x2048 product) are measured in the same run, so
 numbers from different machines can be compared.
 
@@ -191,7 +191,8 @@ def scenario(
                 out["ode_seconds"], _ = _median_time(ode, repeats)
     elif name == "predict_100":
         # GraspGenerator.predict with every default (12 RKMK4 steps, the 3 mm collision filter
-        # drawing again until 100 pass, the density floor, the refinement) on a procedural
+        # drawing again until 100 pass, the density floor, the evaluator's min_score and
+        # refinement) on a procedural
         # mug's 1024-point surface cloud
         import warnings
 
@@ -208,16 +209,17 @@ def scenario(
         mug = sample_surface(make_object("mug", 3).mesh, 1024, 0)
         draws: list[int] = []
 
-        def run(refine: str | None = "auto") -> None:
+        def run(auto: str | None = "auto") -> None:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                draws.append(gen.predict(mug, 100, seed=len(draws), refine=refine).draws)
+                g = gen.predict(mug, 100, seed=len(draws), min_score=auto, refine=auto)
+                draws.append(g.draws)
 
         run()  # warm-up
         out["seconds"], out["all"] = _median_time(run, repeats)
         out["draws"] = draws[1:]
-        if scorer is not None:  # the same without the refinement (refine=None)
-            out["seconds_unrefined"], _ = _median_time(lambda: run(None), repeats)
+        if scorer is not None:  # the same without the evaluator's min_score and refinement
+            out["seconds_no_evaluator"], _ = _median_time(lambda: run(None), repeats)
     elif name == "train_4x1000":
         P = _cloud(4)
         g = torch.Generator().manual_seed(1)

@@ -130,7 +130,7 @@ def test_the_filter_keeps_the_first_draw_and_draws_again_to_fill(
     encoded: list[int] = []
     hook = gen.model.encoder.register_forward_hook(lambda *_: encoded.append(1))
     try:
-        g = gen.predict(mug, 16, seed=1, steps=3, density_floor=None, refine=None)
+        g = gen.predict(mug, 16, seed=1, steps=3, density_floor=None, refine=None, min_score=None)
     finally:
         hook.remove()
     np.testing.assert_array_equal(g.poses[: len(passing)], passing)
@@ -139,10 +139,12 @@ def test_the_filter_keeps_the_first_draw_and_draws_again_to_fill(
     assert (points_in_gripper(mug, g.poses, margin=COLLISION_MARGIN) == 0).all()
     # the later draws are new grasps, and the same seed gives the same ones
     assert not np.isclose(g.poses[len(passing) :, None], passing[None]).all(axis=(2, 3)).any()
-    again = gen.predict(mug, 16, seed=1, steps=3, density_floor=None, refine=None)
+    again = gen.predict(mug, 16, seed=1, steps=3, density_floor=None, refine=None, min_score=None)
     np.testing.assert_array_equal(again.poses, g.poses)
     with pytest.warns(RuntimeWarning, match=f"only {len(passing)} of 16 grasps pass .* 1 draw "):
-        one = gen.predict(mug, 16, seed=1, steps=3, max_draws=1, density_floor=None, refine=None)
+        one = gen.predict(
+            mug, 16, seed=1, steps=3, max_draws=1, density_floor=None, refine=None, min_score=None
+        )
     np.testing.assert_array_equal(one.poses, passing)
     with pytest.raises(ValueError, match="max_draws must be in"):
         gen.predict(mug, 16, max_draws=0)
@@ -158,7 +160,7 @@ def test_density_floor_drops_isolated_draws_and_draws_again(
     from equigrasp.gripper import relative_density
     from equigrasp.inference import DENSITY_DRAW, DENSITY_FLOOR
 
-    opts = {"seed": 1, "steps": 3, "refine": None}  # the filter's draws as drawn
+    opts = {"seed": 1, "steps": 3, "refine": None, "min_score": None}  # the filter's draws as drawn
     first = gen.predict(mug, DENSITY_DRAW, filter_collisions=False, **opts)  # the first draw
     assert first.density is None  # no filter: the model's own draw
     rel = relative_density(first.poses)
@@ -232,7 +234,7 @@ def test_refine_moves_the_returned_grasps_uphill_within_the_filters(
 
     noaug = GraspGenerator.from_pretrained("full_noaug")
     plane = (0.0, 0.0, 1.0, -float(mug[:, 2].min()) + 0.01)
-    opts = {"seed": 3, "steps": 3, "table_plane": plane}
+    opts = {"seed": 3, "steps": 3, "table_plane": plane, "min_score": None}
     plain = gen.predict(mug, 40, refine=None, **opts)
     refined = gen.predict(mug, 40, refine=4, **opts)
     np.testing.assert_array_equal(gen.predict(mug, 40, **opts).poses, refined.poses)
@@ -294,7 +296,16 @@ def test_min_score_keeps_the_grasps_the_evaluator_trusts_and_draws_again(
     assert (points_in_gripper(mug, many.poses, margin=COLLISION_MARGIN) == 0).all()
     refined = gen.predict(mug, 40, min_score=limit, seed=3, steps=3, density_floor=None)
     assert refined.refine_steps == 4 and (refined.score >= many.score - 1e-4).all()
+    # "auto": the evaluator's own (0.9 for full), none after ranking, with keep_invalid or
+    # without an evaluator
+    assert gen.evaluator.config.min_score == 0.9 and many.min_score == limit
+    auto = gen.predict(mug, 40, **opts)
+    assert auto.min_score == 0.9 and (auto.score >= 0.9 - 1e-4).all()
+    np.testing.assert_array_equal(auto.poses, gen.predict(mug, 40, min_score=0.9, **opts).poses)
+    assert gen.predict(mug, 10, rank=2, **opts).min_score is None
+    assert draw.min_score is None
     noaug = GraspGenerator.from_pretrained("full_noaug")
+    assert noaug.predict(mug, 10, **opts).min_score is None
     with pytest.raises(ValueError, match="min_score needs a grasp evaluator; full_noaug"):
         noaug.predict(mug, 10, min_score=0.5)
     for bad in (-0.1, 1.5, True, "0.5"):
@@ -311,7 +322,8 @@ def test_predict_defaults_to_rkmk4_with_12_steps(gen: GraspGenerator, mug: np.nd
     from equigrasp.inference import FLOW_DEFAULTS
 
     assert FLOW_DEFAULTS == {"guidance": 2.0, "steps": 12, "solver": "rkmk4"}
-    g = gen.predict(mug, 4, seed=1, density_floor=None, refine=None)  # one draw of 4 (all pass)
+    # one draw of 4 (all pass)
+    g = gen.predict(mug, 4, seed=1, density_floor=None, refine=None, min_score=None)
     ref = gen.model.sample(
         torch.as_tensor(mug, dtype=torch.float32),
         4,

@@ -118,6 +118,10 @@ class GraspGenerationError(ValueError):
     input checks: the cloud is probably unlike the training clouds."""
 
 
+#: The fields of :class:`Grasps` that describe the call, not one grasp each.
+_PER_CALL = ("pregrasp_distance", "points", "requested", "draws", "refine_steps", "min_score")
+
+
 @dataclass(frozen=True)
 class Grasps:
     """Grasps for one cloud (all ``float64`` metres, the cloud's frame; ``G`` grasps).
@@ -148,8 +152,10 @@ class Grasps:
             (:func:`~equigrasp.gripper.relative_density`; of the drawn pose when refined),
             or ``None`` without the density floor.
         score: ``(G,)`` the grasp evaluator's success probability, or ``None`` when the
-            grasps were neither ranked nor refined (``predict``'s ``rank``, ``refine``).
+            evaluator was not used (``predict``'s ``rank``, ``min_score``, ``refine``).
         refine_steps: the refinement steps taken on the evaluator's score (0: none).
+        min_score: the evaluator's success probability a grasp needed to pass (``None``:
+            no such test).
     """
 
     poses: np.ndarray
@@ -169,6 +175,7 @@ class Grasps:
     density: np.ndarray | None = None
     score: np.ndarray | None = None
     refine_steps: int = 0
+    min_score: float | None = None
 
     def __len__(self) -> int:
         return len(self.poses)
@@ -190,8 +197,7 @@ class Grasps:
         per_grasp = {
             f.name: getattr(self, f.name)[idx]
             for f in fields(self)
-            if f.name not in ("pregrasp_distance", "points", "requested", "draws", "refine_steps")
-            and getattr(self, f.name) is not None
+            if f.name not in _PER_CALL and getattr(self, f.name) is not None
         }
         return replace(self, **per_grasp)
 
@@ -478,7 +484,7 @@ class GraspGenerator:
         allow_out_of_range: bool = False,
         density_floor: float | None = DENSITY_FLOOR,
         rank: int | None = None,
-        min_score: float | None = None,
+        min_score: float | str | None = "auto",
         refine: int | str | None = "auto",
     ) -> Grasps:
         """Grasps for one cloud ``points (N, 3)`` (numpy or torch, metres).
@@ -536,7 +542,11 @@ class GraspGenerator:
                 this success probability (0-1), the model drawing again as for the other
                 filters; if too few pass after ``max_draws``, the best-scored of those
                 failing only this test fill in. Needs the filter and an evaluator; not
-                with ``rank``. ``None``: no such test.
+                with ``rank``. ``"auto"`` (default): the evaluator's own ``min_score``
+                (0.9 for the shipped ``full``, chosen on v4's val objects: refined there,
+                92.5% to 95.2% at an EMD 0.03 higher; docs/notes/grasp_evaluator.md) where the
+                filter is on and the grasps are neither ranked nor ``keep_invalid``, else
+                none. ``None``: no such test.
             refine: move each returned grasp uphill on the grasp evaluator's score, this many
                 steps (1-20) of 1 mm and 1 degree in the grasp's own frame, keeping the best
                 scored pose of each, with ``score``; a moved grasp whose hand then fails a
@@ -595,7 +605,10 @@ class GraspGenerator:
                 raise ValueError(f"rank needs a grasp evaluator; {self.name} has none")
             if not filter_collisions or keep_invalid:
                 raise ValueError("rank ranks the filtered grasps: it needs filter_collisions")
-        if min_score is not None:
+        if min_score == "auto":
+            auto = self.evaluator is not None and bool(filter_collisions) and not keep_invalid
+            min_score = self.evaluator.config.min_score if auto and rank is None else None
+        elif min_score is not None:
             if (
                 isinstance(min_score, bool)
                 or not isinstance(min_score, (int, float, np.integer, np.floating))
@@ -763,6 +776,7 @@ class GraspGenerator:
             density=density,
             score=score,
             refine_steps=refine or 0,
+            min_score=min_score,
         )
 
     def _score(self, points: np.ndarray, poses: np.ndarray, centre: np.ndarray) -> np.ndarray:

@@ -3,6 +3,7 @@ save/load, and that it learns a rule that depends on where the hand is."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -58,6 +59,14 @@ def test_save_load_round_trip_and_errors(tmp_path: Path) -> None:
     P, G = torch.randn(200, 3) * 0.05, torch.eye(4).repeat(5, 1, 1)
     torch.testing.assert_close(back.score(P, G), m.score(P, G), rtol=0, atol=0)
     assert back.score(P, G[:0]).shape == (0,)
+    assert back.config.min_score is None  # no default threshold unless one was chosen
+    GraspEvaluator(GraspEvaluatorConfig(min_score=0.7)).save_pretrained(tmp_path / "t")
+    assert GraspEvaluator.from_pretrained(tmp_path / "t").config.min_score == 0.7
+    cfg = json.loads((tmp_path / "t" / EVALUATOR_CONFIG).read_text())
+    cfg["config"]["min_score"] = 2.0
+    (tmp_path / "t" / EVALUATOR_CONFIG).write_text(json.dumps(cfg))
+    with pytest.raises(ValueError, match=r"min_score must be a probability in \[0, 1\], got 2.0"):
+        GraspEvaluator.from_pretrained(tmp_path / "t")
     (tmp_path / EVALUATOR_CONFIG).write_text("{")
     with pytest.raises(ValueError, match="corrupt grasp evaluator config"):
         GraspEvaluator.from_pretrained(tmp_path)

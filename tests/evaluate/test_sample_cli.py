@@ -139,7 +139,8 @@ def test_sample_filters_mark_collisions_and_the_table(
     bottom = float(mug_points[:, 2].min())
     plane = f"0,0,1,{-bottom + 0.001}"  # the table 1 mm under the mug
     argv = ["sample", "--points", str(cloud_file), "--num", "16", "--steps", "4"]
-    argv += ["--density-floor", "0", "--refine", "0"]  # the collision and table filters alone
+    # the collision and table filters alone
+    argv += ["--density-floor", "0", "--refine", "0", "--min-score", "0"]
     argv += ["--keep-invalid", "--table-plane", plane, "--out", str(tmp_path / "f.npz")]
     assert main(argv) == 0
     z = np.load(tmp_path / "f.npz")
@@ -224,6 +225,13 @@ def test_sample_errors(cloud_file: Path, mug_points: np.ndarray, tmp_path: Path,
             "rank needs a grasp evaluator; full_noaug has none",
         ),
         ([*base, "--refine", "21"], "--refine must be an integer in [0, 20], got 21"),
+        ([*base, "--min-score", "1.5"], "--min-score must be a probability in [0, 1]"),
+        ([*base, "--min-score", "0.5", "--rank", "3"], "--min-score is a filter"),
+        ([*base, "--min-score", "0.5", "--keep-invalid"], "--min-score is a filter"),
+        (
+            [*base, "--model", "full_noaug", "--min-score", "0.5"],
+            "min_score needs a grasp evaluator; full_noaug has none",
+        ),
         ([*base, "--refine", "2", "--keep-invalid"], "--refine moves the written grasps"),
         (
             [*base, "--model", "full_noaug", "--refine", "2"],

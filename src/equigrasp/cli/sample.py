@@ -25,8 +25,9 @@ model draws again until ``--num`` pass (at most ``--max-draws`` draws);
 with the failing grasps marked ``valid = false``. ``--rank K`` fills K x ``--num`` through
 the filters and keeps the ``--num`` that the model's grasp evaluator scores most likely to
 hold (the shipped ``full`` and ``partial`` models have one), written with their ``score``;
-unranked, a model with an evaluator moves each written grasp 4 steps (1 mm, 1 degree) uphill
-on that score (``--refine N`` for N steps, 0 for none). A
+unranked, a model with an evaluator drops the grasps it scores under its own ``min_score``
+(0.9 for ``full``; ``--min-score P`` to set it, 0 for none) and moves each written grasp 4
+steps (1 mm, 1 degree) uphill on that score (``--refine N`` for N steps, 0 for none). A
 ``.npy`` holding a pickled dict (e.g. a RealSense capture) is only read with ``--key NAME``,
 which is the explicit opt-in to unpickling: pass it only for files you trust.
 
@@ -145,6 +146,12 @@ def _check_args(args: argparse.Namespace) -> None:
     if args.rank is not None and (not args.filter_collisions or args.keep_invalid):
         raise ValueError("--rank ranks the filtered grasps: it needs the collision filter "
                          "and no --keep-invalid")  # fmt: skip
+    low = args.min_score
+    if low is not None and not (math.isfinite(low) and 0.0 <= low <= 1.0):
+        raise ValueError(f"--min-score must be a probability in [0, 1] (0: off), got {low}")
+    if low and (not args.filter_collisions or args.keep_invalid or args.rank is not None):
+        raise ValueError("--min-score is a filter: it needs the collision filter, and no "
+                         "--keep-invalid or --rank")  # fmt: skip
     if args.refine is not None and not 0 <= args.refine <= 20:
         raise ValueError(f"--refine must be an integer in [0, 20], got {args.refine}")
     if args.refine and args.keep_invalid:
@@ -262,6 +269,7 @@ def _run(args: argparse.Namespace) -> int:
             density_floor=floor,
             allow_out_of_range=args.allow_out_of_range,
             rank=args.rank,
+            min_score="auto" if args.min_score is None else (args.min_score or None),
             refine="auto" if args.refine is None else args.refine,
         )
     dt = time.perf_counter() - t0
@@ -292,6 +300,7 @@ def _run(args: argparse.Namespace) -> int:
         "collision_margin": margin if args.filter_collisions else None,
         "density_floor": floor,
         "rank": args.rank,
+        "min_score": res.min_score,
         "refine": res.refine_steps,
         "draws": res.draws,
         "frame": "input cloud, metres; hand frame: origin at the hand base, +z approach, x closing",
@@ -428,6 +437,14 @@ def add_parser(subparsers: Any) -> None:
         help="fill this many times --num through the filters (2-10) and keep the --num that "
         "the model's grasp evaluator scores most likely to hold (full and partial have one; "
         "on every test set 3 held more, at a wider spread)",
+    )
+    p.add_argument(
+        "--min-score",
+        type=float,
+        default=None,
+        help="also drop grasps that the model's grasp evaluator gives a success probability "
+        "under this (0-1), drawing again; the best of them fill in if too few pass "
+        "(default: the evaluator's own, 0.9 for full, with the filter and no --rank; 0: off)",
     )
     p.add_argument(
         "--refine",

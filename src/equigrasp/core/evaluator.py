@@ -29,7 +29,7 @@ EVALUATOR_WEIGHTS = "evaluator.safetensors"
 
 @dataclass(frozen=True)
 class GraspEvaluatorConfig:
-    """Sizes of :class:`GraspEvaluator`.
+    """Sizes of :class:`GraspEvaluator`, and the score it is trusted at.
 
     Attributes:
         points: cloud points per grasp, the nearest to ``center_z`` on the approach axis.
@@ -37,12 +37,16 @@ class GraspEvaluatorConfig:
             origin; the fingertips' centre is at 0.1034).
         width: the per-point feature width.
         scale: positions are multiplied by this before the MLP (1/m).
+        min_score: the success probability under which ``GraspGenerator.predict`` drops a
+            grasp by default (its ``min_score="auto"``), chosen for this evaluator on
+            validation objects; ``None``: no such default.
     """
 
     points: int = 128
     center_z: float = 0.07
     width: int = 96
     scale: float = 10.0
+    min_score: float | None = None
 
 
 class GraspEvaluator(nn.Module):
@@ -188,6 +192,10 @@ class GraspEvaluator(nn.Module):
         if not isinstance(cfg, dict) or cfg.get("format") != EVALUATOR_FORMAT:
             raise ValueError(f"{cfg_path} is not a grasp evaluator config ({EVALUATOR_FORMAT})")
         model = cls(GraspEvaluatorConfig(**cfg["config"]))
+        low = model.config.min_score
+        ok = isinstance(low, (int, float)) and not isinstance(low, bool) and 0.0 <= low <= 1.0
+        if low is not None and not ok:
+            raise ValueError(f"{cfg_path}: min_score must be a probability in [0, 1], got {low!r}")
         try:
             model.load_state_dict(load_file(str(w_path)), strict=True)
         except (SafetensorError, OSError, RuntimeError) as exc:
