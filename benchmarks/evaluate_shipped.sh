@@ -86,13 +86,21 @@ RANK=("${FILTER[@]}" --density-floor 0.22 --rank-pool 3 --model "$M/full" --labe
 "$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --set data.root=real \
   "${RANK[@]}" --out "$OUT/real/ranked" > "$OUT/real/ranked/average.log" 2>&1 &
 wait
-# ... moved 4 steps uphill on the grasp evaluator's score instead (predict's default refine)
+# ... moved 4 steps uphill on the grasp evaluator's score instead (predict's refine)
 mkdir -p "$OUT/full/v4_refined" "$OUT/real/refined"
 REFINE=("${FILTER[@]}" --density-floor 0.22 --refine 4 --model "$M/full" --label full)
 "$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N" --set data.root=v4 \
   "${REFINE[@]}" --out "$OUT/full/v4_refined" > "$OUT/full/v4_refined/average.log" 2>&1 &
 "$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --set data.root=real \
   "${REFINE[@]}" --out "$OUT/real/refined" > "$OUT/real/refined/average.log" 2>&1 &
+wait
+# ... those the grasp evaluator scores under 0.9 dropped first (predict's defaults for full)
+mkdir -p "$OUT/full/v4_min_score" "$OUT/real/min_score"
+SCORE=("${REFINE[@]}" --min-score 0.9)
+"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N" --set data.root=v4 \
+  "${SCORE[@]}" --out "$OUT/full/v4_min_score" > "$OUT/full/v4_min_score/average.log" 2>&1 &
+"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --set data.root=real \
+  "${SCORE[@]}" --out "$OUT/real/min_score" > "$OUT/real/min_score/average.log" 2>&1 &
 wait
 # full_noaug on v4's test split and the real set, unfiltered and through predict's filters
 mkdir -p "$OUT/full_noaug/v4" "$OUT/full_noaug/real" "$OUT/full_noaug/real_density"

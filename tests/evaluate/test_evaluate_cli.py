@@ -925,4 +925,4 @@ def test_min_score_passes_only_the_grasps_the_evaluator_trusts(
     res = _run(scored_dir, tmp_path / "r", *opts)
     assert res["settings"]["min_score"] == 0.4
     md = next((tmp_path / "r").glob("*.md")).read_text()
-    assert "and under 0.4 of the grasp evaluator's success score" in md
+    assert "and those the grasp evaluator gives a success probability under 0.4" in md

@@ -121,7 +121,10 @@ def _filter_note(res: dict[str, Any]) -> str:
             f" {s['grasps']} the grasp evaluator scores highest are kept"
         )
     if s.get("min_score") is not None:
-        dense += f", and under {float(s['min_score']):g} of the grasp evaluator's success score"
+        dense += (
+            ", and those the grasp evaluator gives a success probability under "
+            f"{float(s['min_score']):g}"
+        )
     refine = int(s.get("refine_steps") or 0)
     if refine:
         dense += (
