@@ -143,7 +143,8 @@ class Grasps:
             (``equigrasp.gripper``), or ``None`` when not asked for.
         table_clearance: ``(G,)`` the lowest hand-box corner's height above the table plane
             (m, negative below it), or ``None`` without a table.
-        valid: ``(G,)`` passed every filter asked for (all ``True`` without filters).
+        valid: ``(G,)`` passed every filter asked for (all ``True`` without filters), but
+            ``min_score``: a grasp filled in from under it is valid, its ``score`` lower.
         pregrasp_distance: the back-off of ``pregrasp`` (m).
         points: ``(n, 3)`` the cloud the model was given.
         requested: grasps asked for.
