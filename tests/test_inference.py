@@ -198,7 +198,7 @@ def test_rank_keeps_the_pool_grasps_the_evaluator_scores_highest(
     noaug = GraspGenerator.from_pretrained("full_noaug")
     assert part.evaluator is not None and gen.evaluator is not None and noaug.evaluator is None
     view = sample_partial(make_object("mug", 5).mesh, [0.3, -0.4, 0.87], 512, 0)
-    opts = {"seed": 3, "steps": 3, "refine": None}  # the ranked grasps as drawn
+    opts = {"seed": 3, "steps": 3, "refine": None, "min_score": None}  # as drawn
     pool = part.predict(view, 30, **opts)
     ranked = part.predict(view, 10, rank=3, **opts)
     assert pool.score is None and len(ranked) == 10

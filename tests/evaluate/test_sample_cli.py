@@ -288,8 +288,13 @@ def _check_capture(path: Path, tmp_path: Path, capsys) -> None:
     plain = tmp_path / "plain.npz"
     argv = [*argv, "--key", "smoothed_object_pc"]
     assert main([*argv, "--refine", "0", "--out", str(plain)]) == 0
-    p = np.load(plain)
-    assert "score" not in p and json.loads(str(p["meta"]))["refine"] == 0
+    p = np.load(plain)  # the same draws through partial's own min_score, not moved
+    assert json.loads(str(p["meta"]))["refine"] == 0
+    assert json.loads(str(p["meta"]))["min_score"] == 0.8 == json.loads(str(z["meta"]))["min_score"]
+    none = tmp_path / "none.npz"
+    assert main([*argv, "--refine", "0", "--min-score", "0", "--out", str(none)]) == 0
+    n = np.load(none)
+    assert "score" not in n and json.loads(str(n["meta"]))["min_score"] is None
     moved = np.linalg.norm(z["position"] - p["position"], axis=1)
     assert moved.max() <= 0.004 + 1e-6 and moved.max() > 0
     ranked = tmp_path / "ranked.npz"
