@@ -78,30 +78,21 @@ wait
   "${FILTER[@]}" --density-floor 0.22 --model "$M/full" --label full --out "$OUT/real/density" \
   > "$OUT/real/density/average.log" 2>&1 &
 wait
-# ... ranked by the grasp evaluator beside full (predict's rank=3)
-mkdir -p "$OUT/full/v4_ranked" "$OUT/real/ranked"
-RANK=("${FILTER[@]}" --density-floor 0.22 --rank-pool 3 --model "$M/full" --label full)
-"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N" --set data.root=v4 \
-  "${RANK[@]}" --out "$OUT/full/v4_ranked" > "$OUT/full/v4_ranked/average.log" 2>&1 &
-"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --set data.root=real \
-  "${RANK[@]}" --out "$OUT/real/ranked" > "$OUT/real/ranked/average.log" 2>&1 &
-wait
-# ... moved 4 steps uphill on the grasp evaluator's score instead (predict's refine)
-mkdir -p "$OUT/full/v4_refined" "$OUT/real/refined"
-REFINE=("${FILTER[@]}" --density-floor 0.22 --refine 4 --model "$M/full" --label full)
-"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N" --set data.root=v4 \
-  "${REFINE[@]}" --out "$OUT/full/v4_refined" > "$OUT/full/v4_refined/average.log" 2>&1 &
-"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --set data.root=real \
-  "${REFINE[@]}" --out "$OUT/real/refined" > "$OUT/real/refined/average.log" 2>&1 &
-wait
-# ... those the grasp evaluator scores under 0.9 dropped first (predict's defaults for full)
-mkdir -p "$OUT/full/v4_min_score" "$OUT/real/min_score"
-SCORE=("${REFINE[@]}" --min-score 0.9)
-"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N" --set data.root=v4 \
-  "${SCORE[@]}" --out "$OUT/full/v4_min_score" > "$OUT/full/v4_min_score/average.log" 2>&1 &
-"$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --set data.root=real \
-  "${SCORE[@]}" --out "$OUT/real/min_score" > "$OUT/real/min_score/average.log" 2>&1 &
-wait
+# full on v4's test split and the real set through the filter and floor, and the evaluator:
+# full_filter SUFFIX ARGS... writes full/v4_SUFFIX and real/SUFFIX
+full_filter() {
+  local suffix=$1; shift
+  mkdir -p "$OUT/full/v4_$suffix" "$OUT/real/$suffix"
+  local args=("${FILTER[@]}" --density-floor 0.22 "$@" --model "$M/full" --label full)
+  "$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N" --set data.root=v4 \
+    "${args[@]}" --out "$OUT/full/v4_$suffix" > "$OUT/full/v4_$suffix/average.log" 2>&1 &
+  "$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --set data.root=real \
+    "${args[@]}" --out "$OUT/real/$suffix" > "$OUT/real/$suffix/average.log" 2>&1 &
+  wait
+}
+full_filter ranked --rank-pool 3                  # ranked by the evaluator (predict's rank=3)
+full_filter refined --refine 4                    # moved 4 steps uphill on its score instead
+full_filter min_score --min-score 0.9 --refine 4  # those under 0.9 dropped first (predict's)
 # full_noaug on v4's test split and the real set, unfiltered and through predict's filters
 mkdir -p "$OUT/full_noaug/v4" "$OUT/full_noaug/real" "$OUT/full_noaug/real_density"
 "$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N" --set data.root=v4 \

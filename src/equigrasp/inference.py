@@ -43,6 +43,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.special import expit
 
 from equigrasp.data.pointcloud import (
     MAX_MODEL_POINTS,
@@ -690,7 +691,7 @@ class GraspGenerator:
                 logit = np.full(len(poses), -np.inf)
                 if valid.any():
                     logit[valid] = self._score(cloud.points, poses[valid], centre)
-                probs.append(1.0 / (1.0 + np.exp(-logit)))
+                probs.append(expit(logit))
             total += len(valid)
             ok = np.concatenate([m[0] for m in marks])
             if floor is not None:  # the density among all drawn so far, earlier draws' again too
@@ -726,7 +727,7 @@ class GraspGenerator:
             if rank is not None and len(keep):
                 logit = self._score(cloud.points, poses[keep], centre)
                 best = np.sort(np.argsort(-logit, kind="stable")[:n])
-                keep, score = keep[best], 1.0 / (1.0 + np.exp(-logit[best]))
+                keep, score = keep[best], expit(logit[best])
             if filtering and len(keep) < n:
                 warnings.warn(
                     f"{self.name}: only {len(keep)} of {n} grasps pass the filters after "
@@ -749,7 +750,7 @@ class GraspGenerator:
             poses = np.where(ok[:, None, None], moved, poses)
             if not ok.all():  # the kept drawn poses keep their own scores
                 logit[~ok] = self._score(cloud.points, poses[~ok], centre)
-            score = 1.0 / (1.0 + np.exp(-logit))
+            score = expit(logit)
 
         R, quat = _rotations_to_quaternions(poses[:, :3, :3])
         poses[:, :3, :3] = R

@@ -107,11 +107,10 @@ class GraspEvaluator(nn.Module):
         grasps together and the steps are taken in the grasps' own frames, so the refined
         grasps move exactly with the cloud. Returns the grasps ``(M, 4, 4)`` (dtype of
         ``grasps``) and their logits ``(M,)``."""
-        from equigrasp.core.lie import so3_exp
+        from equigrasp.core.lie import so3_exp, to_homogeneous
 
         ref = next(self.parameters())
         pts = points.to(ref)[None]
-        eye = torch.eye(4, dtype=ref.dtype, device=ref.device)
         n = max(0, int(steps))
         out_g, out_s = [], []
         for s in range(0, len(grasps), chunk):
@@ -124,8 +123,7 @@ class GraspEvaluator(nn.Module):
                 last = k == n
                 xi.requires_grad_(not last)
                 with torch.enable_grad() if not last else torch.no_grad():
-                    top = torch.cat((so3_exp(xi[:, 3:]), xi[:, :3, None]), dim=2)  # (m, 3, 4)
-                    step = torch.cat((top, eye[3:].expand(len(g), 1, 4)), dim=1)
+                    step = to_homogeneous(so3_exp(xi[:, 3:]), xi[:, :3])  # (m, 4, 4)
                     logit = self(pts, (g.to(ref) @ step)[None])[0]
                     grad = None if last else torch.autograd.grad(logit.sum(), xi)[0]
                 logit = logit.detach()
@@ -139,10 +137,9 @@ class GraspEvaluator(nn.Module):
                     break
                 grad = grad.to(g.dtype)
                 v, w = grad[:, :3], grad[:, 3:]
-                move = torch.eye(4, dtype=g.dtype, device=g.device).repeat(len(g), 1, 1)
-                move[:, :3, 3] = translation * v / v.norm(dim=1, keepdim=True).clamp_min(1e-30)
-                move[:, :3, :3] = so3_exp(
-                    rotation * w / w.norm(dim=1, keepdim=True).clamp_min(1e-30)
+                move = to_homogeneous(
+                    so3_exp(rotation * w / w.norm(dim=1, keepdim=True).clamp_min(1e-30)),
+                    translation * v / v.norm(dim=1, keepdim=True).clamp_min(1e-30),
                 )
                 g = g @ move
             out_g.append(best_g)

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from scipy.special import expit
 
 from equigrasp.metrics import emd
 
@@ -332,7 +333,7 @@ def _draw(
             logit = np.full(len(gen), -np.inf)
             if (hit == 0).any():
                 logit[hit == 0] = evaluator.score(points, torch.as_tensor(gen[hit == 0])).cpu()
-            probs.append(1.0 / (1.0 + np.exp(-logit)))
+            probs.append(expit(logit))
         G, H = np.concatenate(drawn), np.concatenate(hits)
         sparse = np.zeros(len(G), dtype=bool)
         if settings.density_floor is not None:  # over all drawn so far
@@ -359,7 +360,7 @@ def _draw(
         if settings.rank_threshold is None:
             best = first[np.sort(np.argsort(-score, kind="stable")[:n])]
         else:
-            good = 1.0 / (1.0 + np.exp(-score)) >= float(settings.rank_threshold)
+            good = expit(score) >= float(settings.rank_threshold)
             rest = np.flatnonzero(~good)
             best = np.concatenate([first[good], first[rest[np.argsort(-score[rest])]]])
         order = np.concatenate([best, order[passed:]])
