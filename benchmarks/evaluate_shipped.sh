@@ -92,7 +92,9 @@ full_filter() {
 }
 full_filter ranked --rank-pool 3                  # ranked by the evaluator (predict's rank=3)
 full_filter refined --refine 4                    # moved 4 steps uphill on its score instead
-full_filter min_score --min-score 0.9 --refine 4  # those under 0.9 dropped first (predict's)
+full_filter min_score --min-score 0.9 --refine 4  # those under 0.9 dropped first
+# ... and hands whose palm is nearer the cloud than one point spacing (predict's defaults)
+full_filter palm --min-score 0.9 --refine 4 --palm-spacings 1.0
 # full_noaug on v4's test split and the real set, unfiltered and through predict's filters
 mkdir -p "$OUT/full_noaug/v4" "$OUT/full_noaug/real" "$OUT/full_noaug/real_density"
 "$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N" --set data.root=v4 \

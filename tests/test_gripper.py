@@ -239,3 +239,52 @@ def test_relative_density_over_the_median_and_its_reference_subset():
     assert got[7] == 0.0
     keep = np.arange(50) != 7
     np.testing.assert_allclose(got[keep], gr.relative_density(g[keep]))
+
+
+PALM_FRONT = gr.PALM_BOX.hi[2]
+
+
+def _random_pose(rng: np.random.Generator) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    T = np.eye(4)
+    T[:3, :3] = Rotation.random(random_state=rng).as_matrix()
+    T[:3, 3] = rng.normal(size=3)
+    return T
+
+
+def test_palm_gaps_against_a_hand_computation_and_move_with_the_scene():
+    """One grasp at the identity: the gap is the least z - 0.066 of the points in the palm's
+    x-y footprint (grown by the margin) and at most ``depth`` behind its front face."""
+    front = gr.PALM_BOX.hi[2]
+    pts = np.array(
+        [
+            [0.0, 0.0, front + 0.012],  # in front: gap 12 mm
+            [0.05, 0.02, front + 0.007],  # in front, inside the footprint: 7 mm
+            [0.0, 0.0316 + 0.002, front + 0.001],  # 2 mm beside the footprint
+            [0.0, 0.0, front - 0.030],  # deep inside the palm: only with depth >= 0.03
+            [0.2, 0.0, front + 0.0001],  # far beside it
+        ]
+    )
+    eye = np.eye(4)[None]
+    np.testing.assert_allclose(gr.palm_gaps(pts, eye), [0.007])
+    np.testing.assert_allclose(gr.palm_gaps(pts, eye, margin=0.003), [0.001])
+    np.testing.assert_allclose(gr.palm_gaps(pts, eye, depth=0.03), [-0.030])
+    assert gr.palm_gaps(pts[[4]], eye)[0] == np.inf
+    with pytest.raises(ValueError, match="points must be"):
+        gr.palm_gaps(pts[:, :2], eye)
+    # a rigid motion of cloud and grasps changes no gap (float64); chunks change nothing
+    rng = np.random.default_rng(3)
+    cloud = rng.uniform(-0.05, 0.05, size=(400, 3)) * [1.0, 1.0, 0.2]  # a slab, z in +-1 cm
+    grasps = np.stack([_random_pose(rng) for _ in range(60)])
+    grasps[:, :3, :3] = np.diag([1.0, -1.0, -1.0])  # facing the slab from above
+    lift = 0.01 + PALM_FRONT + rng.uniform(-0.005, 0.02, 60)
+    grasps[:, :3, 3] = np.c_[rng.uniform(-0.02, 0.02, (60, 2)), lift]
+    gaps = gr.palm_gaps(cloud, grasps, margin=0.003)
+    finite = np.isfinite(gaps)
+    assert finite.all() and (gaps < 0.01).any() and (gaps > 0.01).any()
+    top = cloud[:, 2].max()
+    assert (gaps >= lift - PALM_FRONT - top - 1e-12).all()  # nothing nearer than the top
+    T = _random_pose(rng)
+    moved = gr.palm_gaps(cloud @ T[:3, :3].T + T[:3, 3], T @ grasps, margin=0.003, chunk=7)
+    np.testing.assert_allclose(moved, gaps, atol=1e-12)

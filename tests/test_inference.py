@@ -130,7 +130,16 @@ def test_the_filter_keeps_the_first_draw_and_draws_again_to_fill(
     encoded: list[int] = []
     hook = gen.model.encoder.register_forward_hook(lambda *_: encoded.append(1))
     try:
-        g = gen.predict(mug, 16, seed=1, steps=3, density_floor=None, refine=None, min_score=None)
+        g = gen.predict(
+            mug,
+            16,
+            seed=1,
+            steps=3,
+            density_floor=None,
+            refine=None,
+            min_score=None,
+            palm_spacings=None,
+        )
     finally:
         hook.remove()
     np.testing.assert_array_equal(g.poses[: len(passing)], passing)
@@ -139,11 +148,28 @@ def test_the_filter_keeps_the_first_draw_and_draws_again_to_fill(
     assert (points_in_gripper(mug, g.poses, margin=COLLISION_MARGIN) == 0).all()
     # the later draws are new grasps, and the same seed gives the same ones
     assert not np.isclose(g.poses[len(passing) :, None], passing[None]).all(axis=(2, 3)).any()
-    again = gen.predict(mug, 16, seed=1, steps=3, density_floor=None, refine=None, min_score=None)
+    again = gen.predict(
+        mug,
+        16,
+        seed=1,
+        steps=3,
+        density_floor=None,
+        refine=None,
+        min_score=None,
+        palm_spacings=None,
+    )
     np.testing.assert_array_equal(again.poses, g.poses)
     with pytest.warns(RuntimeWarning, match=f"only {len(passing)} of 16 grasps pass .* 1 draw "):
         one = gen.predict(
-            mug, 16, seed=1, steps=3, max_draws=1, density_floor=None, refine=None, min_score=None
+            mug,
+            16,
+            seed=1,
+            steps=3,
+            max_draws=1,
+            density_floor=None,
+            refine=None,
+            min_score=None,
+            palm_spacings=None,
         )
     np.testing.assert_array_equal(one.poses, passing)
     with pytest.raises(ValueError, match="max_draws must be in"):
@@ -160,7 +186,8 @@ def test_density_floor_drops_isolated_draws_and_draws_again(
     from equigrasp.gripper import relative_density
     from equigrasp.inference import DENSITY_DRAW, DENSITY_FLOOR
 
-    opts = {"seed": 1, "steps": 3, "refine": None, "min_score": None}  # the filter's draws as drawn
+    # the filter's draws as drawn
+    opts = {"seed": 1, "steps": 3, "refine": None, "min_score": None, "palm_spacings": None}
     first = gen.predict(mug, DENSITY_DRAW, filter_collisions=False, **opts)  # the first draw
     assert first.density is None  # no filter: the model's own draw
     rel = relative_density(first.poses)
@@ -198,7 +225,7 @@ def test_rank_keeps_the_pool_grasps_the_evaluator_scores_highest(
     noaug = GraspGenerator.from_pretrained("full_noaug")
     assert part.evaluator is not None and gen.evaluator is not None and noaug.evaluator is None
     view = sample_partial(make_object("mug", 5).mesh, [0.3, -0.4, 0.87], 512, 0)
-    opts = {"seed": 3, "steps": 3, "refine": None, "min_score": None}  # as drawn
+    opts = {"seed": 3, "steps": 3, "refine": None, "min_score": None, "palm_spacings": None}
     pool = part.predict(view, 30, **opts)
     ranked = part.predict(view, 10, rank=3, **opts)
     assert pool.score is None and len(ranked) == 10
@@ -234,7 +261,7 @@ def test_refine_moves_the_returned_grasps_uphill_within_the_filters(
 
     noaug = GraspGenerator.from_pretrained("full_noaug")
     plane = (0.0, 0.0, 1.0, -float(mug[:, 2].min()) + 0.01)
-    opts = {"seed": 3, "steps": 3, "table_plane": plane, "min_score": None}
+    opts = {"seed": 3, "steps": 3, "table_plane": plane, "min_score": None, "palm_spacings": None}
     plain = gen.predict(mug, 40, refine=None, **opts)
     refined = gen.predict(mug, 40, refine=4, **opts)
     np.testing.assert_array_equal(gen.predict(mug, 40, **opts).poses, refined.poses)
@@ -269,6 +296,45 @@ def test_refine_moves_the_returned_grasps_uphill_within_the_filters(
             gen.predict(mug, 10, refine=bad)
     with pytest.raises(ValueError, match="not with keep_invalid"):
         gen.predict(mug, 10, refine=4, keep_invalid=True)
+
+
+def test_palm_spacings_drop_hands_whose_palm_is_near_the_cloud(
+    gen: GraspGenerator, mug: np.ndarray
+) -> None:
+    """``palm_spacings`` F, part of the collision filter: a grasp passes only if its palm is
+    at least F median point spacings of the cloud from the cloud in front of it
+    (:func:`~equigrasp.gripper.palm_gaps`, the footprint grown by the filter's margin), so
+    the returned ones all are, refined or not (default 1.0). Off without the filter; bad
+    values refused."""
+    from equigrasp.data.pointcloud import point_spacing
+    from equigrasp.gripper import palm_gaps
+    from equigrasp.inference import PALM_SPACINGS
+
+    spacing = point_spacing(mug)
+    assert 0.002 < spacing < 0.004 and PALM_SPACINGS == 1.0
+    opts = {"seed": 2, "steps": 3, "density_floor": None, "refine": None, "min_score": None}
+    raw = gen.predict(mug, 100, filter_collisions=False, **opts)
+    assert raw.palm_clearance is None  # no filter: the model's own draw
+    clear = points_in_gripper(mug, raw.poses, margin=COLLISION_MARGIN) == 0
+    near = palm_gaps(mug, raw.poses, margin=COLLISION_MARGIN) < 3.0 * spacing
+    assert (clear & near).any() and (clear & ~near).any()  # the test drops some passing hands
+    marked = gen.predict(mug, 100, keep_invalid=True, palm_spacings=3.0, **opts)
+    assert marked.palm_clearance == pytest.approx(3.0 * spacing, rel=1e-12)
+    np.testing.assert_array_equal(marked.poses, raw.poses)
+    np.testing.assert_array_equal(marked.valid, clear & ~near)
+    off = gen.predict(mug, 100, keep_invalid=True, palm_spacings=None, **opts)
+    np.testing.assert_array_equal(off.valid, clear)
+    runs = (
+        (3.0, gen.predict(mug, 40, palm_spacings=3.0, **opts)),
+        (PALM_SPACINGS, gen.predict(mug, 40, seed=2, steps=3)),  # every default, refined too
+    )
+    for f, g in runs:
+        assert len(g) == 40 and g.valid.all()
+        assert g.palm_clearance == pytest.approx(f * spacing, rel=1e-12)
+        assert (palm_gaps(mug, g.poses, margin=COLLISION_MARGIN) >= f * spacing - 1e-9).all()
+    for bad in (-0.1, 11, True, "1"):
+        with pytest.raises(ValueError, match=r"palm_spacings must be in \[0, 10\] or None"):
+            gen.predict(mug, 10, palm_spacings=bad)
 
 
 def test_min_score_keeps_the_grasps_the_evaluator_trusts_and_draws_again(
@@ -323,7 +389,9 @@ def test_predict_defaults_to_rkmk4_with_12_steps(gen: GraspGenerator, mug: np.nd
 
     assert FLOW_DEFAULTS == {"guidance": 2.0, "steps": 12, "solver": "rkmk4"}
     # one draw of 4 (all pass)
-    g = gen.predict(mug, 4, seed=1, density_floor=None, refine=None, min_score=None)
+    g = gen.predict(
+        mug, 4, seed=1, density_floor=None, refine=None, min_score=None, palm_spacings=None
+    )
     ref = gen.model.sample(
         torch.as_tensor(mug, dtype=torch.float32),
         4,
@@ -605,6 +673,7 @@ def test_opening_collisions_and_table_from_the_gripper_geometry() -> None:
         table_plane=(0, 0, 1, -floor + 0.001),
         keep_invalid=True,
         density_floor=None,
+        palm_spacings=None,  # the poses as given: the second is pushed into the box
     )
     np.testing.assert_allclose(gen.model.seen.mean(0).numpy(), 0.0, atol=1e-12)
     np.testing.assert_allclose(g.poses[0], np.eye(4), atol=1e-12)
@@ -626,13 +695,15 @@ def test_opening_collisions_and_table_from_the_gripper_geometry() -> None:
     assert g.valid.all() and g.collision_points is None
     np.testing.assert_allclose(g.quaternion[2], [0, 0, np.sin(np.pi / 4), np.cos(np.pi / 4)])
     with pytest.warns(RuntimeWarning, match="only 2 of 4 grasps pass the filters after 1 draw "):
-        kept = gen.predict(cloud, 4, collision_margin=0.0, max_draws=1, density_floor=None)
+        kept = gen.predict(
+            cloud, 4, collision_margin=0.0, max_draws=1, density_floor=None, palm_spacings=None
+        )
     assert len(kept) == 2 and kept.valid.all() and kept.requested == 4 and kept.draws == 1
     np.testing.assert_array_equal(kept.poses, g.poses[[0, 2]])
     # the stand-in draws the same four every time: a second draw fills the four; it asks for
     # the shortfall (2) at the pass rate so far (1/2) with a quarter to spare: 5
     gen.model.asked.clear()
-    kept = gen.predict(cloud, 4, collision_margin=0.0, density_floor=None)
+    kept = gen.predict(cloud, 4, collision_margin=0.0, density_floor=None, palm_spacings=None)
     assert len(kept) == 4 and kept.draws == 2 and gen.model.asked == [4, 5]
     np.testing.assert_array_equal(kept.poses, g.poses[[0, 2, 0, 2]])
     assert 2 * FINGER_BOX.lo[0] <= MAX_OPENING  # the opening estimate's region fits the hand
@@ -834,7 +905,12 @@ def test_collision_filter_keeps_labelled_grasps_and_flags_pushed_ones() -> None:
         poses[:, :3, 3] -= centre  # the stand-in model works in the centred frame
         gen = GraspGenerator(_FixedPoses(poses), num_points=1024)
         g = gen.predict(
-            cloud, len(poses), collision_margin=0.0, keep_invalid=True, density_floor=None
+            cloud,
+            len(poses),
+            collision_margin=0.0,
+            keep_invalid=True,
+            density_floor=None,
+            palm_spacings=None,
         )
         assert g.valid[:40].all(), cat
         assert (~g.valid[40:]).mean() > 0.9, (cat, g.collision_points[40:])

@@ -11,7 +11,8 @@ the Panda hand's (the real collision mesh is only used by the tests to check the
 The same geometry is offered as
 
 - :func:`collision_boxes`: oriented boxes for fast numpy checks (:func:`points_in_gripper`,
-  and :func:`hidden_hand_share` for one camera's view);
+  :func:`palm_gaps` for the room in front of the palm, and
+  :func:`hidden_hand_share` for one camera's view);
 - :func:`control_points`: 6-DOF GraspNet's control points (loss / distance metric);
 - :func:`gripper_marker`: a small trimesh marker for pictures;
 - :func:`grasp_density` / :func:`relative_density`: how many of a set's other grasps hold the
@@ -42,6 +43,7 @@ __all__ = [
     "gripper_marker",
     "gripper_mesh",
     "hidden_hand_share",
+    "palm_gaps",
     "points_in_gripper",
     "relative_density",
 ]
@@ -161,6 +163,50 @@ def points_in_gripper(
         for c, h in zip(centres, halves, strict=True):
             inside |= (np.abs(sub - c) <= h).all(axis=-1)
         out[s : s + chunk] = np.bincount(c_i[inside], minlength=C)
+    return out
+
+
+def palm_gaps(
+    points: np.ndarray, grasps: np.ndarray, margin: float = 0.0, depth: float = 0.0, chunk: int = 64
+) -> np.ndarray:
+    """How far each hand's palm is from the object in front of it, along the approach axis.
+
+    For each grasp, the least ``z - PALM_BOX.hi[2]`` (gripper frame) over the points in
+    the palm's x-y footprint grown by ``margin`` and at most ``depth`` behind its front face
+    (those deeper count as inside the palm, which :func:`points_in_gripper` refuses).
+
+    Args:
+        points: ``(N, 3)`` cloud points, in the grasps' frame.
+        grasps: ``(G, 4, 4)`` gripper poses.
+        margin: the footprint grown by this much (m) in x and y.
+        depth: points up to this far behind the front face count too (m; negative gaps).
+        chunk: grasps processed at once.
+
+    Returns:
+        ``(G,)`` float64 gaps (m); ``inf`` where no point is in front of the palm.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    T = np.asarray(grasps, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"points must be (N, 3), got {pts.shape}")
+    if T.ndim != 3 or T.shape[1:] != (4, 4):
+        raise ValueError(f"grasps must be (G, 4, 4), got {T.shape}")
+    c, h = PALM_BOX.center, PALM_BOX.half_size
+    front = float(PALM_BOX.hi[2])
+    out = np.full(len(T), np.inf)
+    for s in range(0, len(T), chunk):
+        R = T[s : s + chunk, :3, :3]
+        t = T[s : s + chunk, :3, 3]
+        C = len(R)
+        local = (pts @ R.transpose(1, 0, 2).reshape(3, 3 * C)).reshape(-1, C, 3)
+        local -= np.einsum("cj,cji->ci", t, R)
+        gap = local[..., 2] - front  # (N, C)
+        inside = (
+            (np.abs(local[..., 0] - c[0]) <= h[0] + margin)
+            & (np.abs(local[..., 1] - c[1]) <= h[1] + margin)
+            & (gap >= -float(depth))
+        )
+        out[s : s + chunk] = np.where(inside, gap, np.inf).min(axis=0)
     return out
 
 

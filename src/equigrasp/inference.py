@@ -49,6 +49,7 @@ from equigrasp.data.pointcloud import (
     MAX_MODEL_POINTS,
     MIN_DISTINCT_POINTS,
     PreparedCloud,
+    point_spacing,
     prepare_cloud,
 )
 from equigrasp.gripper import (
@@ -56,6 +57,7 @@ from equigrasp.gripper import (
     GRASP_CENTER_Z,
     MAX_OPENING,
     collision_boxes,
+    palm_gaps,
     points_in_gripper,
     relative_density,
 )
@@ -67,6 +69,7 @@ __all__ = [
     "FAR_TCP_DISTANCE",
     "FLOW_DEFAULTS",
     "MAX_GRASPS",
+    "PALM_SPACINGS",
     "PREGRASP_DISTANCE",
     "REFINE_STEPS",
     "TRAINING_SPREAD",
@@ -93,6 +96,9 @@ PREGRASP_DISTANCE = 0.10
 #: ``predict``'s collision-filter margin (m), chosen on benchmark v4's val split, on whole
 #: clouds and on partial views (docs/notes/collision_filter.md).
 COLLISION_MARGIN = 0.003
+#: ``predict``'s default ``palm_spacings``, chosen on benchmark v4's val split
+#: (docs/notes/palm_clearance.md).
+PALM_SPACINGS = 1.0
 #: A grasp whose TCP is farther than this (m) from every cloud point is "far off" and
 #: dropped. On the built-in benchmark's test objects the largest such distance is 0.019 m for
 #: ``full`` on full clouds and 0.111 m for ``partial`` on partial views (grasps on the
@@ -120,7 +126,15 @@ class GraspGenerationError(ValueError):
 
 
 #: The fields of :class:`Grasps` that describe the call, not one grasp each.
-_PER_CALL = ("pregrasp_distance", "points", "requested", "draws", "refine_steps", "min_score")
+_PER_CALL = (
+    "pregrasp_distance",
+    "points",
+    "requested",
+    "draws",
+    "refine_steps",
+    "min_score",
+    "palm_clearance",
+)
 
 
 @dataclass(frozen=True)
@@ -158,6 +172,9 @@ class Grasps:
         refine_steps: the refinement steps taken on the evaluator's score (0: none).
         min_score: the evaluator's success probability a grasp needed to pass (``None``:
             no such test).
+        palm_clearance: the least room (m) a valid grasp's palm had in front of it
+            (``predict``'s ``palm_spacings`` times the cloud's point spacing; ``None``: no
+            such test).
     """
 
     poses: np.ndarray
@@ -178,6 +195,7 @@ class Grasps:
     score: np.ndarray | None = None
     refine_steps: int = 0
     min_score: float | None = None
+    palm_clearance: float | None = None
 
     def __len__(self) -> int:
         return len(self.poses)
@@ -488,6 +506,7 @@ class GraspGenerator:
         rank: int | None = None,
         min_score: float | str | None = "auto",
         refine: int | str | None = "auto",
+        palm_spacings: float | None = PALM_SPACINGS,
     ) -> Grasps:
         """Grasps for one cloud ``points (N, 3)`` (numpy or torch, metres).
 
@@ -552,13 +571,24 @@ class GraspGenerator:
             refine: move each returned grasp uphill on the grasp evaluator's score, this many
                 steps (1-20) of 1 mm and 1 degree in the grasp's own frame, keeping the best
                 scored pose of each, with ``score``; a moved grasp whose hand then fails a
-                filter keeps its drawn pose. Exactly equivariant, and it costs no extra
-                draws. ``"auto"`` (default): ``REFINE_STEPS`` (4) where the model has an
-                evaluator (the shipped ``full`` and ``partial``), the collision filter is on
-                and the grasps are neither ranked nor ``keep_invalid``, else none: on v4's
-                test split it takes ``full`` from 92.4% to 94.9% at an EMD 0.007 higher;
-                after ``rank`` it adds little (docs/notes/grasp_evaluator.md). ``None`` or
-                ``0``: no refinement.
+                filter keeps its drawn pose. Exactly equivariant,
+                and it costs no extra draws. ``"auto"`` (default): ``REFINE_STEPS`` (4) where
+                the model has an evaluator (the shipped ``full`` and ``partial``), the
+                collision filter is on and the grasps are neither ranked nor
+                ``keep_invalid``, else none: on v4's test split it takes ``full`` from 92.4%
+                to 94.9% at an EMD 0.007 higher; after ``rank`` it adds little
+                (docs/notes/grasp_evaluator.md). ``None`` or ``0``: no refinement.
+            palm_spacings: also drop grasps whose palm is nearer the cloud in front of it
+                (:func:`~equigrasp.gripper.palm_gaps`, the palm's footprint grown by
+                ``collision_margin``) than this many (0-10) median point spacings of the
+                filter's cloud (:func:`~equigrasp.data.pointcloud.point_spacing`;
+                ``Grasps.palm_clearance`` says how far that was). A sparse cloud shows an
+                object's edges only to within about its spacing, and a hand pushed deep
+                onto a thin edge (a laptop's lid) meets it with the palm: on v4's test
+                laptops these are most of the collisions left. Where the spacing is under
+                the margin over this (a dense cloud; a cup at 1024 points) it changes
+                nothing (default 1.0, docs/notes/palm_clearance.md). Part of the collision
+                filter: none with ``filter_collisions=False``. ``None``: no such test.
 
         Raises:
             ValueError: bad arguments or a cloud that fails the checks (one line each);
@@ -591,6 +621,12 @@ class GraspGenerator:
                 f"density_floor must be a share in (0, 1] or None, got {density_floor!r}"
             )
         floor = float(density_floor) if density_floor is not None and filter_collisions else None
+        if palm_spacings is not None and (
+            isinstance(palm_spacings, bool)
+            or not isinstance(palm_spacings, (int, float, np.integer, np.floating))
+            or not 0.0 <= palm_spacings <= 10.0
+        ):
+            raise ValueError(f"palm_spacings must be in [0, 10] or None, got {palm_spacings!r}")
         if rank is not None:
             if (
                 isinstance(rank, bool)
@@ -646,6 +682,9 @@ class GraspGenerator:
             draws = 1
         cloud = self.prepare(points, allow_out_of_range=allow_out_of_range)
         plane = None if table_plane is None else _check_plane(table_plane, cloud.dense)
+        clear = None  # the palm's clearance (m)
+        if palm_spacings is not None and filter_collisions:
+            clear = float(palm_spacings) * point_spacing(cloud.dense)
 
         ref = next(self.model.parameters())
         centre = cloud.points.mean(axis=0)  # centred in float64: far-away frames stay exact
@@ -670,6 +709,9 @@ class GraspGenerator:
                     cloud.dense, poses, margin=float(collision_margin), chunk=16
                 )
                 valid &= hits == 0
+                if clear is not None:
+                    gap = palm_gaps(cloud.dense, poses, margin=float(collision_margin), chunk=16)
+                    valid &= gap >= clear
             if plane is not None:
                 clearance = _table_clearance(poses, plane)
                 valid &= clearance >= 0.0
@@ -779,6 +821,7 @@ class GraspGenerator:
             score=score,
             refine_steps=refine or 0,
             min_score=min_score,
+            palm_clearance=clear,
         )
 
     def _score(self, points: np.ndarray, poses: np.ndarray, centre: np.ndarray) -> np.ndarray:

@@ -486,3 +486,19 @@ def test_partial_camera_is_where_sample_partial_looks_from() -> None:
     assert visible_mask(box, pts, cam).all()
     big = trimesh.creation.box((1.0, 1.0, 1.0))
     np.testing.assert_allclose(partial_camera(big, view, 0.8, np.ones(3)), 1 + np.sqrt(3) * view)
+
+
+def test_point_spacing_of_a_grid_and_of_random_samples() -> None:
+    """A square grid's spacing is its pitch; a random cloud's is the median nearest-neighbour
+    distance (checked against brute force), unchanged by a rigid motion."""
+    from scipy.spatial.transform import Rotation
+
+    g = np.stack(np.meshgrid(np.arange(10), np.arange(7), [0.0]), -1).reshape(-1, 3) * 0.004
+    assert pc.point_spacing(g) == pytest.approx(0.004)
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(300, 3))
+    d = np.linalg.norm(pts[:, None] - pts[None], axis=-1) + np.eye(300) * 1e9
+    assert pc.point_spacing(pts) == pytest.approx(float(np.median(d.min(1))), rel=1e-12)
+    R = Rotation.random(random_state=1).as_matrix()
+    assert pc.point_spacing(pts @ R.T + 5.0) == pytest.approx(pc.point_spacing(pts), rel=1e-9)
+    assert pc.point_spacing(pts[:1]) == 0.0

@@ -440,6 +440,8 @@ def test_seeds_errors(model_dir: Path, capsys) -> None:
             "--min-score needs a grasp evaluator beside the model",
         ),
         (["--refine", "4"], "--refine needs --collision-filter"),
+        (["--palm-spacings", "1"], "--palm-spacings needs --collision-filter"),
+        (["--collision-filter", "--palm-spacings", "11"], "--palm-spacings must be in \\[0, 10\\]"),
         (["--collision-filter", "--refine", "0"], "--refine must be an integer in \\[1, 20\\]"),
         (
             ["--collision-filter", "--refine", "4"],
@@ -848,6 +850,47 @@ def test_refine_moves_the_kept_grasps_on_the_evaluator(model_dir: Path, tmp_path
     assert res["settings"]["refine_steps"] == 2 and all("refine_moved" in r for r in res["rows"])
     md = next((tmp_path / "r").glob("*.md")).read_text()
     assert "the kept grasps refined 2 steps on the grasp evaluator's score" in md
+
+
+def test_palm_spacings_drop_the_hands_whose_palm_is_near_the_cloud(
+    model_dir: Path, tmp_path: Path
+) -> None:
+    """``palm_spacings`` F: a drawn grasp passes the filter only if its palm is also at
+    least F median point spacings of the filter's cloud from the cloud in front of it
+    (:func:`~equigrasp.gripper.palm_gaps`); the report says so; without the filter it is
+    refused."""
+    import dataclasses
+
+    import torch
+
+    from equigrasp.baselines import load_model
+    from equigrasp.data.pointcloud import point_spacing
+    from equigrasp.evaluate.experiments import EvalSettings, _draw, run_average
+    from equigrasp.gripper import palm_gaps, points_in_gripper
+
+    torch.manual_seed(0)
+    model = load_model(model_dir).eval()
+    pts = torch.as_tensor(np.random.default_rng(0).normal(0, 0.03, (256, 3)), dtype=torch.float32)
+    cloud = pts.double().numpy()
+    base = EvalSettings(grasps=40, steps=3, collision_margin=0.003)
+    raw, _ = _draw(model, pts, base, 0)  # the unfiltered first draw
+    filt = dataclasses.replace(base, collision_filter=True, filter_draws=1)
+    clear = points_in_gripper(cloud, raw, margin=0.003) == 0
+    f = 0.03 / point_spacing(cloud)  # 30 mm
+    far = palm_gaps(cloud, raw, margin=0.003) >= 0.03
+    assert (clear & ~far).any() and (clear & far).any()
+    plain, _ = _draw(model, pts, filt, 0)
+    np.testing.assert_array_equal(plain[: clear.sum()], raw[clear])
+    gen, info = _draw(model, pts, dataclasses.replace(filt, palm_spacings=f), 0)
+    np.testing.assert_array_equal(gen[: (clear & far).sum()], raw[clear & far])
+    assert info["filter_pass"] == pytest.approx(100 * np.mean(clear & far))
+    with pytest.raises(ValueError, match="palm_spacings is part of the collision filter"):
+        run_average(model, [], dataclasses.replace(base, palm_spacings=1.0))
+    opts = ["--no-sim", "--grasps", "6", "--collision-filter", "--palm-spacings", "0.75"]
+    res = _run(model_dir, tmp_path / "p", *opts)
+    assert res["settings"]["palm_spacings"] == 0.75
+    md = next((tmp_path / "p").glob("*.md")).read_text()
+    assert "nearer the cloud in front of it than 0.75 of its median point spacings" in md
 
 
 def test_rank_threshold_keeps_the_likely_grasps_in_draw_order(model_dir: Path) -> None:

@@ -140,7 +140,7 @@ def test_sample_filters_mark_collisions_and_the_table(
     plane = f"0,0,1,{-bottom + 0.001}"  # the table 1 mm under the mug
     argv = ["sample", "--points", str(cloud_file), "--num", "16", "--steps", "4"]
     # the collision and table filters alone
-    argv += ["--density-floor", "0", "--refine", "0", "--min-score", "0"]
+    argv += ["--density-floor", "0", "--refine", "0", "--min-score", "0", "--palm-spacings", "0"]
     argv += ["--keep-invalid", "--table-plane", plane, "--out", str(tmp_path / "f.npz")]
     assert main(argv) == 0
     z = np.load(tmp_path / "f.npz")
@@ -176,6 +176,22 @@ def test_sample_filters_mark_collisions_and_the_table(
     assert (dflt["density"] >= 0.22).all() and dflt["grasps"].shape == (16, 4, 4)
     assert o["grasps"].shape == (16, 4, 4) and o["valid"].all() and (o["density"] >= 0.5).all()
     assert json.loads(str(d["meta"]))["density_floor"] is None and "density" not in d  # 0: off
+    # --palm-spacings reaches predict: every written palm that many spacings from the cloud
+    from equigrasp.data.pointcloud import point_spacing
+    from equigrasp.gripper import palm_gaps
+
+    assert json.loads(str(d["meta"]))["palm_clearance"] is None  # 0: off
+    spacing = point_spacing(mug_points)
+    i = filled.index("--palm-spacings")
+    for value, f in ((None, 1.0), ("6", 6.0)):
+        out = str(tmp_path / f"p{value}.npz")
+        extra = [] if value is None else ["--palm-spacings", value]
+        assert main([*filled[:i], *filled[i + 2 :], out, *extra]) == 0
+        p = np.load(out)
+        clear = json.loads(str(p["meta"]))["palm_clearance"]
+        assert clear == pytest.approx(f * spacing, rel=1e-3)
+        gap = palm_gaps(mug_points, p["grasps"], margin=0.003)
+        assert p["valid"].all() and (gap >= clear - 1e-6).all()
 
 
 def _files(tmp: Path, mug_points: np.ndarray) -> dict[str, Path]:
@@ -225,6 +241,11 @@ def test_sample_errors(cloud_file: Path, mug_points: np.ndarray, tmp_path: Path,
             "rank needs a grasp evaluator; full_noaug has none",
         ),
         ([*base, "--refine", "21"], "--refine must be an integer in [0, 20], got 21"),
+        ([*base, "--palm-spacings", "11"], "--palm-spacings must be in [0, 10] (0: off)"),
+        (
+            [*base, "--no-filter-collisions", "--palm-spacings", "1"],
+            "--palm-spacings is part of the collision filter",
+        ),
         ([*base, "--min-score", "1.5"], "--min-score must be a probability in [0, 1]"),
         ([*base, "--min-score", "0.5", "--rank", "3"], "--min-score is a filter"),
         ([*base, "--min-score", "0.5", "--keep-invalid"], "--min-score is a filter"),

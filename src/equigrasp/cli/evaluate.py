@@ -234,6 +234,9 @@ def _check_args(args: argparse.Namespace) -> None:
         raise ValueError(f"--min-score must be a probability in [0, 1], got {score}")
     if score is not None and rank is not None:
         raise ValueError("--min-score and --rank-pool both select by the evaluator: pass one")
+    spacings = getattr(args, "palm_spacings", None)
+    if spacings is not None and not (math.isfinite(spacings) and 0.0 <= spacings <= 10.0):
+        raise ValueError(f"--palm-spacings must be in [0, 10], got {spacings}")
     refine = getattr(args, "refine", None)
     if refine is not None and not 1 <= refine <= 20:
         raise ValueError(f"--refine must be an integer in [1, 20], got {refine}")
@@ -247,6 +250,7 @@ def _check_args(args: argparse.Namespace) -> None:
             ("--rank-pool", rank),
             ("--min-score", score),
             ("--refine", refine),
+            ("--palm-spacings", spacings),
         ):
             if given is not None:
                 raise ValueError(f"{option} needs --collision-filter")
@@ -320,6 +324,7 @@ def _check_compare_args(args: argparse.Namespace) -> None:
         ("--rank-pool", getattr(args, "rank_pool", None) is not None),
         ("--min-score", getattr(args, "min_score", None) is not None),
         ("--refine", getattr(args, "refine", None) is not None),
+        ("--palm-spacings", getattr(args, "palm_spacings", None) is not None),
     ):
         if given:
             raise ValueError(f"{option} is for one model (--model), not for --compare")
@@ -604,6 +609,7 @@ def _run(args: argparse.Namespace) -> int:
         rank_pool=int(getattr(args, "rank_pool", None) or 0),
         min_score=getattr(args, "min_score", None),
         refine_steps=int(getattr(args, "refine", None) or 0),
+        palm_spacings=getattr(args, "palm_spacings", None),
     )
     progress = not args.no_progress
     num_points = d.get("num_points")
@@ -885,6 +891,14 @@ def add_parser(subparsers: Any) -> None:
         default=None,
         help="--collision-filter: move the kept grasps this many steps (1-20; 1 mm and 1 "
         "degree each) uphill on the model's grasp evaluator's score; default none",
+    )
+    p.add_argument(
+        "--palm-spacings",
+        type=float,
+        default=None,
+        help="--collision-filter: also drop grasps whose palm is nearer the cloud in front of "
+        "it than this many (0-10) of the cloud's median point spacings (predict's "
+        "palm_spacings); default none",
     )
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--no-progress", action="store_true")

@@ -18,9 +18,10 @@ the same checks as ``GraspGenerator.predict`` (equigrasp.inference): an ``(N, 3)
 stored, finite, not degenerate, of an object's size; it is down-sampled to the model's
 training point count (``--points-count``; voxel grid, seed 0) and the grasps are returned in
 the cloud's own frame. Grasps whose open hand (its boxes grown by ``--collision-margin``,
-3 mm) holds a cloud point are dropped, and so are grasps that few of the model's other
-draws share (density under ``--density-floor``, 0.22, of the drawn grasps' median); the
-model draws again until ``--num`` pass (at most ``--max-draws`` draws);
+3 mm) holds a cloud point are dropped, so are grasps whose palm is nearer the cloud in
+front of it than ``--palm-spacings`` (1.0) of its median point spacings, and grasps that
+few of the model's other draws share (density under ``--density-floor``, 0.22, of the
+drawn grasps' median); the model draws again until ``--num`` pass (at most ``--max-draws`` draws);
 ``--no-filter-collisions`` writes the model's own draw, ``--keep-invalid`` one whole draw
 with the failing grasps marked ``valid = false``. ``--rank K`` fills K x ``--num`` through
 the filters and keeps the ``--num`` that the model's grasp evaluator scores most likely to
@@ -152,6 +153,12 @@ def _check_args(args: argparse.Namespace) -> None:
     if low and (not args.filter_collisions or args.keep_invalid or args.rank is not None):
         raise ValueError("--min-score is a filter: it needs the collision filter, and no "
                          "--keep-invalid or --rank")  # fmt: skip
+    spacings = args.palm_spacings
+    if spacings is not None and not (math.isfinite(spacings) and 0.0 <= spacings <= 10.0):
+        raise ValueError(f"--palm-spacings must be in [0, 10] (0: off), got {spacings}")
+    if spacings and not args.filter_collisions:
+        raise ValueError("--palm-spacings is part of the collision filter: it has no effect "
+                         "with --no-filter-collisions")  # fmt: skip
     if args.refine is not None and not 0 <= args.refine <= 20:
         raise ValueError(f"--refine must be an integer in [0, 20], got {args.refine}")
     if args.refine and args.keep_invalid:
@@ -224,6 +231,7 @@ def _run(args: argparse.Namespace) -> int:
         COLLISION_MARGIN,
         DENSITY_FLOOR,
         FLOW_DEFAULTS,
+        PALM_SPACINGS,
         GraspGenerator,
         training_card,
     )
@@ -271,6 +279,9 @@ def _run(args: argparse.Namespace) -> int:
             rank=args.rank,
             min_score="auto" if args.min_score is None else (args.min_score or None),
             refine="auto" if args.refine is None else args.refine,
+            palm_spacings=PALM_SPACINGS
+            if args.palm_spacings is None
+            else (args.palm_spacings or None),
         )
     dt = time.perf_counter() - t0
     for w in caught:
@@ -302,6 +313,7 @@ def _run(args: argparse.Namespace) -> int:
         "rank": args.rank,
         "min_score": res.min_score,
         "refine": res.refine_steps,
+        "palm_clearance": res.palm_clearance,
         "draws": res.draws,
         "frame": "input cloud, metres; hand frame: origin at the hand base, +z approach, x closing",
     }
@@ -445,6 +457,15 @@ def add_parser(subparsers: Any) -> None:
         help="also drop grasps that the model's grasp evaluator gives a success probability "
         "under this (0-1), drawing again; the best of them fill in if too few pass "
         "(default: the evaluator's own, 0.9 for full, with the filter and no --rank; 0: off)",
+    )
+    p.add_argument(
+        "--palm-spacings",
+        type=float,
+        default=None,
+        help="also drop grasps whose palm is nearer the cloud in front of it than this many "
+        "(0-10) of the cloud's median point spacings (default 1: a sparse cloud shows thin "
+        "edges only to within about its spacing, and a hand pushed deep onto one meets it "
+        "with the palm; 0: off)",
     )
     p.add_argument(
         "--refine",

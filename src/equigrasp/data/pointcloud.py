@@ -36,6 +36,7 @@ __all__ = [
     "is_mesh_file",
     "load_point_cloud",
     "partial_camera",
+    "point_spacing",
     "prepare_cloud",
     "sample_partial",
     "sample_surface",
@@ -373,6 +374,18 @@ def check_points(points: Any, what: str = "points") -> np.ndarray:
             f"{MAX_ABS_COORDINATE:.0e} in magnitude)"
         )
     return pts
+
+
+def point_spacing(points: np.ndarray) -> float:
+    """The median distance (m) from each of ``points (N, 3)`` to its nearest other point:
+    how finely a cloud samples its surface (0 for fewer than two points)."""
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points, dtype=np.float64)
+    if len(pts) < 2:
+        return 0.0
+    dist, _ = cKDTree(pts).query(pts, 2)
+    return float(np.median(dist[:, 1]))
 
 
 def cloud_spread(points: np.ndarray) -> np.ndarray:

@@ -118,6 +118,12 @@ class EvalSettings:
             (:meth:`~equigrasp.core.evaluator.GraspEvaluator.refine`: 1 mm and 1 degree a
             step in the grasp's frame); a moved hand that then holds cloud points keeps the
             drawn pose. ``0`` = no refinement.
+        palm_spacings: with ``collision_filter``, a grasp passes only if its palm is also
+            at least this many median point spacings of the filter's cloud
+            (:func:`~equigrasp.data.pointcloud.point_spacing`) from the cloud in front of
+            it (:func:`~equigrasp.gripper.palm_gaps`, the footprint grown by
+            ``collision_margin``; ``predict``'s ``palm_spacings``), refined grasps too.
+            ``None`` = no such test.
     """
 
     grasps: int = 100
@@ -140,6 +146,7 @@ class EvalSettings:
     rank_threshold: float | None = None
     min_score: float | None = None
     refine_steps: int = 0
+    palm_spacings: float | None = None
 
     def sim_config(self) -> Any:
         """The simulator's :class:`~equigrasp.sim.mujoco_sim.SimConfig` for these settings."""
@@ -291,7 +298,13 @@ def _draw(
     :class:`~equigrasp.core.evaluator.GraspEvaluator`; ``None``: the pool's first
     passing grasps); with ``settings.refine_steps`` the kept grasps are refined on it
     (``info["refine_moved"]``: % of them moved)."""
-    from equigrasp.gripper import hidden_hand_share, points_in_gripper, relative_density
+    from equigrasp.data.pointcloud import point_spacing
+    from equigrasp.gripper import (
+        hidden_hand_share,
+        palm_gaps,
+        points_in_gripper,
+        relative_density,
+    )
 
     ref = next(model.parameters())
 
@@ -317,10 +330,22 @@ def _draw(
     hits: list[np.ndarray] = []
     probs: list[np.ndarray] = []  # with min_score: the evaluator's, 0 where the hand hits
     floor = settings.min_score
+    margin = float(settings.collision_margin)
+    clear = None
+    if settings.palm_spacings is not None:
+        clear = float(settings.palm_spacings) * point_spacing(cloud)
+
+    def blocked(poses: np.ndarray) -> np.ndarray:
+        """Cloud points in each hand's boxes, plus one if its palm is too near the cloud."""
+        hit = points_in_gripper(cloud, poses, margin=margin)
+        if clear is not None:
+            hit = hit + (palm_gaps(cloud, poses, margin=margin) < clear)
+        return hit
+
     for d in range(max(1, int(settings.filter_draws))):
         gen = sample((11,) if d == 0 else (11, d))  # the first draw is the unfiltered one
         drawn.append(gen)
-        hit = points_in_gripper(cloud, gen, margin=float(settings.collision_margin))
+        hit = blocked(gen)
         if settings.hidden_limit is not None:
             if camera is None:
                 raise ValueError("hidden_limit needs the camera position of a partial view")
@@ -368,8 +393,8 @@ def _draw(
     if settings.refine_steps and evaluator is not None and len(out):
         moved, _ = evaluator.refine(points, torch.as_tensor(out), steps=settings.refine_steps)
         moved = moved.double().cpu().numpy()
-        # a refined grasp whose hand now holds cloud points keeps its drawn pose
-        keep = points_in_gripper(cloud, moved, margin=float(settings.collision_margin)) == 0
+        # a refined grasp whose hand now fails the filter keeps its drawn pose
+        keep = blocked(moved) == 0
         info["refine_moved"] = 100.0 * float(np.mean(keep & np.any(moved != out, axis=(1, 2))))
         out = np.where(keep[:, None, None], moved, out)
     return out, info
@@ -425,6 +450,9 @@ def run_average(
         raise ValueError("rank_pool ranks the collision filter's grasps: it needs the filter")
     if settings.refine_steps and (not settings.collision_filter or evaluator is None):
         raise ValueError("refine_steps needs the collision filter and a grasp evaluator")
+    spacings = settings.palm_spacings
+    if spacings is not None and not (settings.collision_filter and 0.0 <= spacings <= 10.0):
+        raise ValueError("palm_spacings is part of the collision filter, in [0, 10]")
     if settings.min_score is not None:
         if not (settings.collision_filter and evaluator is not None):
             raise ValueError("min_score needs the collision filter and a grasp evaluator")

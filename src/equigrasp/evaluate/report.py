@@ -125,6 +125,12 @@ def _filter_note(res: dict[str, Any]) -> str:
             ", and those the grasp evaluator gives a success probability under "
             f"{float(s['min_score']):g}"
         )
+    spacings = s.get("palm_spacings")
+    if spacings is not None:
+        dense += (
+            f", and those whose palm is nearer the cloud in front of it than {float(spacings):g}"
+            " of its median point spacings"
+        )
     refine = int(s.get("refine_steps") or 0)
     if refine:
         dense += (
