@@ -254,22 +254,21 @@ def _random_pose(rng: np.random.Generator) -> np.ndarray:
 
 
 def test_palm_gaps_against_a_hand_computation_and_move_with_the_scene():
-    """One grasp at the identity: the gap is the least z - 0.066 of the points in the palm's
-    x-y footprint (grown by the margin) and at most ``depth`` behind its front face."""
+    """One grasp at the identity: the gap is the least z - 0.066 of the points in front of
+    the palm's face and in its x-y footprint (grown by the margin)."""
     front = gr.PALM_BOX.hi[2]
     pts = np.array(
         [
             [0.0, 0.0, front + 0.012],  # in front: gap 12 mm
             [0.05, 0.02, front + 0.007],  # in front, inside the footprint: 7 mm
             [0.0, 0.0316 + 0.002, front + 0.001],  # 2 mm beside the footprint
-            [0.0, 0.0, front - 0.030],  # deep inside the palm: only with depth >= 0.03
+            [0.0, 0.0, front - 0.001],  # inside the palm's box: points_in_gripper's
             [0.2, 0.0, front + 0.0001],  # far beside it
         ]
     )
     eye = np.eye(4)[None]
     np.testing.assert_allclose(gr.palm_gaps(pts, eye), [0.007])
     np.testing.assert_allclose(gr.palm_gaps(pts, eye, margin=0.003), [0.001])
-    np.testing.assert_allclose(gr.palm_gaps(pts, eye, depth=0.03), [-0.030])
     assert gr.palm_gaps(pts[[4]], eye)[0] == np.inf
     with pytest.raises(ValueError, match="points must be"):
         gr.palm_gaps(pts[:, :2], eye)

@@ -127,19 +127,13 @@ def test_the_filter_keeps_the_first_draw_and_draws_again_to_fill(
     raw = gen.predict(mug, 16, seed=1, steps=3, filter_collisions=False)
     passing = raw.poses[points_in_gripper(mug, raw.poses, margin=COLLISION_MARGIN) == 0]
     assert 0 < len(passing) < 16  # a 3-step model's draw: some hands hold mug points
+    # the collision filter alone
+    plain = {"seed": 1, "steps": 3, "density_floor": None, "refine": None, "min_score": None}
+    plain["palm_spacings"] = None
     encoded: list[int] = []
     hook = gen.model.encoder.register_forward_hook(lambda *_: encoded.append(1))
     try:
-        g = gen.predict(
-            mug,
-            16,
-            seed=1,
-            steps=3,
-            density_floor=None,
-            refine=None,
-            min_score=None,
-            palm_spacings=None,
-        )
+        g = gen.predict(mug, 16, **plain)
     finally:
         hook.remove()
     np.testing.assert_array_equal(g.poses[: len(passing)], passing)
@@ -148,29 +142,10 @@ def test_the_filter_keeps_the_first_draw_and_draws_again_to_fill(
     assert (points_in_gripper(mug, g.poses, margin=COLLISION_MARGIN) == 0).all()
     # the later draws are new grasps, and the same seed gives the same ones
     assert not np.isclose(g.poses[len(passing) :, None], passing[None]).all(axis=(2, 3)).any()
-    again = gen.predict(
-        mug,
-        16,
-        seed=1,
-        steps=3,
-        density_floor=None,
-        refine=None,
-        min_score=None,
-        palm_spacings=None,
-    )
+    again = gen.predict(mug, 16, **plain)
     np.testing.assert_array_equal(again.poses, g.poses)
     with pytest.warns(RuntimeWarning, match=f"only {len(passing)} of 16 grasps pass .* 1 draw "):
-        one = gen.predict(
-            mug,
-            16,
-            seed=1,
-            steps=3,
-            max_draws=1,
-            density_floor=None,
-            refine=None,
-            min_score=None,
-            palm_spacings=None,
-        )
+        one = gen.predict(mug, 16, max_draws=1, **plain)
     np.testing.assert_array_equal(one.poses, passing)
     with pytest.raises(ValueError, match="max_draws must be in"):
         gen.predict(mug, 16, max_draws=0)

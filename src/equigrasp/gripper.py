@@ -24,6 +24,7 @@ The same geometry is offered as
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -117,6 +118,27 @@ def collision_boxes(opening: float | None = None, margin: float = 0.0) -> list[B
     return [b.inflated(margin) for b in (PALM_BOX, right, left)]
 
 
+def _hand_frames(
+    points: np.ndarray, grasps: np.ndarray, chunk: int
+) -> Iterator[tuple[int, np.ndarray]]:
+    """``(start, local)`` for each run of ``chunk`` grasps: ``local (N, C, 3)`` are
+    ``points (N, 3)`` in the frames of ``grasps[start : start + C]`` (checked first)."""
+    pts = np.asarray(points, dtype=np.float64)
+    T = np.asarray(grasps, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"points must be (N, 3), got {pts.shape}")
+    if T.ndim != 3 or T.shape[1:] != (4, 4):
+        raise ValueError(f"grasps must be (G, 4, 4), got {T.shape}")
+    for s in range(0, len(T), chunk):
+        R = T[s : s + chunk, :3, :3]
+        t = T[s : s + chunk, :3, 3]
+        C = len(R)
+        # local = R^T (p - t) = p R - t R for all C grasps with one GEMM: (N, C, 3)
+        local = (pts @ R.transpose(1, 0, 2).reshape(3, 3 * C)).reshape(-1, C, 3)
+        local -= np.einsum("cj,cji->ci", t, R)
+        yield s, local
+
+
 def points_in_gripper(
     points: np.ndarray,
     grasps: np.ndarray,
@@ -136,77 +158,57 @@ def points_in_gripper(
     Returns:
         (G,) int64 number of points inside any box (0 means collision-free at this sampling).
     """
-    pts = np.asarray(points, dtype=np.float64)
-    T = np.asarray(grasps, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise ValueError(f"points must be (N, 3), got {pts.shape}")
-    if T.ndim != 3 or T.shape[1:] != (4, 4):
-        raise ValueError(f"grasps must be (G, 4, 4), got {T.shape}")
     boxes = collision_boxes(opening, margin)
     centres = np.stack([b.center for b in boxes])  # (B, 3)
     halves = np.stack([b.half_size for b in boxes])  # (B, 3)
     y_lo = float((centres[:, 1] - halves[:, 1]).min())
     y_hi = float((centres[:, 1] + halves[:, 1]).max())
     y_mid, y_half = 0.5 * (y_lo + y_hi), 0.5 * (y_hi - y_lo)
-    out = np.zeros(len(T), dtype=np.int64)
-    for s in range(0, len(T), chunk):
-        R = T[s : s + chunk, :3, :3]
-        t = T[s : s + chunk, :3, 3]
-        C = len(R)
-        # local = R^T (p - t) = p R - t R for all C grasps with one GEMM: (N, C, 3)
-        local = (pts @ R.transpose(1, 0, 2).reshape(3, 3 * C)).reshape(-1, C, 3)
-        local -= np.einsum("cj,cji->ci", t, R)
+    out = np.zeros(len(grasps), dtype=np.int64)
+    for s, local in _hand_frames(points, grasps, chunk):
+        C = local.shape[1]
         # Every box lies in the slab |y - y0| <= y_half: test the rest only for points there.
         n_i, c_i = np.nonzero(np.abs(local[..., 1] - y_mid) <= y_half)
         sub = local[n_i, c_i]  # (K, 3)
         inside = np.zeros(len(sub), dtype=bool)
         for c, h in zip(centres, halves, strict=True):
             inside |= (np.abs(sub - c) <= h).all(axis=-1)
-        out[s : s + chunk] = np.bincount(c_i[inside], minlength=C)
+        out[s : s + C] = np.bincount(c_i[inside], minlength=C)
     return out
 
 
 def palm_gaps(
-    points: np.ndarray, grasps: np.ndarray, margin: float = 0.0, depth: float = 0.0, chunk: int = 64
+    points: np.ndarray, grasps: np.ndarray, margin: float = 0.0, chunk: int = 64
 ) -> np.ndarray:
     """How far each hand's palm is from the object in front of it, along the approach axis.
 
     For each grasp, the least ``z - PALM_BOX.hi[2]`` (gripper frame) over the points in
-    the palm's x-y footprint grown by ``margin`` and at most ``depth`` behind its front face
-    (those deeper count as inside the palm, which :func:`points_in_gripper` refuses).
+    front of the palm's face (``z >= PALM_BOX.hi[2]``) and in its x-y footprint grown by
+    ``margin``. A point behind the face is in the palm's box, which
+    :func:`points_in_gripper` counts. The gaps are unchanged by a rigid motion of points
+    and grasps together.
 
     Args:
         points: ``(N, 3)`` cloud points, in the grasps' frame.
         grasps: ``(G, 4, 4)`` gripper poses.
         margin: the footprint grown by this much (m) in x and y.
-        depth: points up to this far behind the front face count too (m; negative gaps).
         chunk: grasps processed at once.
 
     Returns:
-        ``(G,)`` float64 gaps (m); ``inf`` where no point is in front of the palm.
+        ``(G,)`` float64 gaps (m, >= 0); ``inf`` where no point is in front of the palm.
     """
-    pts = np.asarray(points, dtype=np.float64)
-    T = np.asarray(grasps, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise ValueError(f"points must be (N, 3), got {pts.shape}")
-    if T.ndim != 3 or T.shape[1:] != (4, 4):
-        raise ValueError(f"grasps must be (G, 4, 4), got {T.shape}")
     c, h = PALM_BOX.center, PALM_BOX.half_size
     front = float(PALM_BOX.hi[2])
-    out = np.full(len(T), np.inf)
-    for s in range(0, len(T), chunk):
-        R = T[s : s + chunk, :3, :3]
-        t = T[s : s + chunk, :3, 3]
-        C = len(R)
-        local = (pts @ R.transpose(1, 0, 2).reshape(3, 3 * C)).reshape(-1, C, 3)
-        local -= np.einsum("cj,cji->ci", t, R)
+    out = np.full(len(grasps), np.inf)
+    for s, local in _hand_frames(points, grasps, chunk):
+        C = local.shape[1]
         gap = local[..., 2] - front  # (N, C)
         inside = (
             (np.abs(local[..., 0] - c[0]) <= h[0] + margin)
             & (np.abs(local[..., 1] - c[1]) <= h[1] + margin)
-            & (gap >= -float(depth))
+            & (gap >= 0.0)
         )
-        out[s : s + chunk] = np.where(inside, gap, np.inf).min(axis=0)
+        out[s : s + C] = np.where(inside, gap, np.inf).min(axis=0)
     return out
 
 
