@@ -126,8 +126,10 @@ partial_filter density --density-floor 0.22         # and the density floor (pre
 # evaluator.safetensors: docs/TRAINING.md)
 partial_filter ranked --density-floor 0.22 --rank-pool 3
 partial_filter refined --density-floor 0.22 --refine 4  # moved on its score instead
-# ... those it scores under 0.8 dropped first (predict's defaults for partial)
+# ... those it scores under 0.8 dropped first
 partial_filter min_score --density-floor 0.22 --min-score 0.8 --refine 4
+# ... and hands whose palm is nearer the cloud than one point spacing (predict's defaults)
+partial_filter palm --density-floor 0.22 --min-score 0.8 --refine 4 --palm-spacings 1.0
 # timing alone (nothing else running), 2 threads
 "$PY" -m equigrasp.cli evaluate --model "$M/paper_so3" --experiment timing --threads 2 \
   --no-progress --label "paper_so3" --out "$OUT/paper_so3" > "$OUT/paper_so3/timing.log" 2>&1
