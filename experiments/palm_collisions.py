@@ -43,8 +43,9 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     names = args.names.split(",")
-    recs = [r for r in load_records({"root": args.root}, [args.split])[args.split]]
-    recs = [r for r in recs if r.name in names]
+    recs = [
+        r for r in load_records({"root": args.root}, [args.split])[args.split] if r.name in names
+    ]
     gen = GraspGenerator.from_pretrained("full")
     lines: list[str] = []
     gaps_all, reason_all, spacing_all = [], [], []

@@ -571,13 +571,13 @@ class GraspGenerator:
             refine: move each returned grasp uphill on the grasp evaluator's score, this many
                 steps (1-20) of 1 mm and 1 degree in the grasp's own frame, keeping the best
                 scored pose of each, with ``score``; a moved grasp whose hand then fails a
-                filter keeps its drawn pose. Exactly equivariant,
-                and it costs no extra draws. ``"auto"`` (default): ``REFINE_STEPS`` (4) where
-                the model has an evaluator (the shipped ``full`` and ``partial``), the
-                collision filter is on and the grasps are neither ranked nor
-                ``keep_invalid``, else none: on v4's test split it takes ``full`` from 92.4%
-                to 94.9% at an EMD 0.007 higher; after ``rank`` it adds little
-                (docs/notes/grasp_evaluator.md). ``None`` or ``0``: no refinement.
+                filter keeps its drawn pose. Exactly equivariant, and it costs no extra
+                draws. ``"auto"`` (default): ``REFINE_STEPS`` (4) where the model has an
+                evaluator (the shipped ``full`` and ``partial``), the collision filter is on
+                and the grasps are neither ranked nor ``keep_invalid``, else none: on v4's
+                test split it takes ``full`` from 92.4% to 94.9% at an EMD 0.007 higher;
+                after ``rank`` it adds little (docs/notes/grasp_evaluator.md). ``None`` or
+                ``0``: no refinement.
             palm_spacings: also drop grasps whose palm is nearer the cloud in front of it
                 (:func:`~equigrasp.gripper.palm_gaps`, the palm's footprint grown by
                 ``collision_margin``) than this many (0-10) median point spacings of the
