@@ -42,7 +42,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from equigrasp.core.evaluator import GraspEvaluator, GraspEvaluatorConfig
+from equigrasp.core.evaluator import GraspEvaluator
 
 
 def load_data(folder: Path) -> dict[str, list]:
@@ -80,13 +80,8 @@ def train(args: argparse.Namespace) -> None:
     P = torch.as_tensor(np.stack(data["points"]))  # (V, 512, 3)
     G = torch.as_tensor(np.stack(data["grasps"]))  # (V, M, 4, 4)
     Y = torch.as_tensor(np.stack(data["success"])).float()  # (V, M)
-    W = torch.as_tensor(np.stack(data["reason"]))  # (V, M)
-    C = None
-    if args.view:
-        with np.load(Path(args.data).parent / "cameras.npz") as z:
-            C = torch.as_tensor(np.stack([z[n] for n in data["name"]])).float()  # (V, 3)
     print(f"{views} views ({len(tr)} train / {len(va)} held out), success {Y.mean():.3f}")
-    model = GraspEvaluator(GraspEvaluatorConfig(points=args.points, view=args.view))
+    model = GraspEvaluator()
     opt = torch.optim.Adam(model.parameters(), lr=args.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, args.steps)
     bce = nn.BCEWithLogitsLoss()
@@ -95,17 +90,10 @@ def train(args: argparse.Namespace) -> None:
     def held_out() -> tuple[float, float]:
         model.eval()
         with torch.no_grad():
-            s = torch.cat([model(P[i][None], G[i][None], cam(i))[0] for i in va])
+            s = torch.cat([model(P[i][None], G[i][None])[0] for i in va])
         y = torch.cat([Y[i] for i in va])
-        w = torch.cat([W[i] for i in va]).numpy()
         model.train()
-        ok = y.numpy() > 0.5
-        hit = ok | (w == 1)  # held or collided: how well collisions are told apart
-        print(f"  collisions AUC {auc(s.numpy()[hit], ok[hit]):.3f}", flush=True)
-        return float(bce(s, y)), auc(s.numpy(), ok)
-
-    def cam(i: int) -> torch.Tensor | None:
-        return None if C is None else C[i][None]
+        return float(bce(s, y)), auc(s.numpy(), y.numpy() > 0.5)
 
     for step in range(1, args.steps + 1):
         vi = rng.choice(tr, size=args.views)
@@ -113,20 +101,7 @@ def train(args: argparse.Namespace) -> None:
         pts = P[torch.as_tensor(vi)]
         g = G[torch.as_tensor(vi)[:, None], gi]
         y = Y[torch.as_tensor(vi)[:, None], gi]
-        cams = None
-        if C is not None:  # a view without its camera now and then, as a user may give none
-            keep = torch.as_tensor(rng.random(args.views) >= args.camera_dropout)
-            cams = C[torch.as_tensor(vi)]
-            if not keep.all():  # the blind ones scored by the same net with zero rays
-                blind = model(pts[~keep], g[~keep])
-                seen = model(pts[keep], g[keep], cams[keep])
-                logits = torch.cat([seen, blind])
-                y = torch.cat([y[keep], y[~keep]])
-            else:
-                logits = model(pts, g, cams)
-        else:
-            logits = model(pts, g)
-        loss = bce(logits, y)
+        loss = bce(model(pts, g), y)
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -199,9 +174,6 @@ def main() -> None:
     t.add_argument("--lr", type=float, default=1e-3)
     t.add_argument("--log-every", type=int, default=250)
     t.add_argument("--threads", type=int, default=2)
-    t.add_argument("--view", action="store_true", help="rays from the camera (cameras.npz)")
-    t.add_argument("--camera-dropout", type=float, default=0.25)
-    t.add_argument("--points", type=int, default=128, help="cloud points seen per grasp")
     e = sub.add_parser("eval")
     e.add_argument("--evaluator", default="src/equigrasp/assets/models/partial")
     e.add_argument("--out", required=True)

@@ -40,9 +40,6 @@ class GraspEvaluatorConfig:
         min_score: the success probability under which ``GraspGenerator.predict`` drops a
             grasp by default (its ``min_score="auto"``), chosen for this evaluator on
             validation objects; ``None``: no such default.
-        view: each point also carries the unit direction from the camera to it, in the
-            grasp's frame (zeros where no camera is given), so that the classifier knows
-            which side of the seen surface the camera could not see.
     """
 
     points: int = 128
@@ -50,7 +47,6 @@ class GraspEvaluatorConfig:
     width: int = 96
     scale: float = 10.0
     min_score: float | None = None
-    view: bool = False
 
 
 class GraspEvaluator(nn.Module):
@@ -61,16 +57,12 @@ class GraspEvaluator(nn.Module):
         self.config = config or GraspEvaluatorConfig()
         w = self.config.width
         self.point = nn.Sequential(
-            nn.Linear(6 if self.config.view else 3, 64), nn.ReLU(), nn.Linear(64, w), nn.ReLU(), nn.Linear(w, w)
+            nn.Linear(3, 64), nn.ReLU(), nn.Linear(64, w), nn.ReLU(), nn.Linear(w, w)
         )
         self.head = nn.Sequential(nn.ReLU(), nn.Linear(w, 64), nn.ReLU(), nn.Linear(64, 1))
 
-    def forward(
-        self, points: torch.Tensor, grasps: torch.Tensor, camera: torch.Tensor | None = None
-    ) -> torch.Tensor:
-        """Logits ``(B, M)``; ``points (B, N, 3)``, ``grasps (B, M, 4, 4)``, ``camera (B, 3)``
-        (the position each cloud was seen from, or ``None``), all in the same frame; the
-        camera is used only by an evaluator with ``config.view``."""
+    def forward(self, points: torch.Tensor, grasps: torch.Tensor) -> torch.Tensor:
+        """Logits ``(B, M)``; ``points (B, N, 3)``, ``grasps (B, M, 4, 4)``, same frame."""
         R, t = grasps[..., :3, :3], grasps[..., :3, 3]  # (B, M, 3, 3), (B, M, 3)
         center = t + self.config.center_z * R[..., 2]  # (B, M, 3)
         k = min(self.config.points, points.shape[1])
@@ -81,35 +73,17 @@ class GraspEvaluator(nn.Module):
             near[..., None].expand(-1, -1, -1, 3),
         )  # (B, M, k, 3)
         q = torch.einsum("bmji,bmnj->bmni", R, p - t[:, :, None])  # R^T (p - t)
-        x = q * self.config.scale
-        if self.config.view:
-            if camera is None:
-                ray = torch.zeros_like(q)
-            else:
-                d = p - camera[:, None, None, :].to(p)
-                d = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-                ray = torch.einsum("bmji,bmnj->bmni", R, d)  # R^T (p - c) / |p - c|
-            x = torch.cat([x, ray], dim=-1)
-        f = self.point(x).amax(dim=2)  # (B, M, width)
+        f = self.point(q * self.config.scale).amax(dim=2)  # (B, M, width)
         return self.head(f)[..., 0]
 
     @torch.no_grad()
-    def score(
-        self,
-        points: torch.Tensor,
-        grasps: torch.Tensor,
-        chunk: int = 1024,
-        camera: torch.Tensor | None = None,
-    ) -> torch.Tensor:
-        """Logits ``(M,)`` of grasps ``(M, 4, 4)`` on one cloud ``(N, 3)`` seen from
-        ``camera (3,)`` (or ``None``), in chunks of ``chunk`` grasps; ``torch.sigmoid`` of
-        them is the predicted success probability."""
+    def score(self, points: torch.Tensor, grasps: torch.Tensor, chunk: int = 1024) -> torch.Tensor:
+        """Logits ``(M,)`` of grasps ``(M, 4, 4)`` on one cloud ``(N, 3)``, in chunks of
+        ``chunk`` grasps; ``torch.sigmoid`` of them is the predicted success probability."""
         ref = next(self.parameters())
         pts = points.to(ref)[None]
-        cam = None if camera is None else torch.as_tensor(camera).to(ref)[None]
         out = [
-            self(pts, grasps[s : s + chunk].to(ref)[None], cam)[0]
-            for s in range(0, len(grasps), chunk)
+            self(pts, grasps[s : s + chunk].to(ref)[None])[0] for s in range(0, len(grasps), chunk)
         ]
         return torch.cat(out) if out else torch.zeros(0, dtype=ref.dtype, device=ref.device)
 
@@ -121,10 +95,8 @@ class GraspEvaluator(nn.Module):
         translation: float = 0.001,
         rotation: float = 0.0175,
         chunk: int = 1024,
-        camera: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Grasps ``(M, 4, 4)`` on one cloud ``(N, 3)`` (seen from ``camera (3,)`` or
-        ``None``) moved uphill on their logit.
+        """Grasps ``(M, 4, 4)`` on one cloud ``(N, 3)`` moved uphill on their logit.
 
         Each of ``steps`` steps moves every grasp in its own frame, ``g <- g (R(w), v)``,
         by ``translation`` m along the logit's gradient in ``v`` and ``rotation`` rad about
@@ -139,7 +111,6 @@ class GraspEvaluator(nn.Module):
 
         ref = next(self.parameters())
         pts = points.to(ref)[None]
-        cam = None if camera is None else torch.as_tensor(camera).to(ref)[None]
         n = max(0, int(steps))
         out_g, out_s = [], []
         for s in range(0, len(grasps), chunk):
@@ -153,7 +124,7 @@ class GraspEvaluator(nn.Module):
                 xi.requires_grad_(not last)
                 with torch.enable_grad() if not last else torch.no_grad():
                     step = to_homogeneous(so3_exp(xi[:, 3:]), xi[:, :3])  # (m, 4, 4)
-                    logit = self(pts, (g.to(ref) @ step)[None], cam)[0]
+                    logit = self(pts, (g.to(ref) @ step)[None])[0]
                     grad = None if last else torch.autograd.grad(logit.sum(), xi)[0]
                 logit = logit.detach()
                 if best_s is None:

@@ -307,10 +307,6 @@ def _draw(
     )
 
     ref = next(model.parameters())
-    # the camera goes to an evaluator that looks along its rays
-    seen_from = None
-    if camera is not None and evaluator is not None and evaluator.config.view:
-        seen_from = torch.as_tensor(np.asarray(camera, dtype=np.float64))
 
     # the grasps to fill through the filter (run_average allows rank_pool only with it)
     pool = settings.grasps * max(1, int(settings.rank_pool))
@@ -361,9 +357,7 @@ def _draw(
         if floor is not None:
             logit = np.full(len(gen), -np.inf)
             if (hit == 0).any():
-                logit[hit == 0] = evaluator.score(
-                    points, torch.as_tensor(gen[hit == 0]), camera=seen_from
-                ).cpu()
+                logit[hit == 0] = evaluator.score(points, torch.as_tensor(gen[hit == 0])).cpu()
             probs.append(expit(logit))
         G, H = np.concatenate(drawn), np.concatenate(hits)
         sparse = np.zeros(len(G), dtype=bool)
@@ -387,7 +381,7 @@ def _draw(
     }
     if settings.rank_pool and evaluator is not None and passed > 0:
         first = order[: min(passed, pool)]
-        score = evaluator.score(points, torch.as_tensor(G[first]), camera=seen_from).cpu().numpy()
+        score = evaluator.score(points, torch.as_tensor(G[first])).cpu().numpy()
         if settings.rank_threshold is None:
             best = first[np.sort(np.argsort(-score, kind="stable")[:n])]
         else:
@@ -397,9 +391,7 @@ def _draw(
         order = np.concatenate([best, order[passed:]])
     out = G[order[:n]]
     if settings.refine_steps and evaluator is not None and len(out):
-        moved, _ = evaluator.refine(
-            points, torch.as_tensor(out), steps=settings.refine_steps, camera=seen_from
-        )
+        moved, _ = evaluator.refine(points, torch.as_tensor(out), steps=settings.refine_steps)
         moved = moved.double().cpu().numpy()
         # a refined grasp whose hand now fails the filter keeps its drawn pose
         keep = blocked(moved) == 0
@@ -490,10 +482,7 @@ def run_average(
                 if settings.collision_filter and settings.filter_points > 0
                 else None
             )
-            wants = settings.hidden_limit is not None or (
-                evaluator is not None and evaluator.config.view
-            )
-            camera = ds.camera(i) if wants and cloud == "partial" else None
+            camera = ds.camera(i) if settings.hidden_limit is not None else None
             gen, info = _draw(model, item["points"], settings, i, extra, camera, evaluator)
         row = {
             "name": item["name"],
