@@ -42,7 +42,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from equigrasp.core.evaluator import GraspEvaluator, GraspEvaluatorConfig
+from equigrasp.core.evaluator import GraspEvaluator
 
 
 def load_data(folder: Path) -> dict[str, list]:
@@ -73,7 +73,7 @@ def train(args: argparse.Namespace) -> None:
     data = load_data(Path(args.data))
     names = sorted(set(data["name"]))
     rng = np.random.default_rng(0)
-    held = held_out_objects(names, rng)
+    held = set(rng.choice(names, size=max(1, len(names) // 10), replace=False).tolist())
     views = len(data["name"])
     tr = [i for i in range(views) if data["name"][i] not in held]
     va = [i for i in range(views) if data["name"][i] in held]
@@ -81,7 +81,7 @@ def train(args: argparse.Namespace) -> None:
     G = torch.as_tensor(np.stack(data["grasps"]))  # (V, M, 4, 4)
     Y = torch.as_tensor(np.stack(data["success"])).float()  # (V, M)
     print(f"{views} views ({len(tr)} train / {len(va)} held out), success {Y.mean():.3f}")
-    model = GraspEvaluator(GraspEvaluatorConfig(centroid=args.centroid))
+    model = GraspEvaluator()
     opt = torch.optim.Adam(model.parameters(), lr=args.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, args.steps)
     bce = nn.BCEWithLogitsLoss()
@@ -122,46 +122,6 @@ def train(args: argparse.Namespace) -> None:
         "command": {k: v for k, v in vars(args).items() if k != "cmd"},
     }
     model.save_pretrained(args.out, metadata=card)
-
-
-def held_out_objects(names: list[str], rng: np.random.Generator | None = None) -> set[str]:
-    """The 10% of the data's objects that ``train`` holds out: the first draw of ``rng``
-    (default: seeded 0, as ``train``'s, so every run holds out the same)."""
-    rng = np.random.default_rng(0) if rng is None else rng
-    return set(rng.choice(names, size=max(1, len(names) // 10), replace=False).tolist())
-
-
-def heldout(args: argparse.Namespace) -> None:
-    """How well each evaluator tells holds from each kind of failure on the held-out objects,
-    and what share of the best-scored third of each view held (what ``rank=3`` keeps)."""
-    torch.set_num_threads(args.threads)
-    data = load_data(Path(args.data))
-    held = held_out_objects(sorted(set(data["name"])))
-    va = [i for i in range(len(data["name"])) if data["name"][i] in held]
-    y = np.concatenate([data["success"][i] for i in va]).astype(bool)
-    why = np.concatenate([data["reason"][i] for i in va])
-    print(f"{len(va)} held-out views, {len(y)} grasps, {y.mean():.1%} held")
-    for path in args.evaluators:
-        model = GraspEvaluator.from_pretrained(path)
-        with torch.no_grad():
-            s = [
-                model(
-                    torch.as_tensor(data["points"][i])[None],
-                    torch.as_tensor(data["grasps"][i])[None],
-                )[0].numpy()
-                for i in va
-            ]
-        allv = np.concatenate(s)
-        out = [f"{path}: AUC {auc(allv, y):.3f}"]
-        for code, name in ((1, "collided"), (3, "slipped"), (4, "dropped")):
-            k = y | (why == code)
-            out.append(f"vs {name} {auc(allv[k], y[k]):.3f}")
-        best = [
-            data["success"][i][np.argsort(-si)[: len(si) // 3]].mean()
-            for i, si in zip(va, s, strict=True)
-        ]
-        out.append(f"best third held {np.mean(best):.1%}")
-        print(", ".join(out))
 
 
 def evaluate(args: argparse.Namespace) -> None:
@@ -214,7 +174,6 @@ def main() -> None:
     t.add_argument("--lr", type=float, default=1e-3)
     t.add_argument("--log-every", type=int, default=250)
     t.add_argument("--threads", type=int, default=2)
-    t.add_argument("--centroid", action="store_true", help="points carry the cloud's centroid")
     e = sub.add_parser("eval")
     e.add_argument("--evaluator", default="src/equigrasp/assets/models/partial")
     e.add_argument("--out", required=True)
@@ -228,12 +187,8 @@ def main() -> None:
     e.add_argument("--split", default="val")
     e.add_argument("--objects", type=int, default=5)
     e.add_argument("--threads", type=int, default=1)
-    h = sub.add_parser("heldout")
-    h.add_argument("--data", required=True)
-    h.add_argument("evaluators", nargs="+", help="evaluator folders")
-    h.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
-    {"train": train, "heldout": heldout, "eval": evaluate}[args.cmd](args)
+    train(args) if args.cmd == "train" else evaluate(args)
 
 
 if __name__ == "__main__":

@@ -40,8 +40,6 @@ class GraspEvaluatorConfig:
         min_score: the success probability under which ``GraspGenerator.predict`` drops a
             grasp by default (its ``min_score="auto"``), chosen for this evaluator on
             validation objects; ``None``: no such default.
-        centroid: each point also carries the whole cloud's centroid in the grasp's frame
-            (where the object's weight pulls from, which the nearest points cannot show).
     """
 
     points: int = 128
@@ -49,7 +47,6 @@ class GraspEvaluatorConfig:
     width: int = 96
     scale: float = 10.0
     min_score: float | None = None
-    centroid: bool = False
 
 
 class GraspEvaluator(nn.Module):
@@ -60,11 +57,7 @@ class GraspEvaluator(nn.Module):
         self.config = config or GraspEvaluatorConfig()
         w = self.config.width
         self.point = nn.Sequential(
-            nn.Linear(6 if self.config.centroid else 3, 64),
-            nn.ReLU(),
-            nn.Linear(64, w),
-            nn.ReLU(),
-            nn.Linear(w, w),
+            nn.Linear(3, 64), nn.ReLU(), nn.Linear(64, w), nn.ReLU(), nn.Linear(w, w)
         )
         self.head = nn.Sequential(nn.ReLU(), nn.Linear(w, 64), nn.ReLU(), nn.Linear(64, 1))
 
@@ -80,12 +73,7 @@ class GraspEvaluator(nn.Module):
             near[..., None].expand(-1, -1, -1, 3),
         )  # (B, M, k, 3)
         q = torch.einsum("bmji,bmnj->bmni", R, p - t[:, :, None])  # R^T (p - t)
-        x = q * self.config.scale
-        if self.config.centroid:
-            c = points.mean(dim=1)[:, None] - t  # (B, M, 3)
-            c = torch.einsum("bmji,bmj->bmi", R, c) * self.config.scale  # R^T (c - t)
-            x = torch.cat([x, c[:, :, None].expand_as(x)], dim=-1)
-        f = self.point(x).amax(dim=2)  # (B, M, width)
+        f = self.point(q * self.config.scale).amax(dim=2)  # (B, M, width)
         return self.head(f)[..., 0]
 
     @torch.no_grad()
