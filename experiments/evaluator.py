@@ -21,6 +21,12 @@ and for ``full`` (whole clouds, one rotation each)::
 its loss and ROC AUC), Adam at ``--lr`` with a cosine decay, ``--views`` views x
 ``--grasps`` grasps a step; written with ``GraspEvaluator.save_pretrained``.
 
+``heldout``: each given evaluator on ``train``'s held-out objects of ``--data``: its ROC AUC
+over all grasps and for the holds against each kind of failure (collided, slipped, dropped),
+and the share held of the best-scored third of each view (what ``rank=3`` would keep)::
+
+    python experiments/evaluator.py heldout --data runs/evd/data runs/evd/model OTHER...
+
 ``eval``: ``equigrasp evaluate --experiment partial`` (``--cloud full``: ``average``) with
 ``predict``'s default filter (3 mm, density floor 0.22) and ``--rank-pool`` ``--pool``:
 ``--pool`` times 100 grasps filled through the filter per cloud, the 100 that the evaluator
@@ -73,7 +79,7 @@ def train(args: argparse.Namespace) -> None:
     data = load_data(Path(args.data))
     names = sorted(set(data["name"]))
     rng = np.random.default_rng(0)
-    held = set(rng.choice(names, size=max(1, len(names) // 10), replace=False).tolist())
+    held = held_out_objects(names, rng)
     views = len(data["name"])
     tr = [i for i in range(views) if data["name"][i] not in held]
     va = [i for i in range(views) if data["name"][i] in held]
@@ -122,6 +128,46 @@ def train(args: argparse.Namespace) -> None:
         "command": {k: v for k, v in vars(args).items() if k != "cmd"},
     }
     model.save_pretrained(args.out, metadata=card)
+
+
+def held_out_objects(names: list[str], rng: np.random.Generator | None = None) -> set[str]:
+    """The 10% of the data's objects that ``train`` holds out: the first draw of ``rng``
+    (default: seeded 0, as ``train``'s, so every run holds out the same)."""
+    rng = np.random.default_rng(0) if rng is None else rng
+    return set(rng.choice(names, size=max(1, len(names) // 10), replace=False).tolist())
+
+
+def heldout(args: argparse.Namespace) -> None:
+    """How well each evaluator tells holds from each kind of failure on the held-out objects,
+    and what share of the best-scored third of each view held (what ``rank=3`` keeps)."""
+    torch.set_num_threads(args.threads)
+    data = load_data(Path(args.data))
+    held = held_out_objects(sorted(set(data["name"])))
+    va = [i for i in range(len(data["name"])) if data["name"][i] in held]
+    y = np.concatenate([data["success"][i] for i in va]).astype(bool)
+    why = np.concatenate([data["reason"][i] for i in va])
+    print(f"{len(va)} held-out views, {len(y)} grasps, {y.mean():.1%} held")
+    for path in args.evaluators:
+        model = GraspEvaluator.from_pretrained(path)
+        with torch.no_grad():
+            s = [
+                model(
+                    torch.as_tensor(data["points"][i])[None],
+                    torch.as_tensor(data["grasps"][i])[None],
+                )[0].numpy()
+                for i in va
+            ]
+        allv = np.concatenate(s)
+        out = [f"{path}: AUC {auc(allv, y):.3f}"]
+        for code, name in ((1, "collided"), (3, "slipped"), (4, "dropped")):
+            k = y | (why == code)
+            out.append(f"vs {name} {auc(allv[k], y[k]):.3f}")
+        best = [
+            data["success"][i][np.argsort(-si)[: len(si) // 3]].mean()
+            for i, si in zip(va, s, strict=True)
+        ]
+        out.append(f"best third held {np.mean(best):.1%}")
+        print(", ".join(out))
 
 
 def evaluate(args: argparse.Namespace) -> None:
@@ -187,8 +233,12 @@ def main() -> None:
     e.add_argument("--split", default="val")
     e.add_argument("--objects", type=int, default=5)
     e.add_argument("--threads", type=int, default=1)
+    h = sub.add_parser("heldout")
+    h.add_argument("--data", required=True)
+    h.add_argument("evaluators", nargs="+", help="evaluator folders")
+    h.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
-    train(args) if args.cmd == "train" else evaluate(args)
+    {"train": train, "heldout": heldout, "eval": evaluate}[args.cmd](args)
 
 
 if __name__ == "__main__":
