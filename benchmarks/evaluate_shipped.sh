@@ -56,8 +56,9 @@ wait
 wait
 # full through the 3 mm collision filter on its input cloud (predict's, without its density
 # floor) on v1, v4
-# and the real set
-FILTER=(--collision-filter --collision-margin 0.003)
+# and the real set; these rows draw the filter's grasps 100 at a time (--fixed-draws), the
+# rows at the end as predict does (later draws sized to the shortfall)
+FILTER=(--collision-filter --collision-margin 0.003 --fixed-draws)
 mkdir -p "$OUT/full/filtered" "$OUT/full/v4_filtered" "$OUT/real/filtered"
 "${EV[@]}" --model "$M/full" --label full "${FILTER[@]}" --out "$OUT/full/filtered" \
   > "$OUT/full/filtered/average.log" 2>&1 &
@@ -130,6 +131,10 @@ partial_filter refined --density-floor 0.22 --refine 4  # moved on its score ins
 partial_filter min_score --density-floor 0.22 --min-score 0.8 --refine 4
 # ... and hands whose palm is nearer the cloud than one point spacing (predict's defaults)
 partial_filter palm --density-floor 0.22 --min-score 0.8 --refine 4 --palm-spacings 1.0
+# predict's defaults with its draw sizes: later draws sized to the shortfall at the pass rate
+FILTER=(--collision-filter --collision-margin 0.003)
+partial_filter draws --density-floor 0.22 --min-score 0.8 --refine 4 --palm-spacings 1.0
+full_filter draws --min-score 0.9 --refine 4 --palm-spacings 1.0
 # timing alone (nothing else running), 2 threads
 "$PY" -m equigrasp.cli evaluate --model "$M/paper_so3" --experiment timing --threads 2 \
   --no-progress --label "paper_so3" --out "$OUT/paper_so3" > "$OUT/paper_so3/timing.log" 2>&1

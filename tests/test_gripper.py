@@ -287,3 +287,16 @@ def test_palm_gaps_against_a_hand_computation_and_move_with_the_scene():
     T = _random_pose(rng)
     moved = gr.palm_gaps(cloud @ T[:3, :3].T + T[:3, 3], T @ grasps, margin=0.003, chunk=7)
     np.testing.assert_allclose(moved, gaps, atol=1e-12)
+
+
+def test_next_draw_size_is_the_shortfall_at_the_pass_rate_with_a_quarter_to_spare():
+    # 30 of 100 passed, 70 short: 1.25 * 70 / 0.3 = 291.67 -> 292
+    assert gr.next_draw_size(100, 30, 100) == 292
+    # the rate so far counts every grasp drawn: 60 of 250 -> 1.25 * 40 / 0.24 = 208.33 -> 209
+    assert gr.next_draw_size(100, 60, 250) == 209
+    # at most 4 times the target; a pass rate under 5% counts as 5%
+    assert gr.next_draw_size(100, 1, 100) == 400
+    assert gr.next_draw_size(1000, 10, 1000) == 4000
+    # nearly full: still at least one grasp
+    assert gr.next_draw_size(100, 99, 100) == 2
+    assert gr.next_draw_size(10, 0, 0) == 40

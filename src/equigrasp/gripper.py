@@ -24,6 +24,7 @@ The same geometry is offered as
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -44,6 +45,7 @@ __all__ = [
     "gripper_marker",
     "gripper_mesh",
     "hidden_hand_share",
+    "next_draw_size",
     "palm_gaps",
     "points_in_gripper",
     "relative_density",
@@ -375,6 +377,14 @@ def grasp_density(
 
 #: :func:`relative_density` estimates densities against at most this many grasps of a set.
 DENSITY_REFERENCE = 2000
+
+
+def next_draw_size(target: int, passed: int, drawn: int) -> int:
+    """Grasps to draw next when ``passed`` of the ``drawn`` so far pass a filter and
+    ``target`` must: the shortfall at the pass rate so far (at least 5%), with a quarter to
+    spare, at most ``4 * target`` (``GraspGenerator.predict``'s later draws)."""
+    rate = max(passed / max(drawn, 1), 0.05)
+    return max(1, min(4 * target, math.ceil(1.25 * (target - passed) / rate)))
 
 
 def relative_density(grasps: np.ndarray, reference: int = DENSITY_REFERENCE) -> np.ndarray:

@@ -57,6 +57,7 @@ from equigrasp.gripper import (
     GRASP_CENTER_Z,
     MAX_OPENING,
     collision_boxes,
+    next_draw_size,
     palm_gaps,
     points_in_gripper,
     relative_density,
@@ -744,10 +745,7 @@ class GraspGenerator:
             passed = int(ok.sum())
             if passed >= target:
                 break
-            # the next draw: the shortfall at the pass rate so far, with a quarter to spare,
-            # at most 4 times the grasps asked for
-            rate = max(passed / max(total, 1), 0.05)
-            size = min(MAX_GRASPS, 4 * target, math.ceil(1.25 * (target - passed) / rate))
+            size = min(MAX_GRASPS, next_draw_size(target, passed, total))
         poses = np.concatenate(drawn)
         score = None
         valid = np.concatenate([m[0] for m in marks])

@@ -501,7 +501,7 @@ def test_collision_filter_keeps_grasps_whose_hand_holds_no_cloud_point(
     (unfiltered) draw come first and in order, no kept grasp holds a cloud point while passing
     ones were left out, and the pass rate is that of the drawn grasps."""
     from equigrasp.evaluate import experiments
-    from equigrasp.gripper import points_in_gripper
+    from equigrasp.gripper import next_draw_size, points_in_gripper
 
     draws: list[np.ndarray] = []
     clouds: list[np.ndarray] = []
@@ -574,9 +574,29 @@ def test_collision_filter_keeps_grasps_whose_hand_holds_no_cloud_point(
     k = 0
     for row in res["rows"]:
         if row["filter_draws"] == 2:
-            assert not np.allclose(seen[k], seen[k + 1]), "the second draw repeated the first"
+            m = min(len(seen[k]), len(seen[k + 1]))
+            assert not np.allclose(seen[k][:m], seen[k + 1][:m]), "the second draw repeated"
         k += int(row["filter_draws"])
     assert k == len(seen) > len(res["rows"])
+    # the second draw is sized as predict's: the shortfall at the first's pass rate, plus a
+    # quarter, at most 4 times the first; with --fixed-draws it is as large as the first
+    sizes = []
+    k = 0
+    for row, cloud in zip(res["rows"], clouds[-len(res["rows"]) :], strict=True):
+        if row["filter_draws"] == 2:
+            passed = int((pig(cloud, seen[k], margin=0.049) == 0).sum())
+            assert len(seen[k]) == 12
+            assert len(seen[k + 1]) == next_draw_size(12, passed, 12)
+            sizes.append(len(seen[k + 1]))
+        k += int(row["filter_draws"])
+    assert any(n != 12 for n in sizes), "every second draw was 12: the sizing is untested"
+    seen.clear()
+    fixed = _run(model_dir, tmp_path / "fixed", *wide, "--filter-draws", "2", "--fixed-draws")
+    assert fixed["settings"]["fixed_draws"] and not res["settings"]["fixed_draws"]
+    assert len(seen) > len(fixed["rows"]) and all(len(g) == 12 for g in seen)
+    assert "up to 2 draws)" in next((tmp_path / "fixed").glob("*.md")).read_text()
+    sized = next((tmp_path / "two").glob("*.md")).read_text()
+    assert "up to 2 draws, each later one sized to the shortfall)" in sized
     assert res["summary"]["mean"]["filter_pass"] is not None
     md = next((tmp_path / "filtered").glob("*.md")).read_text()
     assert "Collision filter on the cloud given to the model (hand boxes grown by 10 mm" in md
@@ -627,7 +647,10 @@ def test_density_floor_drops_the_sparse_draws_from_the_filtered_set(
     assert some_sparse, "the floor dropped no collision-free grasp: the test checks nothing"
     assert k > len(kept), "no second draw: the refill is untested"
     md = next((tmp_path / "f").glob("*.md")).read_text()
-    assert "up to 3 draws), dropping grasps under 0.8 of the drawn grasps' median density:" in md
+    assert (
+        "up to 3 draws, each later one sized to the shortfall), dropping grasps under 0.8 of "
+        "the drawn grasps' median density:"
+    ) in md
 
 
 @pytest.mark.parametrize("experiment", ["average", "partial"])

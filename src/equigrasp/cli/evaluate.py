@@ -244,6 +244,7 @@ def _check_args(args: argparse.Namespace) -> None:
         for option, given in (
             ("--collision-margin", margin),
             ("--filter-draws", draws),
+            ("--fixed-draws", getattr(args, "fixed_draws", None)),
             ("--filter-points", extra),
             ("--hidden-limit", hidden),
             ("--density-floor", floor),
@@ -318,6 +319,7 @@ def _check_compare_args(args: argparse.Namespace) -> None:
         ("--collision-filter", getattr(args, "collision_filter", False)),
         ("--collision-margin", getattr(args, "collision_margin", None) is not None),
         ("--filter-draws", getattr(args, "filter_draws", None) is not None),
+        ("--fixed-draws", getattr(args, "fixed_draws", None) is not None),
         ("--filter-points", getattr(args, "filter_points", None) is not None),
         ("--hidden-limit", getattr(args, "hidden_limit", None) is not None),
         ("--density-floor", getattr(args, "density_floor", None) is not None),
@@ -603,6 +605,7 @@ def _run(args: argparse.Namespace) -> int:
         collision_filter=getattr(args, "collision_filter", False),
         collision_margin=_collision_margin(args),
         filter_draws=int(getattr(args, "filter_draws", None) or 4),
+        fixed_draws=bool(getattr(args, "fixed_draws", None)),
         filter_points=int(getattr(args, "filter_points", None) or 0),
         hidden_limit=getattr(args, "hidden_limit", None),
         density_floor=getattr(args, "density_floor", None),
@@ -842,7 +845,16 @@ def add_parser(subparsers: Any) -> None:
         "--filter-draws",
         type=int,
         default=None,
-        help="--collision-filter: at most this many draws of --grasps each (default 4)",
+        help="--collision-filter: at most this many draws (default 4), the first of --grasps "
+        "(times --rank-pool), each later one sized as predict's: the shortfall at the pass "
+        "rate so far, with a quarter to spare, at most 4 times the first",
+    )
+    p.add_argument(
+        "--fixed-draws",
+        action="store_true",
+        default=None,
+        help="--collision-filter: every draw the size of the first (as the results measured "
+        "before the draws were sized as predict's)",
     )
     p.add_argument(
         "--filter-points",

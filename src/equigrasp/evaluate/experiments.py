@@ -89,6 +89,11 @@ class EvalSettings:
             each, the first one the unfiltered draw) until ``grasps`` pass; a set still
             short is filled with the drawn grasps holding the fewest points. Uses the cloud
             the model sees (for partial clouds: the seen points), never the unseen surface.
+            Draws after the first are sized as ``predict``'s
+            (:func:`~equigrasp.gripper.next_draw_size`: the shortfall at the pass rate so
+            far, with a quarter to spare, at most 4 times the first).
+        fixed_draws: every draw of the filter the size of the first instead (as the
+            results measured before the draws were sized as ``predict``'s).
         filter_points: the filter also sees this many more points of the same view
             (:meth:`~equigrasp.data.dataset.GraspDataset.extra_points`: for partial clouds a
             denser render from the same camera, as a depth capture holds thousands of points
@@ -140,6 +145,7 @@ class EvalSettings:
     collision_margin: float = 0.0
     filter_draws: int = 4
     filter_points: int = 0
+    fixed_draws: bool = False
     hidden_limit: float | None = None
     density_floor: float | None = None
     rank_pool: int = 0
@@ -301,6 +307,7 @@ def _draw(
     from equigrasp.data.pointcloud import point_spacing
     from equigrasp.gripper import (
         hidden_hand_share,
+        next_draw_size,
         palm_gaps,
         points_in_gripper,
         relative_density,
@@ -311,17 +318,17 @@ def _draw(
     # the grasps to fill through the filter (run_average allows rank_pool only with it)
     pool = settings.grasps * max(1, int(settings.rank_pool))
 
-    def sample(key: tuple[int, ...]) -> np.ndarray:
+    def sample(key: tuple[int, ...], size: int) -> np.ndarray:
         out = model.sample(
             points.to(ref.device),
-            pool,
+            size,
             generator=_generator(model, settings.seed, index, *key),
             **sampler_options(model, settings),
         )
         return out.double().cpu().numpy()
 
     if not settings.collision_filter:
-        return sample((11,)), None
+        return sample((11,), pool), None
     n = settings.grasps
     cloud = points.double().cpu().numpy()
     if extra is not None:
@@ -342,8 +349,9 @@ def _draw(
             hit = hit + (palm_gaps(cloud, poses, margin=margin) < clear)
         return hit
 
+    size = pool
     for d in range(max(1, int(settings.filter_draws))):
-        gen = sample((11,) if d == 0 else (11, d))  # the first draw is the unfiltered one
+        gen = sample((11,) if d == 0 else (11, d), size)  # the first is the unfiltered one
         drawn.append(gen)
         hit = blocked(gen)
         if settings.hidden_limit is not None:
@@ -369,6 +377,8 @@ def _draw(
         passed = int(((H == 0) & ~sparse & ~low).sum())
         if passed >= pool:
             break
+        if not settings.fixed_draws:
+            size = next_draw_size(pool, passed, len(G))
     # passing grasps first, in draw order; then those failing only min_score, best first;
     # the rest by their hits, the sparse last of those
     prob = np.concatenate(probs) if floor is not None else np.zeros(len(G))

@@ -139,7 +139,10 @@ def _filter_note(res: dict[str, Any]) -> str:
         )
     return (
         f" Collision filter on {seen} (hand boxes grown by "
-        f"{1000 * float(s['collision_margin']):g} mm{hidden}, up to {s['filter_draws']} draws)"
+        f"{1000 * float(s['collision_margin']):g} mm{hidden}, up to {s['filter_draws']} draws"
+        # results from before the draws were sized as predict's have no fixed_draws
+        + ("" if s.get("fixed_draws", True) else ", each later one sized to the shortfall")
+        + ")"
         f"{dense}: "
         f"{_fmt(passed / drawn if drawn else None, 1)}% of all drawn grasps passed"
         + (f"; {short} grasps filled in from failing ones." if short else ".")
