@@ -85,8 +85,8 @@ class EvalSettings:
             (its bfloat16 fast path).
         collision_filter: keep only grasps whose open hand (palm and fingers, the boxes of
             :mod:`equigrasp.gripper` grown by ``collision_margin`` m) holds none of the
-            input cloud's points, drawing again (up to ``filter_draws`` draws of ``grasps``
-            each, the first one the unfiltered draw) until ``grasps`` pass; a set still
+            input cloud's points, drawing again (up to ``filter_draws`` draws, the first
+            one the unfiltered draw of ``grasps``) until ``grasps`` pass; a set still
             short is filled with the drawn grasps holding the fewest points. Uses the cloud
             the model sees (for partial clouds: the seen points), never the unseen surface.
             Draws after the first are sized as ``predict``'s
