@@ -92,8 +92,8 @@ class EvalSettings:
             Draws after the first are sized as ``predict``'s
             (:func:`~equigrasp.gripper.next_draw_size`: the shortfall at the pass rate so
             far, with a quarter to spare, at most 4 times the first).
-        fixed_draws: every draw of the filter the size of the first instead (as the
-            results measured before the draws were sized as ``predict``'s).
+        fixed_draws: every draw of the filter the size of the first instead (how the
+            filtered results in ``docs/results`` outside its ``draws`` folders were drawn).
         filter_points: the filter also sees this many more points of the same view
             (:meth:`~equigrasp.data.dataset.GraspDataset.extra_points`: for partial clouds a
             denser render from the same camera, as a depth capture holds thousands of points

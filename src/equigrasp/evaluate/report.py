@@ -140,7 +140,7 @@ def _filter_note(res: dict[str, Any]) -> str:
     return (
         f" Collision filter on {seen} (hand boxes grown by "
         f"{1000 * float(s['collision_margin']):g} mm{hidden}, up to {s['filter_draws']} draws"
-        # results from before the draws were sized as predict's have no fixed_draws
+        # a result file without fixed_draws was drawn with fixed sizes
         + ("" if s.get("fixed_draws", True) else ", each later one sized to the shortfall")
         + ")"
         f"{dense}: "
