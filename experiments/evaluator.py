@@ -18,7 +18,8 @@ and for ``full`` (whole clouds, one rotation each)::
 
 ``train``: the classifier of :mod:`equigrasp.core.evaluator` on the simulated outcomes of
 ``experiments/evaluator_data.py`` (training objects only; 10% of the objects held out for
-its loss and ROC AUC), Adam at ``--lr`` with a cosine decay, ``--views`` views x
+its loss and ROC AUC; several ``--data`` folders, such as other views of the same objects,
+are used together), Adam at ``--lr`` with a cosine decay, ``--views`` views x
 ``--grasps`` grasps a step; written with ``GraspEvaluator.save_pretrained``.
 
 ``heldout``: each given evaluator on ``train``'s held-out objects of ``--data``: its ROC AUC
@@ -48,12 +49,14 @@ import numpy as np
 import torch
 from torch import nn
 
-from equigrasp.core.evaluator import GraspEvaluator
+from equigrasp.core.evaluator import GraspEvaluator, GraspEvaluatorConfig
 
 
-def load_data(folder: Path) -> dict[str, list]:
+def load_data(*folders: Path) -> dict[str, list]:
+    """Every view of every ``<name>.npz`` of ``folders``, in order; a view's ``name`` is its
+    object's, so the same object's views from several folders are held out together."""
     data: dict[str, list] = {"points": [], "grasps": [], "success": [], "reason": [], "name": []}
-    for f in sorted(folder.glob("*.npz")):
+    for f in [f for folder in folders for f in sorted(folder.glob("*.npz"))]:
         if f.name.endswith(".tmp.npz"):
             continue
         with np.load(f) as z:
@@ -76,7 +79,7 @@ def auc(score: np.ndarray, label: np.ndarray) -> float:
 def train(args: argparse.Namespace) -> None:
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
-    data = load_data(Path(args.data))
+    data = load_data(*map(Path, args.data))
     names = sorted(set(data["name"]))
     rng = np.random.default_rng(0)
     held = held_out_objects(names, rng)
@@ -87,7 +90,7 @@ def train(args: argparse.Namespace) -> None:
     G = torch.as_tensor(np.stack(data["grasps"]))  # (V, M, 4, 4)
     Y = torch.as_tensor(np.stack(data["success"])).float()  # (V, M)
     print(f"{views} views ({len(tr)} train / {len(va)} held out), success {Y.mean():.3f}")
-    model = GraspEvaluator()
+    model = GraspEvaluator(GraspEvaluatorConfig(width=args.width, min_score=args.min_score))
     opt = torch.optim.Adam(model.parameters(), lr=args.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, args.steps)
     bce = nn.BCEWithLogitsLoss()
@@ -127,6 +130,10 @@ def train(args: argparse.Namespace) -> None:
         "training_objects": {"root": args.root, "split": args.split, "names": names},
         "command": {k: v for k, v in vars(args).items() if k != "cmd"},
     }
+    if args.model:  # the shipped model whose grasps the data holds
+        from equigrasp.pretrained import model_card
+
+        card["trained_for"] = f"{args.model} ({model_card(args.model)['training_steps']} steps)"
     model.save_pretrained(args.out, metadata=card)
 
 
@@ -210,7 +217,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
     t = sub.add_parser("train")
-    t.add_argument("--data", required=True)
+    t.add_argument("--data", required=True, nargs="+", help="folders of evaluator_data.py")
     t.add_argument("--out", required=True)
     t.add_argument("--root", default="v6", help="the data's benchmark (for the card)")
     t.add_argument("--split", default="train", help="the data's split (for the card)")
@@ -220,6 +227,9 @@ def main() -> None:
     t.add_argument("--lr", type=float, default=1e-3)
     t.add_argument("--log-every", type=int, default=250)
     t.add_argument("--threads", type=int, default=2)
+    t.add_argument("--width", type=int, default=96, help="the per-point feature width")
+    t.add_argument("--model", default=None, help="the shipped model the data's grasps are of")
+    t.add_argument("--min-score", type=float, default=None, help="predict's default floor")
     e = sub.add_parser("eval")
     e.add_argument("--evaluator", default="src/equigrasp/assets/models/partial")
     e.add_argument("--out", required=True)

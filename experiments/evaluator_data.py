@@ -6,7 +6,9 @@ Usage: ``python experiments/evaluator_data.py --out runs/evaluator_data [--root 
 
 For each object (the first ``n`` of its category in the split, in stored order) and each of
 ``--views`` fixed clouds (``--cloud partial``: partial views of one rotation; ``full``: whole
-clouds of ``--views`` rotations; seed 1000, so no cloud of an evaluation), the model draws
+clouds of ``--views`` rotations; seed 1000, so no cloud of an evaluation; the ``V`` views
+are a Fibonacci lattice of ``V`` directions, so ``--views 1`` and ``--views 2`` give three
+different directions), the model draws
 ``--grasps`` grasps through ``predict``'s default filter (3 mm collision filter on the
 cloud's points, density floor 0.22, up to 4 draws), and every one of them is simulated as
 the evaluation does (``SimConfig()`` defaults, gravity along the object's -z). One
@@ -14,7 +16,8 @@ the evaluation does (``SimConfig()`` defaults, gravity along the object's -z). O
 cloud), ``grasps (V, G, 4, 4)`` (item frame, float32), ``success (V, G)`` and
 ``reason (V, G)`` (the simulator's reason codes, see ``REASONS``); existing files are
 skipped, so a stopped run resumes. ``--shard i/n`` takes every n-th object from the i-th,
-to run n processes side by side.
+to run n processes side by side; ``--reverse`` takes a shard's objects from its end, so a
+second process on a shard meets the first in the middle.
 
 These are the training examples of a grasp evaluator (``experiments/evaluator.py``): they
 come from the training split only.
@@ -51,6 +54,7 @@ def main() -> None:
     ap.add_argument("--cloud", choices=("partial", "full"), default="partial")
     ap.add_argument("--shard", default="0/1")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--reverse", action="store_true", help="the shard's objects from its end")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     shard, shards = (int(s) for s in args.shard.split("/"))
@@ -63,7 +67,7 @@ def main() -> None:
             seen[r.category] += 1
     # interleave categories so every prefix of the run is a mixed sample
     chosen = [r for _, r in sorted(ranked, key=lambda x: x[0])]
-    mine = chosen[shard::shards]
+    mine = chosen[shard::shards][:: -1 if args.reverse else 1]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     model = load_model(resolve_model(args.model)).eval()
