@@ -113,18 +113,26 @@ partial_filter() {
   shift
   mkdir -p "$OUT/real/partial_$suffix" "$OUT/partial/v4_$suffix"
   "$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --set data.root=real --experiment partial \
-    "${FILTER[@]}" "$@" --model "$M/partial" --label partial --out "$OUT/real/partial_$suffix" \
+    "${FILTER[@]}" "$@" --model "$PM" --label partial --out "$OUT/real/partial_$suffix" \
     > /dev/null 2>&1 &
   "$PY" -m equigrasp.cli evaluate --threads 1 --no-progress --objects "$N" --set data.root=v4 \
-    --experiment partial "${FILTER[@]}" "$@" --model "$M/partial" --label partial \
+    --experiment partial "${FILTER[@]}" "$@" --model "$PM" --label partial \
     --out "$OUT/partial/v4_$suffix" > /dev/null 2>&1 &
   wait
 }
+PM=$M/partial
 partial_filter filtered
 partial_filter filtered_dense --filter-points 4096  # 4096 more points of each view in the filter
 partial_filter density --density-floor 0.22         # and the density floor (predict's default)
-# ranked by the grasp evaluator beside the partial model (predict's rank=3; needs its
-# evaluator.safetensors: docs/TRAINING.md)
+# ranked by a grasp evaluator beside the partial model (predict's rank=3; docs/TRAINING.md).
+# These rows were made with the 96-wide evaluator that commit 807baae ships; the last row
+# with the wider one that ships now
+PM="$OUT/.partial_evaluator96"
+mkdir -p "$PM"
+for f in config.json model.safetensors; do cp "$M/partial/$f" "$PM/$f"; done
+for f in evaluator.json evaluator.safetensors; do
+  git show "807baae:src/equigrasp/assets/models/partial/$f" > "$PM/$f"
+done
 partial_filter ranked --density-floor 0.22 --rank-pool 3
 partial_filter refined --density-floor 0.22 --refine 4  # moved on its score instead
 # ... those it scores under 0.8 dropped first
@@ -134,6 +142,8 @@ partial_filter palm --density-floor 0.22 --min-score 0.8 --refine 4 --palm-spaci
 # predict's defaults with its draw sizes: later draws sized to the shortfall at the pass rate
 FILTER=(--collision-filter --collision-margin 0.003)
 partial_filter draws --density-floor 0.22 --min-score 0.8 --refine 4 --palm-spacings 1.0
+PM=$M/partial  # ... with the wider grasp evaluator that ships beside partial
+partial_filter wide_evaluator --density-floor 0.22 --min-score 0.8 --refine 4 --palm-spacings 1.0
 full_filter draws --min-score 0.9 --refine 4 --palm-spacings 1.0
 # timing alone (nothing else running), 2 threads
 "$PY" -m equigrasp.cli evaluate --model "$M/paper_so3" --experiment timing --threads 2 \

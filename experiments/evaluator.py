@@ -90,7 +90,9 @@ def train(args: argparse.Namespace) -> None:
     G = torch.as_tensor(np.stack(data["grasps"]))  # (V, M, 4, 4)
     Y = torch.as_tensor(np.stack(data["success"])).float()  # (V, M)
     print(f"{views} views ({len(tr)} train / {len(va)} held out), success {Y.mean():.3f}")
-    model = GraspEvaluator(GraspEvaluatorConfig(width=args.width, min_score=args.min_score))
+    model = GraspEvaluator(
+        GraspEvaluatorConfig(points=args.points, width=args.width, min_score=args.min_score)
+    )
     opt = torch.optim.Adam(model.parameters(), lr=args.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, args.steps)
     bce = nn.BCEWithLogitsLoss()
@@ -228,6 +230,7 @@ def main() -> None:
     t.add_argument("--log-every", type=int, default=250)
     t.add_argument("--threads", type=int, default=2)
     t.add_argument("--width", type=int, default=96, help="the per-point feature width")
+    t.add_argument("--points", type=int, default=128, help="cloud points nearest the hand")
     t.add_argument("--model", default=None, help="the shipped model the data's grasps are of")
     t.add_argument("--min-score", type=float, default=None, help="predict's default floor")
     e = sub.add_parser("eval")

@@ -53,12 +53,13 @@ def test_train_on_two_folders_writes_the_card(tmp_path: Path) -> None:
         log_every=1,
         threads=1,
         width=16,
+        points=32,
         model="partial",
         min_score=0.8,
     )
     ev.train(args)
     model = GraspEvaluator.from_pretrained(tmp_path / "out")
-    assert model.config.width == 16 and model.config.min_score == 0.8
+    assert (model.config.width, model.config.points, model.config.min_score) == (16, 32, 0.8)
     meta = json.loads((tmp_path / "out" / EVALUATOR_CONFIG).read_text())["metadata"]
     assert meta["training_views"] == 50
     assert meta["trained_for"] == f"partial ({model_card('partial')['training_steps']} steps)"
