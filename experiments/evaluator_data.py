@@ -5,10 +5,10 @@ Usage: ``python experiments/evaluator_data.py --out runs/evaluator_data [--root 
 [--grasps 200] [--shard 0/2] [--model partial --cloud partial]``
 
 For each object (the first ``n`` of its category in the split, in stored order) and each of
-``--views`` fixed clouds (``--cloud partial``: partial views of one rotation; ``full``: whole
-clouds of ``--views`` rotations; seed 1000, so no cloud of an evaluation; the ``V`` views
-are a Fibonacci lattice of ``V`` directions, so ``--views 1`` and ``--views 2`` give three
-different directions), the model draws
+``--views`` fixed clouds (``--cloud partial``: partial views of one rotation from a
+Fibonacci lattice of ``--views`` directions, so ``--views 1`` and ``--views 2`` give three
+different ones; ``full``: whole clouds of ``--views`` rotations; seed 1000, so no cloud of
+an evaluation), the model draws
 ``--grasps`` grasps through ``predict``'s default filter (3 mm collision filter on the
 cloud's points, density floor 0.22, up to 4 draws), and every one of them is simulated as
 the evaluation does (``SimConfig()`` defaults, gravity along the object's -z). One

@@ -853,8 +853,8 @@ def add_parser(subparsers: Any) -> None:
         "--fixed-draws",
         action="store_true",
         default=None,
-        help="--collision-filter: every draw the size of the first (how the filtered results "
-        "in docs/results outside its draws folders were drawn)",
+        help="--collision-filter: every draw the size of the first (how the results that "
+        "benchmarks/evaluate_shipped.sh runs with --fixed-draws were drawn)",
     )
     p.add_argument(
         "--filter-points",

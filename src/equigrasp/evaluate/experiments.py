@@ -93,7 +93,7 @@ class EvalSettings:
             (:func:`~equigrasp.gripper.next_draw_size`: the shortfall at the pass rate so
             far, with a quarter to spare, at most 4 times the first).
         fixed_draws: every draw of the filter the size of the first instead (how the
-            filtered results in ``docs/results`` outside its ``draws`` folders were drawn).
+            results that ``benchmarks/evaluate_shipped.sh`` runs with ``--fixed-draws`` were drawn).
         filter_points: the filter also sees this many more points of the same view
             (:meth:`~equigrasp.data.dataset.GraspDataset.extra_points`: for partial clouds a
             denser render from the same camera, as a depth capture holds thousands of points
